@@ -1,0 +1,32 @@
+"""The shared vocabulary of contactlab: window schema, channel names, labels, storage layout.
+
+Every other package speaks in these names; this one imports none of them.
+"""
+
+from .errors import DatasetError, StorageError
+from .schema import (
+    CHANNELS,
+    LABELS,
+    N_CHANNELS,
+    SAMPLE_RATE_HZ,
+    WINDOW_FEATURES,
+    WINDOW_SAMPLES,
+    WindowSpec,
+    window_schema,
+)
+from .storage import DataLayout, WindowsTable
+
+__all__ = [
+    "CHANNELS",
+    "LABELS",
+    "N_CHANNELS",
+    "SAMPLE_RATE_HZ",
+    "WINDOW_FEATURES",
+    "WINDOW_SAMPLES",
+    "DataLayout",
+    "DatasetError",
+    "StorageError",
+    "WindowSpec",
+    "WindowsTable",
+    "window_schema",
+]

@@ -1,0 +1,9 @@
+"""Errors raised by the dataset package."""
+
+
+class DatasetError(Exception):
+    """A request about windows or dataset versions that cannot be met (bad name, bad option)."""
+
+
+class StorageError(DatasetError):
+    """The windows table or a stored file could not be read or written."""

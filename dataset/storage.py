@@ -1,0 +1,165 @@
+"""Where things live in the data directory, and the windows Delta table.
+
+Layout of a data dir::
+
+    contactlab.db            runs, labels, jobs, tokens (SQLite, unless a database URL is set)
+    logs/<sha256>[.ext]      content-addressed raw logs (uploads)
+    tables/windows/          Delta table of all windows, one atomic commit per ingest
+"""
+
+from __future__ import annotations
+
+import fcntl
+import json
+import os
+from collections.abc import Iterable, Iterator
+from contextlib import contextmanager
+from pathlib import Path
+
+import pyarrow as pa
+import pyarrow.compute as pc
+from deltalake import DeltaTable, write_deltalake
+from deltalake.exceptions import TableNotFoundError
+
+from .errors import StorageError
+from .schema import WindowSpec, window_schema
+
+
+class DataLayout:
+    """Paths inside one data directory."""
+
+    def __init__(self, root: str | Path) -> None:
+        self.root = Path(root)
+
+    @property
+    def logs_dir(self) -> Path:
+        return self.root / "logs"
+
+    @property
+    def tables_dir(self) -> Path:
+        return self.root / "tables"
+
+    @property
+    def windows_table(self) -> Path:
+        return self.tables_dir / "windows"
+
+    @property
+    def database_file(self) -> Path:
+        return self.root / "contactlab.db"
+
+    def ensure(self) -> None:
+        for path in (self.root, self.logs_dir, self.tables_dir):
+            path.mkdir(parents=True, exist_ok=True)
+
+
+class WindowsTable:
+    """The Delta table holding every ingested window.
+
+    Writers take an exclusive lock on the table directory, so a failed append can delete the
+    data files it wrote before they were committed without touching another writer's files.
+    """
+
+    def __init__(self, path: str | Path, spec: WindowSpec = WindowSpec()) -> None:
+        self.path = Path(path)
+        self.spec = spec
+
+    def _table(self) -> DeltaTable | None:
+        try:
+            return DeltaTable(str(self.path))
+        except TableNotFoundError:
+            return None
+
+    def version(self) -> int | None:
+        """The current table version, or None before the first ingest."""
+        table = self._table()
+        return None if table is None else table.version()
+
+    @contextmanager
+    def _write_lock(self) -> Iterator[None]:
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        with (self.path.parent / f".{self.path.name}.lock").open("w") as lock:
+            fcntl.flock(lock, fcntl.LOCK_EX)
+            try:
+                yield
+            finally:
+                fcntl.flock(lock, fcntl.LOCK_UN)
+
+    def append(self, batches: Iterable[pa.RecordBatch], *, run_id: str) -> int:
+        """Append windows in one commit and return the new version.
+
+        ``batches`` may be a lazy generator (the ingest pipeline streams through here); if it
+        raises, nothing is committed and the files written so far are removed.
+        """
+        schema = window_schema(self.spec, fixed_size=False)
+        reader = pa.RecordBatchReader.from_batches(
+            schema, (_to_table_batch(b, schema) for b in batches)
+        )
+        with self._write_lock():
+            before = _data_files(self.path)
+            try:
+                write_deltalake(
+                    str(self.path),
+                    reader,
+                    mode="append",
+                    description=json.dumps({"window": json.loads(self.spec.to_json())}),
+                    configuration={"delta.appendOnly": "false"},
+                )
+            except BaseException:
+                self._remove_uncommitted(before)
+                raise
+        table = self._table()
+        assert table is not None
+        return table.version()
+
+    def _remove_uncommitted(self, before: set[str]) -> None:
+        table = self._table()
+        committed = set(table.file_uris()) if table is not None else set()
+        committed = {os.path.normpath(p.removeprefix("file://")) for p in committed}
+        for path in _data_files(self.path) - before:
+            if os.path.normpath(path) not in committed:
+                Path(path).unlink(missing_ok=True)
+
+    def delete_run(self, run_id: str) -> None:
+        """Remove a run's windows (a compensating commit after a failed run record)."""
+        table = self._table()
+        if table is not None:
+            with self._write_lock():
+                table.delete(f"run_id = '{_quote(run_id)}'")
+
+    def run_window_count(self, run_id: str) -> int:
+        table = self._table()
+        if table is None:
+            return 0
+        dataset = table.to_pyarrow_dataset()
+        return dataset.count_rows(filter=pc.field("run_id") == run_id)
+
+    def read_run(self, run_id: str, *, version: int | None = None) -> pa.Table:
+        """A run's windows sorted by time, with fixed-size features and the schema metadata."""
+        table = self._table()
+        schema = window_schema(self.spec)
+        if table is None:
+            return schema.empty_table()
+        if version is not None:
+            table.load_as_version(version)
+        data = table.to_pyarrow_dataset().to_table(filter=pc.field("run_id") == run_id)
+        data = data.sort_by([("segment", "ascending"), ("t_start_ns", "ascending")])
+        return data.select(schema.names).cast(schema)
+
+
+def _to_table_batch(batch: pa.RecordBatch, schema: pa.Schema) -> pa.RecordBatch:
+    if batch.schema.equals(schema):
+        return batch
+    try:
+        return batch.select(schema.names).cast(schema)
+    except (pa.ArrowInvalid, KeyError) as err:
+        raise StorageError(f"window batch does not match the table schema: {err}") from err
+
+
+def _data_files(path: Path) -> set[str]:
+    if not path.exists():
+        return set()
+    return {str(p) for p in path.rglob("*.parquet")}
+
+
+def _quote(value: str) -> str:
+    return value.replace("'", "''")

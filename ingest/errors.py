@@ -1,0 +1,21 @@
+"""Errors raised while reading, decoding and windowing logs.
+
+Every ``IngestError`` is the user's input being unusable: the CLI turns it into exit 2, the
+HTTP API into a 4xx, each with the one-line message.
+"""
+
+
+class IngestError(Exception):
+    """The log cannot be ingested; the message says why in one line."""
+
+
+class UnsupportedLogError(IngestError):
+    """Not a ROS1 bag, rosbag2 folder or MCAP file, or one that is truncated or corrupt."""
+
+
+class NoPandaTopicError(IngestError):
+    """The log holds no topic with a Panda state message type (or not the one asked for)."""
+
+
+class InvalidLogError(IngestError):
+    """The log decodes but its content is unusable: NaN values, a clock jumping backwards."""

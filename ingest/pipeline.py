@@ -1,0 +1,246 @@
+"""One log in, window batches out: reader → bulk decoder → timeline → windower.
+
+``plan_log`` opens a log, finds its Panda topics and fingerprints it; each ``RunIngest`` then
+streams one topic's windows as Arrow record batches, so a caller can hand them straight to the
+windows table (one commit) without ever holding the log in memory.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+from itertools import islice
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+
+from dataset.schema import N_CHANNELS, WindowSpec, window_schema
+
+from .decode import BulkDecoder, DecodedBatch
+from .errors import InvalidLogError, NoPandaTopicError
+from .readers import LogReader, Topic, open_log
+from .resample import Quality, Timeline, Windower
+from .shapes import PandaShape, bundled_typestore, normalize_msgtype, shape_for, typestore_from_definition
+
+BATCH_MESSAGES = 16_384
+# A gap longer than this many grid periods (or source periods, whichever is longer) ends a segment.
+GAP_PERIODS = 3
+
+Progress = Callable[[int], None]  # called with the number of messages just processed
+
+
+@dataclass
+class RunInfo:
+    run_id: str
+    source: str
+    format: str
+    topic: str
+    msgtype: str
+    digest: str
+    messages_expected: int
+    samples: int = 0
+    windows: int = 0
+    t_start_ns: int | None = None
+    t_end_ns: int | None = None
+    quality: Quality = field(default_factory=Quality)
+    bulk_fraction: float = 0.0
+
+    def as_dict(self) -> dict[str, object]:
+        return {
+            "run_id": self.run_id,
+            "source": self.source,
+            "format": self.format,
+            "topic": self.topic,
+            "msgtype": self.msgtype,
+            "digest": self.digest,
+            "samples": self.samples,
+            "windows": self.windows,
+            "t_start_ns": self.t_start_ns,
+            "t_end_ns": self.t_end_ns,
+            "quality": self.quality.as_dict(),
+        }
+
+
+def log_digest(path: Path) -> str:
+    """sha256 over a file, or over a rosbag2 folder's files in name order."""
+    digest = hashlib.sha256()
+    files = sorted(p for p in path.rglob("*") if p.is_file()) if path.is_dir() else [path]
+    for file in files:
+        if path.is_dir():
+            digest.update(str(file.relative_to(path)).encode() + b"\0")
+        with file.open("rb") as f:
+            while chunk := f.read(1 << 22):
+                digest.update(chunk)
+    return digest.hexdigest()
+
+
+def run_id_for(digest: str, topic: str) -> str:
+    return hashlib.sha256(f"{digest}:{topic}".encode()).hexdigest()[:16]
+
+
+def panda_topics(reader: LogReader, topic: str | None) -> list[Topic]:
+    topics = reader.topics()
+    if topic is not None:
+        chosen = [t for t in topics if t.name == topic]
+        if not chosen:
+            raise NoPandaTopicError(f"{reader.path.name}: no topic {topic}")
+        if shape_for(chosen[0].msgtype) is None:
+            raise NoPandaTopicError(
+                f"{reader.path.name}: topic {topic} has type {chosen[0].msgtype}, "
+                "not a Panda state message"
+            )
+        return chosen
+    chosen = [t for t in topics if shape_for(t.msgtype) is not None]
+    if not chosen:
+        seen = ", ".join(sorted({normalize_msgtype(t.msgtype) for t in topics})) or "none"
+        raise NoPandaTopicError(
+            f"{reader.path.name}: no Panda state topic (FrankaState, FrankaRobotState or "
+            f"RobotState); types in the log: {seen}"
+        )
+    return chosen
+
+
+class RunIngest:
+    """Streams the windows of one Panda topic of an open log."""
+
+    def __init__(self, reader: LogReader, topic: Topic, info: RunInfo, spec: WindowSpec):
+        self.reader = reader
+        self.topic = topic
+        self.info = info
+        self.spec = spec
+        self.shape: PandaShape = shape_for(topic.msgtype)  # type: ignore[assignment]
+
+    def decoder(self) -> BulkDecoder:
+        msgtype = normalize_msgtype(self.topic.msgtype)
+        if self.topic.msgdef.strip():
+            typestore = typestore_from_definition(msgtype, self.topic.msgdef)
+        else:  # e.g. rosbag2 bags recorded before Iron embed no definitions
+            typestore = bundled_typestore(self.shape.ros_version)
+        return BulkDecoder(typestore, self.shape, msgtype, self.topic.encoding)
+
+    def raw_batches(self) -> Iterator[tuple[np.ndarray, list[bytes]]]:
+        messages = self.reader.messages(self.topic)
+        while batch := list(islice(messages, BATCH_MESSAGES)):
+            log_times = np.fromiter((m[0] for m in batch), np.int64, len(batch))
+            yield log_times, [m[1] for m in batch]
+
+    def batches(self, progress: Progress | None = None) -> Iterator[pa.RecordBatch]:
+        """Window record batches; the run's counts and quality are final once exhausted."""
+        if self.topic.count == 0:
+            raise InvalidLogError(f"{self.reader.path.name}: topic {self.topic.name} is empty")
+        decoder = self.decoder()
+        timeline = Timeline(self.spec.duration_ns)
+        windower: Windower | None = None
+        pending: list[tuple[np.ndarray, np.ndarray]] = []
+        schema = window_schema(self.spec)
+        info = self.info
+        for log_times, payloads in self.raw_batches():
+            t, x = timeline.push(*_samples(decoder.decode(payloads), log_times))
+            if progress:
+                progress(len(payloads))
+            if windower is None:
+                # Wait for enough samples to know the source period, which sets the gap limit.
+                pending.append((t, x))
+                if timeline.nominal_period_ns is None:
+                    continue
+                windower = Windower(self.spec, self._gap_ns(timeline.nominal_period_ns))
+                for pt, px in pending:
+                    yield from self._record(windower, pt, px, schema)
+                pending = []
+            else:
+                yield from self._record(windower, t, x, schema)
+        t, x = timeline.finish()
+        if windower is None:
+            nominal = timeline.nominal_period_ns or self.spec.period_ns
+            windower = Windower(self.spec, self._gap_ns(nominal))
+            for pt, px in pending:
+                yield from self._record(windower, pt, px, schema)
+        yield from self._record(windower, t, x, schema)
+        info.quality = timeline.quality
+        info.quality.segments = windower.segments
+        info.samples = windower.grid_samples
+        total = max(info.quality.messages, 1)
+        info.bulk_fraction = 1.0 - decoder.fallback_messages / total
+        if info.windows == 0:
+            raise InvalidLogError(
+                f"{self.reader.path.name}: topic {self.topic.name} is too short: "
+                f"{info.samples} samples at {self.spec.rate_hz} Hz, no segment holds a "
+                f"{self.spec.samples}-sample window"
+            )
+
+    def _gap_ns(self, nominal_ns: float) -> int:
+        return int(GAP_PERIODS * max(self.spec.period_ns, nominal_ns))
+
+    def _record(
+        self, windower: Windower, t: np.ndarray, x: np.ndarray, schema: pa.Schema
+    ) -> Iterator[pa.RecordBatch]:
+        if len(t) == 0:
+            return
+        info = self.info
+        if info.t_start_ns is None:
+            info.t_start_ns = int(t[0])
+        info.t_end_ns = int(t[-1])
+        windows = windower.push(t, x)
+        if len(windows.t_start_ns) == 0:
+            return
+        info.windows += len(windows.t_start_ns)
+        n = len(windows.t_start_ns)
+        features = pa.FixedSizeListArray.from_arrays(
+            pa.array(windows.features.reshape(-1), pa.float32()), schema.field("features").type.list_size
+        )
+        yield pa.RecordBatch.from_arrays(
+            [
+                pa.array([info.run_id] * n, pa.string()),
+                pa.array(windows.segment, pa.int32()),
+                pa.array(windows.t_start_ns, pa.int64()),
+                pa.array(windows.t_start_ns + self.spec.duration_ns, pa.int64()),
+                features,
+            ],
+            schema=schema,
+        )
+
+
+def _samples(decoded: DecodedBatch, log_times: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Sample times (header stamp when set, else log time) and the 28 channels."""
+    t = np.where(decoded.stamp_ns > 0, decoded.stamp_ns, log_times)
+    v = decoded.vectors  # tau_J, tau_ext, q, q_d, dq, dq_d
+    x = np.empty((len(t), N_CHANNELS))
+    x[:, 0:7] = v[:, 0]
+    x[:, 7:14] = v[:, 1]
+    x[:, 14:21] = v[:, 3] - v[:, 2]  # e = q_d - q
+    x[:, 21:28] = v[:, 5] - v[:, 4]  # e_dot = dq_d - dq
+    return t, x
+
+
+@dataclass
+class LogPlan:
+    reader: LogReader
+    runs: list[RunIngest]
+
+
+def plan_log(path: str | Path, *, topic: str | None = None, spec: WindowSpec = WindowSpec()) -> LogPlan:
+    """Open ``path``, choose its Panda topics and fingerprint it. The caller closes the reader."""
+    path = Path(path)
+    reader = open_log(path)
+    reader.open()
+    try:
+        topics = panda_topics(reader, topic)
+        digest = log_digest(path)
+    except BaseException:
+        reader.close()
+        raise
+    runs = []
+    for t in topics:
+        info = RunInfo(
+            run_id=run_id_for(digest, t.name),
+            source=str(path.resolve()),
+            format=reader.format,
+            topic=t.name,
+            msgtype=normalize_msgtype(t.msgtype),
+            digest=digest,
+            messages_expected=t.count,
+        )
+        runs.append(RunIngest(reader, t, info, spec))
+    return LogPlan(reader, runs)

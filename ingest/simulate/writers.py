@@ -1,0 +1,228 @@
+"""Writing simulated runs as real logs: ROS1 bags, rosbag2 folders, MCAP files.
+
+Messages are serialized the way a Panda driver would publish them. One template message per
+log goes through rosbags' serializer; the numeric fields of every sample are then written into
+copies of it with numpy (``layout.derive_layout`` gives their offsets), which keeps a
+600,000-message log to seconds. The reference decoder reads them back field by field in tests.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from rosbags.typesys.base import Nodetype
+from rosbags.typesys.store import Typestore
+
+from ..layout import derive_layout
+from ..shapes import bundled_typestore
+from .scenario import SimulatedRun
+
+FORMATS = ("rosbag1", "rosbag2", "mcap")
+JOINT_NAMES = [f"panda_joint{i}" for i in range(1, 8)]
+CHUNK = 8192
+
+
+@dataclass(frozen=True)
+class MessageKind:
+    msgtype: str
+    ros_version: int
+    topic: str
+
+
+FRANKA_STATE = MessageKind("franka_msgs/msg/FrankaState", 1, "/franka_state_controller/franka_states")
+FRANKA_ROBOT_STATE = MessageKind(
+    "franka_msgs/msg/FrankaRobotState", 2, "/franka_robot_state_broadcaster/robot_state"
+)
+FRANKAPY_STATE = MessageKind(
+    "franka_interface_msgs/msg/RobotState", 1, "/robot_state_publisher_node_1/robot_state"
+)
+
+
+def default_message(store: Typestore, msgtype: str, sizes: dict[str, int] | None = None) -> object:
+    """A message with every field zero or empty; ``sizes`` sets sequence lengths by path."""
+    sizes = sizes or {}
+
+    def build(typename: str, prefix: str) -> object:
+        values = {}
+        for name, (kind, desc) in store.fielddefs[typename][1]:
+            path = prefix + name
+            if kind == Nodetype.NAME:
+                values[name] = build(desc, path + ".")
+            elif kind == Nodetype.BASE:
+                values[name] = "" if desc[0] == "string" else (False if desc[0] == "bool" else 0)
+            else:
+                (sub_kind, sub_desc), count = desc
+                if kind == Nodetype.SEQUENCE:
+                    count = sizes.get(path, 0)
+                if sub_kind == Nodetype.NAME:
+                    values[name] = [build(sub_desc, f"{path}.{i}.") for i in range(count)]
+                elif sub_desc[0] == "string":
+                    values[name] = [""] * count
+                else:
+                    dtype = {"bool": np.bool_, "float32": np.float32, "float64": np.float64}.get(
+                        sub_desc[0], np.dtype(sub_desc[0]) if sub_desc[0] != "char" else np.uint8
+                    )
+                    values[name] = np.zeros(count, dtype=dtype)
+        return store.types[typename](**values)
+
+    return build(msgtype, "")
+
+
+def _fields(kind: MessageKind, run: SimulatedRun, rows: slice) -> dict[str, np.ndarray]:
+    """Per-message values by field path, for the rows of ``run`` in ``rows``."""
+    stamp = run.stamp_ns[rows]
+    sec, nsec = stamp // 1_000_000_000, stamp % 1_000_000_000
+    n = len(stamp)
+    values: dict[str, np.ndarray] = {"header.stamp.sec": sec, "header.stamp.nanosec": nsec}
+    if kind.ros_version == 1:
+        values["header.seq"] = run.index[rows]
+        values |= {
+            "q": run.q[rows], "q_d": run.q_d[rows], "dq": run.dq[rows], "dq_d": run.dq_d[rows],
+            "ddq_d": run.ddq_d[rows], "tau_J": run.tau_J[rows], "tau_J_d": run.tau_J_d[rows],
+            "tau_ext_hat_filtered": run.tau_ext[rows], "O_T_EE": run.O_T_EE[rows],
+            "theta": run.q[rows], "dtheta": run.dq[rows],
+            "robot_mode": np.full(n, 2),
+        }
+        values["robot_time" if kind is FRANKAPY_STATE else "time"] = run.time_s[rows]
+        return values
+    for js in ("measured_joint_state", "desired_joint_state", "measured_joint_motor_state",
+               "tau_ext_hat_filtered"):
+        values[f"{js}.header.stamp.sec"] = sec
+        values[f"{js}.header.stamp.nanosec"] = nsec
+    values |= {
+        "measured_joint_state.position": run.q[rows],
+        "measured_joint_state.velocity": run.dq[rows],
+        "measured_joint_state.effort": run.tau_J[rows],
+        "desired_joint_state.position": run.q_d[rows],
+        "desired_joint_state.velocity": run.dq_d[rows],
+        "desired_joint_state.effort": run.tau_J_d[rows],
+        "measured_joint_motor_state.position": run.q[rows],
+        "measured_joint_motor_state.velocity": run.dq[rows],
+        "tau_ext_hat_filtered.effort": run.tau_ext[rows],
+        "ddq_d": run.ddq_d[rows],
+        "o_t_ee.pose.position.x": run.O_T_EE[rows, 12],
+        "o_t_ee.pose.position.y": run.O_T_EE[rows, 13],
+        "o_t_ee.pose.position.z": run.O_T_EE[rows, 14],
+        "time": run.time_s[rows],
+        "robot_mode": np.full(n, 2),
+    }
+    return values
+
+
+def _template(kind: MessageKind, store: Typestore) -> object:
+    if kind.ros_version == 1:
+        msg = default_message(store, kind.msgtype)
+        msg.header.frame_id = "panda_link0"  # type: ignore[attr-defined]
+        return msg
+    sizes = {}
+    for js in ("measured_joint_state", "desired_joint_state", "measured_joint_motor_state"):
+        for vec in ("name", "position", "velocity", "effort"):
+            sizes[f"{js}.{vec}"] = 7
+    sizes["tau_ext_hat_filtered.name"] = 7
+    sizes["tau_ext_hat_filtered.effort"] = 7  # franka_ros2 fills only the effort of this one
+    msg = default_message(store, kind.msgtype, sizes)
+    msg.header.frame_id = "base"  # type: ignore[attr-defined]
+    for js in ("measured_joint_state", "desired_joint_state", "measured_joint_motor_state",
+               "tau_ext_hat_filtered"):
+        getattr(msg, js).name = list(JOINT_NAMES)
+    msg.o_t_ee.pose.orientation.w = 1.0  # type: ignore[attr-defined]
+    return msg
+
+
+def serialized_messages(kind: MessageKind, run: SimulatedRun, encoding: str) -> Iterator[tuple[int, bytes]]:
+    """(log time ns, bytes) for every message of ``run``, in log order."""
+    store = bundled_typestore(kind.ros_version)
+    msg = _template(kind, store)
+    if encoding == "ros1":
+        template = bytes(store.serialize_ros1(msg, kind.msgtype))
+    else:
+        template = bytes(store.serialize_cdr(msg, kind.msgtype))
+    layout = derive_layout(store, kind.msgtype, template, encoding)
+    base = np.frombuffer(template, np.uint8)
+    for start in range(0, len(run.stamp_ns), CHUNK):
+        rows = slice(start, start + CHUNK)
+        values = _fields(kind, run, rows)
+        n = len(run.stamp_ns[rows])
+        matrix = np.tile(base, (n, 1))
+        for path, data in values.items():
+            slot = layout.slots[path]
+            typed = np.asarray(data).astype(slot.dtype).reshape(n, -1)
+            matrix[:, slot.offset : slot.offset + typed.shape[1] * typed.itemsize] = typed.view(np.uint8)
+        for log_ns, row in zip(run.log_ns[rows].tolist(), matrix, strict=True):
+            yield log_ns, row.tobytes()
+
+
+def write_log(
+    run: SimulatedRun,
+    out: Path,
+    fmt: str,
+    *,
+    storage: str = "sqlite3",
+    encoding: str | None = None,
+    compression: str = "zstd",
+    msgtype: str = "franka",
+) -> int:
+    """Write ``run`` at ``out`` in ``fmt``; returns the number of messages written."""
+    if fmt == "rosbag1":
+        kind = FRANKAPY_STATE if msgtype == "frankapy" else FRANKA_STATE
+        _write_rosbag1(run, out, kind)
+    elif fmt == "rosbag2":
+        _write_rosbag2(run, out, FRANKA_ROBOT_STATE, storage)
+    elif fmt == "mcap":
+        ros1 = (encoding or "cdr") == "ros1"
+        kind = (FRANKAPY_STATE if msgtype == "frankapy" else FRANKA_STATE) if ros1 else FRANKA_ROBOT_STATE
+        _write_mcap(run, out, kind, "ros1" if ros1 else "cdr", compression)
+    else:
+        raise ValueError(f"unknown format {fmt!r}; choose from {', '.join(FORMATS)}")
+    return len(run.stamp_ns)
+
+
+def _write_rosbag1(run: SimulatedRun, out: Path, kind: MessageKind) -> None:
+    from rosbags.rosbag1 import Writer
+
+    store = bundled_typestore(1)
+    with Writer(out) as writer:
+        conn = writer.add_connection(kind.topic, kind.msgtype, typestore=store)
+        for log_ns, raw in serialized_messages(kind, run, "ros1"):
+            writer.write(conn, log_ns, raw)
+
+
+def _write_rosbag2(run: SimulatedRun, out: Path, kind: MessageKind, storage: str) -> None:
+    from rosbags.rosbag2 import StoragePlugin, Writer
+
+    plugins = {"sqlite3": StoragePlugin.SQLITE3, "mcap": StoragePlugin.MCAP}
+    if storage not in plugins:
+        raise ValueError(f"unknown rosbag2 storage {storage!r}; choose sqlite3 or mcap")
+    store = bundled_typestore(2)
+    with Writer(out, version=9, storage_plugin=plugins[storage]) as writer:
+        conn = writer.add_connection(kind.topic, kind.msgtype, typestore=store)
+        for log_ns, raw in serialized_messages(kind, run, "cdr"):
+            writer.write(conn, log_ns, raw)
+
+
+def _write_mcap(run: SimulatedRun, out: Path, kind: MessageKind, encoding: str, compression: str) -> None:
+    from mcap.writer import CompressionType, Writer
+
+    kinds = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}
+    if compression not in kinds:
+        raise ValueError(f"unknown compression {compression!r}; choose zstd, lz4 or none")
+    store = bundled_typestore(kind.ros_version)
+    msgdef, _ = store.generate_msgdef(kind.msgtype, ros_version=kind.ros_version)
+    ros1 = encoding == "ros1"
+    schema_name = kind.msgtype.replace("/msg/", "/") if ros1 else kind.msgtype
+    with out.open("xb") as f:
+        writer = Writer(f, compression=kinds[compression], use_chunking=compression != "none")
+        writer.start(profile="ros1" if ros1 else "ros2", library="contactlab simulate")
+        schema_id = writer.register_schema(schema_name, "ros1msg" if ros1 else "ros2msg", msgdef.encode())
+        channel_id = writer.register_channel(kind.topic, "ros1" if ros1 else "cdr", schema_id)
+        for seq, (log_ns, raw) in enumerate(serialized_messages(kind, run, encoding)):
+            writer.add_message(channel_id, log_ns, raw, log_ns, sequence=seq)
+        writer.finish()
+
+
+def write_truth(run: SimulatedRun, path: Path) -> None:
+    path.write_text(json.dumps(run.truth, indent=1) + "\n")
