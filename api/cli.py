@@ -1,0 +1,206 @@
+"""The ``contactlab`` command line.
+
+Every command takes ``--data-dir`` and ``--json``. Bad input exits 2 with a one-line reason on
+stderr (mapped here, in ``ContactlabGroup``), other failures exit 1.
+"""
+
+from __future__ import annotations
+
+import functools
+import json
+import sys
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import click
+import pyarrow.parquet as pq
+from tqdm import tqdm
+
+from dataset import DatasetError, WindowSpec
+from ingest import IngestError, RunIngest
+from labeling import LabelingError, list_runs, require_run
+
+from .services.ingest import ingest_path, run_summary
+from .settings import Settings
+from .workspace import Workspace
+
+BAD_INPUT = (IngestError, DatasetError, LabelingError, click.BadParameter)
+
+
+class ContactlabGroup(click.Group):
+    """Maps domain errors to exit codes in one place."""
+
+    def invoke(self, ctx: click.Context) -> Any:
+        try:
+            return super().invoke(ctx)
+        except BAD_INPUT as err:
+            click.echo(f"contactlab: error: {_one_line(err)}", err=True)
+            sys.exit(2)
+        except (click.exceptions.Exit, click.exceptions.Abort, click.ClickException):
+            raise
+        except Exception as err:
+            click.echo(f"contactlab: failed: {type(err).__name__}: {_one_line(err)}", err=True)
+            sys.exit(1)
+
+
+def _one_line(err: BaseException) -> str:
+    text = str(err.message if isinstance(err, click.BadParameter) else err)
+    return " ".join(text.split()) or type(err).__name__
+
+
+class Output:
+    """``--json``: one JSON object per line on stdout and nothing else; otherwise prose."""
+
+    def __init__(self, as_json: bool) -> None:
+        self.as_json = as_json
+
+    def emit(self, obj: dict[str, Any], text: str) -> None:
+        click.echo(json.dumps(obj, default=str) if self.as_json else text)
+
+
+def common(func: Callable[..., Any]) -> Callable[..., Any]:
+    """--data-dir and --json on every command; passes ``settings`` and ``output``."""
+
+    @click.option("--data-dir", type=click.Path(path_type=Path), envvar="CONTACTLAB_DATA_DIR",
+                  default=Path("./contactlab-data"), show_default=True, help="Data directory.")
+    @click.option("--json", "as_json", is_flag=True, help="One JSON object per line on stdout.")
+    @functools.wraps(func)
+    def wrapper(data_dir: Path, as_json: bool, **kwargs: Any) -> Any:
+        return func(settings=Settings(data_dir=data_dir), output=Output(as_json), **kwargs)
+
+    return wrapper
+
+
+def progress_bar(job: RunIngest) -> Callable[[int], None] | None:
+    """A tqdm bar on stderr when it is a terminal; nothing otherwise."""
+    if not sys.stderr.isatty():
+        return None
+    bar = tqdm(total=job.info.messages_expected, unit="msg", unit_scale=True,
+               desc=job.info.topic, file=sys.stderr, leave=False)
+    return bar.update
+
+
+@click.group(cls=ContactlabGroup)
+@click.version_option(package_name="contactlab")
+def main() -> None:
+    """Panda robot logs to labelled contact windows and contact-detection models."""
+
+
+@main.command()
+@click.argument("out", type=click.Path(path_type=Path))
+@click.option("--format", "fmt", type=click.Choice(["rosbag1", "rosbag2", "mcap"]), required=True)
+@click.option("--duration", type=click.FloatRange(min=0.5), default=60.0, show_default=True,
+              help="Seconds of robot time.")
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--robot", type=click.Choice(["source", "target"]), default="source", show_default=True)
+@click.option("--rate", type=click.FloatRange(min=50, max=5000), default=1000.0, show_default=True,
+              help="Message rate in Hz.")
+@click.option("--storage", type=click.Choice(["sqlite3", "mcap"]), default="sqlite3",
+              show_default=True, help="rosbag2 storage plugin.")
+@click.option("--encoding", type=click.Choice(["cdr", "ros1"]), default="cdr", show_default=True,
+              help="Message encoding of an MCAP file.")
+@click.option("--compression", type=click.Choice(["zstd", "lz4", "none"]), default="zstd",
+              show_default=True, help="MCAP chunk compression ('none': unchunked).")
+@click.option("--msgtype", type=click.Choice(["franka", "frankapy"]), default="franka",
+              show_default=True, help="ROS1 message shape: franka_ros FrankaState or frankapy RobotState.")
+@common
+def simulate(settings: Settings, output: Output, **opts: Any) -> None:
+    """Write a simulated Panda log at OUT and its ground truth at OUT.truth.json."""
+    from ingest.simulate import simulate_run, write_log, write_truth
+
+    path: Path = opts["out"]
+    if path.exists():
+        raise click.BadParameter(f"{path} exists already; not overwriting")
+    run = simulate_run(opts["duration"], seed=opts["seed"], robot=opts["robot"], rate_hz=opts["rate"])
+    messages = write_log(run, path, opts["fmt"], storage=opts["storage"], encoding=opts["encoding"],
+                         compression=opts["compression"], msgtype=opts["msgtype"])
+    truth = path.with_name(path.name + ".truth.json")
+    write_truth(run, truth)
+    output.emit(
+        {"path": str(path), "truth": str(truth), "messages": messages, "events": len(run.events)},
+        f"wrote {path} ({messages} messages, {len(run.events)} contacts) and {truth}",
+    )
+
+
+@main.command()
+@click.argument("paths", nargs=-1, required=True, type=click.Path(path_type=Path))
+@click.option("--robot", default="panda", show_default=True, help="Name of the robot that made the log.")
+@click.option("--topic", default=None, help="Panda state topic (default: found by message type).")
+@click.option("--stride", type=click.IntRange(min=1), default=WindowSpec().stride, show_default=True,
+              help="Samples between window starts.")
+@common
+def ingest(settings: Settings, output: Output, paths: tuple[Path, ...], robot: str,
+           topic: str | None, stride: int) -> None:
+    """Ingest Panda logs (ROS1 bags, rosbag2 folders, MCAP files) into the windows table."""
+    ws = Workspace(settings)
+    try:
+        for path in paths:
+            for outcome in ingest_path(ws, path, topic=topic, robot=robot,
+                                       spec=WindowSpec(stride=stride), progress=progress_bar):
+                summary = run_summary(outcome.run) | {"created": outcome.created}
+                verb = "ingested" if outcome.created else "already ingested"
+                output.emit(summary, f"{verb} {path}: run {outcome.run.run_id} "
+                         f"({outcome.run.topic}, {outcome.run.windows} windows)")
+    finally:
+        ws.close()
+
+
+@main.command()
+@common
+def runs(settings: Settings, output: Output) -> None:
+    """List ingested runs."""
+    ws = Workspace(settings)
+    with ws.session() as session:
+        rows = list_runs(session)
+    for run in rows:
+        seconds = (run.t_end_ns - run.t_start_ns) / 1e9
+        output.emit(run_summary(run), f"{run.run_id}  {run.robot:8s} {seconds:8.1f} s "
+                 f"{run.windows:7d} windows  {run.topic}  {run.source}")
+    ws.close()
+
+
+@main.command()
+@click.argument("run_id")
+@click.option("--out", "out_path", type=click.Path(path_type=Path), required=True,
+              help="Parquet file to write.")
+@common
+def windows(settings: Settings, output: Output, run_id: str, out_path: Path) -> None:
+    """Export one run's windows as a Parquet file."""
+    ws = Workspace(settings)
+    with ws.session() as session:
+        require_run(session, run_id)
+    table = ws.windows.read_run(run_id)
+    tmp = out_path.with_name(f".{out_path.name}.partial")
+    pq.write_table(table, tmp)
+    tmp.replace(out_path)  # never leave a half-written file under the asked-for name
+    output.emit({"run_id": run_id, "path": str(out_path), "windows": table.num_rows},
+             f"wrote {table.num_rows} windows of run {run_id} to {out_path}")
+    ws.close()
+
+
+@main.command()
+@common
+def demo(settings: Settings, output: Output) -> None:
+    """Simulate a source and a target robot log, ingest both, and show what was stored."""
+    from ingest.simulate import simulate_run, write_log, write_truth
+
+    logs = settings.data_dir / "demo-logs"
+    logs.mkdir(parents=True, exist_ok=True)
+    ws = Workspace(settings)
+    for robot, fmt, name in (("source", "rosbag1", "source.bag"), ("target", "mcap", "target.mcap")):
+        path = logs / name
+        if not path.exists():
+            run = simulate_run(120.0, seed=1 if robot == "source" else 2, robot=robot)
+            write_log(run, path, fmt)
+            write_truth(run, path.with_name(path.name + ".truth.json"))
+        for outcome in ingest_path(ws, path, robot=robot, progress=progress_bar):
+            run_row = outcome.run
+            q = run_row.quality
+            output.emit(run_summary(run_row),
+                     f"{robot:6s} {name:12s} run {run_row.run_id}: {run_row.windows} windows, "
+                     f"source {q['source_rate_hz']:.0f} Hz, jitter {q['jitter_us']:.0f} µs, "
+                     f"{q['dropouts']} dropped, {q['segments']} segment(s)")
+    if not output.as_json:
+        click.echo(f"windows table: {ws.windows.path} (version {ws.windows.version()})")
+    ws.close()
