@@ -32,11 +32,10 @@ def ingest_path(
 ) -> list[IngestOutcome]:
     """Ingest every Panda topic of one log. A failure leaves table and runs as they were."""
     plan = plan_log(path, topic=topic, spec=spec)
-    outcomes = []
-    with plan.reader:
-        for job in plan.runs:
-            outcomes.append(_ingest_run(ws, job, robot, progress(job) if progress else None))
-    return outcomes
+    try:
+        return [_ingest_run(ws, job, robot, progress(job) if progress else None) for job in plan.runs]
+    finally:
+        plan.reader.close()
 
 
 def _ingest_run(ws: Workspace, job: RunIngest, robot: str, progress: Callable[[int], None] | None) -> IngestOutcome:
