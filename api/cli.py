@@ -62,8 +62,14 @@ class Output:
 def common(func: Callable[..., Any]) -> Callable[..., Any]:
     """--data-dir and --json on every command; passes ``settings`` and ``output``."""
 
-    @click.option("--data-dir", type=click.Path(path_type=Path), envvar="CONTACTLAB_DATA_DIR",
-                  default=Path("./contactlab-data"), show_default=True, help="Data directory.")
+    @click.option(
+        "--data-dir",
+        type=click.Path(path_type=Path),
+        envvar="CONTACTLAB_DATA_DIR",
+        default=Path("./contactlab-data"),
+        show_default=True,
+        help="Data directory.",
+    )
     @click.option("--json", "as_json", is_flag=True, help="One JSON object per line on stdout.")
     @functools.wraps(func)
     def wrapper(data_dir: Path, as_json: bool, **kwargs: Any) -> Any:
@@ -76,8 +82,14 @@ def progress_bar(job: RunIngest) -> Callable[[int], None] | None:
     """A tqdm bar on stderr when it is a terminal; nothing otherwise."""
     if not sys.stderr.isatty():
         return None
-    bar = tqdm(total=job.info.messages_expected, unit="msg", unit_scale=True,
-               desc=job.info.topic, file=sys.stderr, leave=False)
+    bar = tqdm(
+        total=job.info.messages_expected,
+        unit="msg",
+        unit_scale=True,
+        desc=job.info.topic,
+        file=sys.stderr,
+        leave=False,
+    )
     return bar.update
 
 
@@ -90,20 +102,52 @@ def main() -> None:
 @main.command()
 @click.argument("out", type=click.Path(path_type=Path))
 @click.option("--format", "fmt", type=click.Choice(["rosbag1", "rosbag2", "mcap"]), required=True)
-@click.option("--duration", type=click.FloatRange(min=0.5), default=60.0, show_default=True,
-              help="Seconds of robot time.")
+@click.option(
+    "--duration",
+    type=click.FloatRange(min=0.5),
+    default=60.0,
+    show_default=True,
+    help="Seconds of robot time.",
+)
 @click.option("--seed", type=int, default=0, show_default=True)
-@click.option("--robot", type=click.Choice(["source", "target"]), default="source", show_default=True)
-@click.option("--rate", type=click.FloatRange(min=50, max=5000), default=1000.0, show_default=True,
-              help="Message rate in Hz.")
-@click.option("--storage", type=click.Choice(["sqlite3", "mcap"]), default="sqlite3",
-              show_default=True, help="rosbag2 storage plugin.")
-@click.option("--encoding", type=click.Choice(["cdr", "ros1"]), default="cdr", show_default=True,
-              help="Message encoding of an MCAP file.")
-@click.option("--compression", type=click.Choice(["zstd", "lz4", "none"]), default="zstd",
-              show_default=True, help="MCAP chunk compression ('none': unchunked).")
-@click.option("--msgtype", type=click.Choice(["franka", "frankapy"]), default="franka",
-              show_default=True, help="ROS1 message shape: franka_ros FrankaState or frankapy RobotState.")
+@click.option(
+    "--robot", type=click.Choice(["source", "target"]), default="source", show_default=True
+)
+@click.option(
+    "--rate",
+    type=click.FloatRange(min=50, max=5000),
+    default=1000.0,
+    show_default=True,
+    help="Message rate in Hz.",
+)
+@click.option(
+    "--storage",
+    type=click.Choice(["sqlite3", "mcap"]),
+    default="sqlite3",
+    show_default=True,
+    help="rosbag2 storage plugin.",
+)
+@click.option(
+    "--encoding",
+    type=click.Choice(["cdr", "ros1"]),
+    default="cdr",
+    show_default=True,
+    help="Message encoding of an MCAP file.",
+)
+@click.option(
+    "--compression",
+    type=click.Choice(["zstd", "lz4", "none"]),
+    default="zstd",
+    show_default=True,
+    help="MCAP chunk compression ('none': unchunked).",
+)
+@click.option(
+    "--msgtype",
+    type=click.Choice(["franka", "frankapy"]),
+    default="franka",
+    show_default=True,
+    help="ROS1 message shape: franka_ros FrankaState or frankapy RobotState.",
+)
 @common
 def simulate(settings: Settings, output: Output, **opts: Any) -> None:
     """Write a simulated Panda log at OUT and its ground truth at OUT.truth.json."""
@@ -112,9 +156,18 @@ def simulate(settings: Settings, output: Output, **opts: Any) -> None:
     path: Path = opts["out"]
     if path.exists():
         raise click.BadParameter(f"{path} exists already; not overwriting")
-    run = simulate_run(opts["duration"], seed=opts["seed"], robot=opts["robot"], rate_hz=opts["rate"])
-    messages = write_log(run, path, opts["fmt"], storage=opts["storage"], encoding=opts["encoding"],
-                         compression=opts["compression"], msgtype=opts["msgtype"])
+    run = simulate_run(
+        opts["duration"], seed=opts["seed"], robot=opts["robot"], rate_hz=opts["rate"]
+    )
+    messages = write_log(
+        run,
+        path,
+        opts["fmt"],
+        storage=opts["storage"],
+        encoding=opts["encoding"],
+        compression=opts["compression"],
+        msgtype=opts["msgtype"],
+    )
     truth = path.with_name(path.name + ".truth.json")
     write_truth(run, truth)
     output.emit(
@@ -125,23 +178,45 @@ def simulate(settings: Settings, output: Output, **opts: Any) -> None:
 
 @main.command()
 @click.argument("paths", nargs=-1, required=True, type=click.Path(path_type=Path))
-@click.option("--robot", default="panda", show_default=True, help="Name of the robot that made the log.")
+@click.option(
+    "--robot", default="panda", show_default=True, help="Name of the robot that made the log."
+)
 @click.option("--topic", default=None, help="Panda state topic (default: found by message type).")
-@click.option("--stride", type=click.IntRange(min=1), default=WindowSpec().stride, show_default=True,
-              help="Samples between window starts.")
+@click.option(
+    "--stride",
+    type=click.IntRange(min=1),
+    default=WindowSpec().stride,
+    show_default=True,
+    help="Samples between window starts.",
+)
 @common
-def ingest(settings: Settings, output: Output, paths: tuple[Path, ...], robot: str,
-           topic: str | None, stride: int) -> None:
+def ingest(
+    settings: Settings,
+    output: Output,
+    paths: tuple[Path, ...],
+    robot: str,
+    topic: str | None,
+    stride: int,
+) -> None:
     """Ingest Panda logs (ROS1 bags, rosbag2 folders, MCAP files) into the windows table."""
     ws = Workspace(settings)
     try:
         for path in paths:
-            for outcome in ingest_path(ws, path, topic=topic, robot=robot,
-                                       spec=WindowSpec(stride=stride), progress=progress_bar):
+            for outcome in ingest_path(
+                ws,
+                path,
+                topic=topic,
+                robot=robot,
+                spec=WindowSpec(stride=stride),
+                progress=progress_bar,
+            ):
                 summary = run_summary(outcome.run) | {"created": outcome.created}
                 verb = "ingested" if outcome.created else "already ingested"
-                output.emit(summary, f"{verb} {path}: run {outcome.run.run_id} "
-                         f"({outcome.run.topic}, {outcome.run.windows} windows)")
+                output.emit(
+                    summary,
+                    f"{verb} {path}: run {outcome.run.run_id} "
+                    f"({outcome.run.topic}, {outcome.run.windows} windows)",
+                )
     finally:
         ws.close()
 
@@ -155,15 +230,23 @@ def runs(settings: Settings, output: Output) -> None:
         rows = list_runs(session)
     for run in rows:
         seconds = (run.t_end_ns - run.t_start_ns) / 1e9
-        output.emit(run_summary(run), f"{run.run_id}  {run.robot:8s} {seconds:8.1f} s "
-                 f"{run.windows:7d} windows  {run.topic}  {run.source}")
+        output.emit(
+            run_summary(run),
+            f"{run.run_id}  {run.robot:8s} {seconds:8.1f} s "
+            f"{run.windows:7d} windows  {run.topic}  {run.source}",
+        )
     ws.close()
 
 
 @main.command()
 @click.argument("run_id")
-@click.option("--out", "out_path", type=click.Path(path_type=Path), required=True,
-              help="Parquet file to write.")
+@click.option(
+    "--out",
+    "out_path",
+    type=click.Path(path_type=Path),
+    required=True,
+    help="Parquet file to write.",
+)
 @common
 def windows(settings: Settings, output: Output, run_id: str, out_path: Path) -> None:
     """Export one run's windows as a Parquet file."""
@@ -174,8 +257,10 @@ def windows(settings: Settings, output: Output, run_id: str, out_path: Path) -> 
     tmp = out_path.with_name(f".{out_path.name}.partial")
     pq.write_table(table, tmp)
     tmp.replace(out_path)  # never leave a half-written file under the asked-for name
-    output.emit({"run_id": run_id, "path": str(out_path), "windows": table.num_rows},
-             f"wrote {table.num_rows} windows of run {run_id} to {out_path}")
+    output.emit(
+        {"run_id": run_id, "path": str(out_path), "windows": table.num_rows},
+        f"wrote {table.num_rows} windows of run {run_id} to {out_path}",
+    )
     ws.close()
 
 
@@ -188,7 +273,10 @@ def demo(settings: Settings, output: Output) -> None:
     logs = settings.data_dir / "demo-logs"
     logs.mkdir(parents=True, exist_ok=True)
     ws = Workspace(settings)
-    for robot, fmt, name in (("source", "rosbag1", "source.bag"), ("target", "mcap", "target.mcap")):
+    for robot, fmt, name in (
+        ("source", "rosbag1", "source.bag"),
+        ("target", "mcap", "target.mcap"),
+    ):
         path = logs / name
         if not path.exists():
             run = simulate_run(120.0, seed=1 if robot == "source" else 2, robot=robot)
@@ -197,10 +285,12 @@ def demo(settings: Settings, output: Output) -> None:
         for outcome in ingest_path(ws, path, robot=robot, progress=progress_bar):
             run_row = outcome.run
             q = run_row.quality
-            output.emit(run_summary(run_row),
-                     f"{robot:6s} {name:12s} run {run_row.run_id}: {run_row.windows} windows, "
-                     f"source {q['source_rate_hz']:.0f} Hz, jitter {q['jitter_us']:.0f} µs, "
-                     f"{q['dropouts']} dropped, {q['segments']} segment(s)")
+            output.emit(
+                run_summary(run_row),
+                f"{robot:6s} {name:12s} run {run_row.run_id}: {run_row.windows} windows, "
+                f"source {q['source_rate_hz']:.0f} Hz, jitter {q['jitter_us']:.0f} µs, "
+                f"{q['dropouts']} dropped, {q['segments']} segment(s)",
+            )
     if not output.as_json:
         click.echo(f"windows table: {ws.windows.path} (version {ws.windows.version()})")
     ws.close()

@@ -91,9 +91,19 @@ class WindowsTable:
         raises, nothing is committed and the files written so far are removed.
         """
         schema = window_schema(self.spec, fixed_size=False)
-        reader = pa.RecordBatchReader.from_batches(
-            schema, (_to_table_batch(b, schema) for b in batches)
-        )
+        source_errors: list[BaseException] = []
+
+        def guarded() -> Iterator[pa.RecordBatch]:
+            # delta-rs pulls batches from Rust and wraps whatever they raise in a DeltaError;
+            # keep the original so callers see the ingest error itself.
+            try:
+                for batch in batches:
+                    yield _to_table_batch(batch, schema)
+            except BaseException as err:
+                source_errors.append(err)
+                raise
+
+        reader = pa.RecordBatchReader.from_batches(schema, guarded())
         with self._write_lock():
             before = _data_files(self.path)
             try:
@@ -106,6 +116,8 @@ class WindowsTable:
                 )
             except BaseException:
                 self._remove_uncommitted(before)
+                if source_errors:
+                    raise source_errors[0] from None
                 raise
         table = self._table()
         assert table is not None

@@ -104,9 +104,7 @@ class BulkDecoder:
         for i, path in enumerate(self.shape.fields.values()):
             slot = layout.slots[path]
             if slot.count != N_JOINTS:
-                raise InvalidLogError(
-                    f"field {path} has {slot.count} values, expected {N_JOINTS}"
-                )
+                raise InvalidLogError(f"field {path} has {slot.count} values, expected {N_JOINTS}")
             raw = matrix[:, slot.offset : slot.offset + 8 * N_JOINTS]
             vectors[:, i, :] = np.ascontiguousarray(raw).view(slot.dtype)
         sec_slot = layout.slots["header.stamp.sec"]

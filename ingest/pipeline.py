@@ -22,7 +22,13 @@ from .decode import BulkDecoder, DecodedBatch
 from .errors import InvalidLogError, NoPandaTopicError
 from .readers import LogReader, Topic, open_log
 from .resample import Quality, Timeline, Windower
-from .shapes import PandaShape, bundled_typestore, normalize_msgtype, shape_for, typestore_from_definition
+from .shapes import (
+    PandaShape,
+    bundled_typestore,
+    normalize_msgtype,
+    shape_for,
+    typestore_from_definition,
+)
 
 BATCH_MESSAGES = 16_384
 # A gap longer than this many grid periods (or source periods, whichever is longer) ends a segment.
@@ -188,7 +194,8 @@ class RunIngest:
         info.windows += len(windows.t_start_ns)
         n = len(windows.t_start_ns)
         features = pa.FixedSizeListArray.from_arrays(
-            pa.array(windows.features.reshape(-1), pa.float32()), schema.field("features").type.list_size
+            pa.array(windows.features.reshape(-1), pa.float32()),
+            schema.field("features").type.list_size,
         )
         yield pa.RecordBatch.from_arrays(
             [
@@ -220,7 +227,9 @@ class LogPlan:
     runs: list[RunIngest]
 
 
-def plan_log(path: str | Path, *, topic: str | None = None, spec: WindowSpec = WindowSpec()) -> LogPlan:
+def plan_log(
+    path: str | Path, *, topic: str | None = None, spec: WindowSpec = WindowSpec()
+) -> LogPlan:
     """Open ``path``, choose its Panda topics and fingerprint it. The caller closes the reader."""
     path = Path(path)
     reader = open_log(path)

@@ -224,9 +224,7 @@ class Windower:
         views = np.lib.stride_tricks.sliding_window_view(bx, spec.samples, axis=0)
         # sliding_window_view puts the window axis last: (m, channels, samples).
         features = views[starts].transpose(0, 2, 1).reshape(n_windows, -1).astype(np.float32)
-        batch = WindowBatch(
-            bt[starts], np.full(n_windows, self.segments - 1, np.int32), features
-        )
+        batch = WindowBatch(bt[starts], np.full(n_windows, self.segments - 1, np.int32), features)
         next_start = int(starts[-1]) + spec.stride
         self._skip = max(0, next_start - len(bt))
         self._buffer_t, self._buffer_x = bt[next_start:], bx[next_start:]
@@ -236,7 +234,9 @@ class Windower:
 def _concat(batches: list[WindowBatch], spec: WindowSpec) -> WindowBatch:
     if not batches:
         width = spec.samples * N_CHANNELS
-        return WindowBatch(np.empty(0, np.int64), np.empty(0, np.int32), np.empty((0, width), np.float32))
+        return WindowBatch(
+            np.empty(0, np.int64), np.empty(0, np.int32), np.empty((0, width), np.float32)
+        )
     return WindowBatch(
         np.concatenate([b.t_start_ns for b in batches]),
         np.concatenate([b.segment for b in batches]),

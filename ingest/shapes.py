@@ -10,7 +10,7 @@ from dataclasses import dataclass
 from functools import cache
 from pathlib import Path
 
-from rosbags.typesys import Stores, get_typestore, get_types_from_msg
+from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 from rosbags.typesys.store import Typestore
 
 MSGDEF_DIR = Path(__file__).with_name("msgdefs")
@@ -43,11 +43,18 @@ class PandaShape:
 
 
 FRANKA_STATE = PandaShape(  # franka_ros (ROS1)
-    "franka_msgs/msg/FrankaState", 1,
-    tau_J="tau_J", tau_ext="tau_ext_hat_filtered", q="q", q_d="q_d", dq="dq", dq_d="dq_d",
+    "franka_msgs/msg/FrankaState",
+    1,
+    tau_J="tau_J",
+    tau_ext="tau_ext_hat_filtered",
+    q="q",
+    q_d="q_d",
+    dq="dq",
+    dq_d="dq_d",
 )
 FRANKA_ROBOT_STATE = PandaShape(  # franka_ros2: joint vectors nested in sensor_msgs/JointState
-    "franka_msgs/msg/FrankaRobotState", 2,
+    "franka_msgs/msg/FrankaRobotState",
+    2,
     tau_J="measured_joint_state.effort",
     tau_ext="tau_ext_hat_filtered.effort",
     q="measured_joint_state.position",
@@ -56,8 +63,14 @@ FRANKA_ROBOT_STATE = PandaShape(  # franka_ros2: joint vectors nested in sensor_
     dq_d="desired_joint_state.velocity",
 )
 FRANKAPY_ROBOT_STATE = PandaShape(  # frankapy's franka-interface (ROS1)
-    "franka_interface_msgs/msg/RobotState", 1,
-    tau_J="tau_J", tau_ext="tau_ext_hat_filtered", q="q", q_d="q_d", dq="dq", dq_d="dq_d",
+    "franka_interface_msgs/msg/RobotState",
+    1,
+    tau_J="tau_J",
+    tau_ext="tau_ext_hat_filtered",
+    q="q",
+    q_d="q_d",
+    dq="dq",
+    dq_d="dq_d",
 )
 SHAPES = {s.msgtype: s for s in (FRANKA_STATE, FRANKA_ROBOT_STATE, FRANKAPY_ROBOT_STATE)}
 
@@ -77,10 +90,18 @@ def shape_for(msgtype: str) -> PandaShape | None:
 # Bundled definitions: (package, file stem) pairs per ROS generation. ROS1 files are flat
 # (pkg__Name.msg), ROS2 ones carry the msg/ level (pkg__msg__Name.msg).
 _BUNDLED = {
-    1: ("franka_msgs__Errors", "franka_msgs__FrankaState",
-        "franka_interface_msgs__Errors", "franka_interface_msgs__RobotState"),
-    2: ("franka_msgs__msg__CollisionIndicators", "franka_msgs__msg__Elbow",
-        "franka_msgs__msg__Errors", "franka_msgs__msg__FrankaRobotState"),
+    1: (
+        "franka_msgs__Errors",
+        "franka_msgs__FrankaState",
+        "franka_interface_msgs__Errors",
+        "franka_interface_msgs__RobotState",
+    ),
+    2: (
+        "franka_msgs__msg__CollisionIndicators",
+        "franka_msgs__msg__Elbow",
+        "franka_msgs__msg__Errors",
+        "franka_msgs__msg__FrankaRobotState",
+    ),
 }
 
 

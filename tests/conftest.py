@@ -67,7 +67,9 @@ class Cli:
         self.runner = CliRunner()
 
     def __call__(self, *args: str) -> Result:
-        return self.runner.invoke(main, [*args, "--data-dir", str(self.data_dir)], catch_exceptions=False)
+        return self.runner.invoke(
+            main, [*args, "--data-dir", str(self.data_dir)], catch_exceptions=False
+        )
 
     def json(self, *args: str) -> list[dict]:
         result = self(*args, "--json")
@@ -84,5 +86,7 @@ def cli(data_dir: Path) -> Cli:
 def postgres_url() -> str:
     url = os.environ.get("CONTACTLAB_TEST_DATABASE_URL")
     if not url:
-        pytest.skip("CONTACTLAB_TEST_DATABASE_URL is not set (no PostgreSQL server to test against)")
+        pytest.skip(
+            "CONTACTLAB_TEST_DATABASE_URL is not set (no PostgreSQL server to test against)"
+        )
     return url

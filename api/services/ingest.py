@@ -33,12 +33,16 @@ def ingest_path(
     """Ingest every Panda topic of one log. A failure leaves table and runs as they were."""
     plan = plan_log(path, topic=topic, spec=spec)
     try:
-        return [_ingest_run(ws, job, robot, progress(job) if progress else None) for job in plan.runs]
+        return [
+            _ingest_run(ws, job, robot, progress(job) if progress else None) for job in plan.runs
+        ]
     finally:
         plan.reader.close()
 
 
-def _ingest_run(ws: Workspace, job: RunIngest, robot: str, progress: Callable[[int], None] | None) -> IngestOutcome:
+def _ingest_run(
+    ws: Workspace, job: RunIngest, robot: str, progress: Callable[[int], None] | None
+) -> IngestOutcome:
     info = job.info
     with ws.session() as session:
         existing = get_run(session, info.run_id)

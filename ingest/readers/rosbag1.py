@@ -36,7 +36,9 @@ class Rosbag1Reader(ReaderBase):
         first: dict[str, Topic] = {}
         for conn in self._reader.connections:
             counts[conn.topic] = counts.get(conn.topic, 0) + conn.msgcount
-            first.setdefault(conn.topic, Topic(conn.topic, conn.msgtype, conn.msgdef.data, "ros1", 0))
+            first.setdefault(
+                conn.topic, Topic(conn.topic, conn.msgtype, conn.msgdef.data, "ros1", 0)
+            )
         return [
             Topic(t.name, t.msgtype, t.msgdef, t.encoding, counts[t.name]) for t in first.values()
         ]

@@ -21,7 +21,9 @@ class Rosbag2Reader(ReaderBase):
 
     def open(self) -> None:
         if not (self.path / "metadata.yaml").is_file():
-            raise UnsupportedLogError(f"{self.path.name}: folder is not a rosbag2 (no metadata.yaml)")
+            raise UnsupportedLogError(
+                f"{self.path.name}: folder is not a rosbag2 (no metadata.yaml)"
+            )
         try:
             self._reader = Reader(self.path)
             self._reader.open()

@@ -50,8 +50,11 @@ PROFILES = {
         "source",
         tau_J_offset=(0.12, -0.35, 0.08, 0.21, -0.03, 0.05, 0.01),
         tau_ext_offset=(0.10, -0.20, 0.05, 0.15, 0.02, -0.03, 0.01),
-        tau_noise=0.06, tau_ext_noise=0.05, encoder_noise=2e-5,
-        mass_scale=1.0, inertia_error=0.05,
+        tau_noise=0.06,
+        tau_ext_noise=0.05,
+        encoder_noise=2e-5,
+        mass_scale=1.0,
+        inertia_error=0.05,
         pick=(0.55, 0.35, 0.0, 0.25, 0.0, -0.1, 0.3),
         place=(-0.6, 0.25, 0.1, 0.4, 0.05, -0.2, -0.4),
     ),
@@ -59,8 +62,11 @@ PROFILES = {
         "target",
         tau_J_offset=(-0.25, 0.41, -0.15, -0.08, 0.06, -0.04, 0.02),
         tau_ext_offset=(-0.18, 0.32, -0.10, -0.12, 0.04, 0.05, -0.02),
-        tau_noise=0.09, tau_ext_noise=0.08, encoder_noise=3e-5,
-        mass_scale=1.04, inertia_error=0.08,
+        tau_noise=0.09,
+        tau_ext_noise=0.08,
+        encoder_noise=3e-5,
+        mass_scale=1.04,
+        inertia_error=0.08,
         pick=(0.35, 0.45, -0.15, 0.1, -0.1, 0.05, 0.5),
         place=(-0.45, 0.15, 0.2, 0.5, 0.1, -0.25, -0.2),
     ),
@@ -121,8 +127,15 @@ def desired_trajectory(
     clock = 0.0
     while clock <= t[-1]:
         jitter = rng.normal(0.0, 0.04, (4, 7))
-        cycle = [pick + lift + jitter[0], pick + jitter[1], pick + lift + jitter[2],
-                 place + lift + jitter[3], place, place + lift, ready]
+        cycle = [
+            pick + lift + jitter[0],
+            pick + jitter[1],
+            pick + lift + jitter[2],
+            place + lift + jitter[3],
+            place,
+            place + lift,
+            ready,
+        ]
         for goal in cycle:
             goal = np.clip(goal, panda.Q_MIN + 0.1, panda.Q_MAX - 0.1)
             start = waypoints[-1]
@@ -216,7 +229,7 @@ def simulate_run(
     profile = PROFILES[robot]
     rng = np.random.default_rng(seed)
     dt = 1.0 / rate_hz
-    n = int(round(duration_s * rate_hz))
+    n = round(duration_s * rate_hz)
     t = np.arange(n) * dt
     q_d, dq_d, ddq_d = desired_trajectory(t, profile, rng)
     inertia = panda.joint_inertia(panda.Q_READY)
@@ -234,7 +247,9 @@ def simulate_run(
     for link in (5, 6):
         rows = np.flatnonzero(link_of == link)
         if len(rows):
-            J = panda.point_jacobian(panda.forward_kinematics(q_d[rows]), link, CONTACT_POINTS[link])
+            J = panda.point_jacobian(
+                panda.forward_kinematics(q_d[rows]), link, CONTACT_POINTS[link]
+            )
             tau_contact[rows] = np.einsum("nij,ni->nj", J, force[rows])
 
     friction = COULOMB * np.tanh(dq_d / 0.02) + VISCOUS * dq_d
@@ -257,7 +272,9 @@ def simulate_run(
     # Transport: stamp jitter, receive delay with rare spikes (reorders), dropped messages.
     t0_ns = start_ns if start_ns is not None else 1_700_000_000_000_000_000 + seed * 86_400 * 10**9
     stamp = t0_ns + (t * 1e9).astype(np.int64) + rng.normal(0, 20e3, n).astype(np.int64)
-    delay = 200e3 + rng.exponential(100e3, n) + (rng.uniform(size=n) < 5e-4) * rng.uniform(1e6, 3e6, n)
+    delay = (
+        200e3 + rng.exponential(100e3, n) + (rng.uniform(size=n) < 5e-4) * rng.uniform(1e6, 3e6, n)
+    )
     keep = rng.uniform(size=n) >= 1e-3
     for burst in rng.uniform(0, duration_s, int(duration_s // 60)):
         keep[int(burst * rate_hz) : int(burst * rate_hz) + int(rng.integers(2, 10))] = False
@@ -268,24 +285,37 @@ def simulate_run(
     index = index[np.argsort(log[index], kind="stable")]
 
     run = SimulatedRun(
-        rate_hz=rate_hz, stamp_ns=stamp[index], log_ns=log[index], index=index,
-        q=q[index], q_d=q_d[index], dq=dq[index], dq_d=dq_d[index], ddq_d=ddq_d[index],
-        tau_J=tau_J[index], tau_J_d=tau_J_d[index], tau_ext=tau_ext[index],
-        O_T_EE=O_T_EE[index], time_s=t[index], events=events,
+        rate_hz=rate_hz,
+        stamp_ns=stamp[index],
+        log_ns=log[index],
+        index=index,
+        q=q[index],
+        q_d=q_d[index],
+        dq=dq[index],
+        dq_d=dq_d[index],
+        ddq_d=ddq_d[index],
+        tau_J=tau_J[index],
+        tau_J_d=tau_J_d[index],
+        tau_ext=tau_ext[index],
+        O_T_EE=O_T_EE[index],
+        time_s=t[index],
+        events=events,
     )
     run.truth = ground_truth(events, t0_ns, duration_s)
     return run
 
 
-def ground_truth(events: list[ContactEvent], t0_ns: int, duration_s: float) -> list[dict[str, object]]:
+def ground_truth(
+    events: list[ContactEvent], t0_ns: int, duration_s: float
+) -> list[dict[str, object]]:
     """Label intervals covering the whole run: contacts and the non-contact stretches between."""
     assert set(e.label for e in events) <= set(LABELS)
     truth: list[dict[str, object]] = []
     cursor = t0_ns
     end_ns = t0_ns + int(duration_s * 1e9)
     for ev in events:
-        start = t0_ns + int(round(ev.start_s * 1e9))
-        stop = t0_ns + int(round(ev.label_end_s * 1e9))
+        start = t0_ns + round(ev.start_s * 1e9)
+        stop = t0_ns + round(ev.label_end_s * 1e9)
         if start > cursor:
             truth.append({"start_ns": cursor, "end_ns": start, "label": "non_contact"})
         truth.append({"start_ns": start, "end_ns": stop, "label": ev.label})

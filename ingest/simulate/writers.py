@@ -33,7 +33,9 @@ class MessageKind:
     topic: str
 
 
-FRANKA_STATE = MessageKind("franka_msgs/msg/FrankaState", 1, "/franka_state_controller/franka_states")
+FRANKA_STATE = MessageKind(
+    "franka_msgs/msg/FrankaState", 1, "/franka_state_controller/franka_states"
+)
 FRANKA_ROBOT_STATE = MessageKind(
     "franka_msgs/msg/FrankaRobotState", 2, "/franka_robot_state_broadcaster/robot_state"
 )
@@ -81,16 +83,27 @@ def _fields(kind: MessageKind, run: SimulatedRun, rows: slice) -> dict[str, np.n
     if kind.ros_version == 1:
         values["header.seq"] = run.index[rows]
         values |= {
-            "q": run.q[rows], "q_d": run.q_d[rows], "dq": run.dq[rows], "dq_d": run.dq_d[rows],
-            "ddq_d": run.ddq_d[rows], "tau_J": run.tau_J[rows], "tau_J_d": run.tau_J_d[rows],
-            "tau_ext_hat_filtered": run.tau_ext[rows], "O_T_EE": run.O_T_EE[rows],
-            "theta": run.q[rows], "dtheta": run.dq[rows],
+            "q": run.q[rows],
+            "q_d": run.q_d[rows],
+            "dq": run.dq[rows],
+            "dq_d": run.dq_d[rows],
+            "ddq_d": run.ddq_d[rows],
+            "tau_J": run.tau_J[rows],
+            "tau_J_d": run.tau_J_d[rows],
+            "tau_ext_hat_filtered": run.tau_ext[rows],
+            "O_T_EE": run.O_T_EE[rows],
+            "theta": run.q[rows],
+            "dtheta": run.dq[rows],
             "robot_mode": np.full(n, 2),
         }
         values["robot_time" if kind is FRANKAPY_STATE else "time"] = run.time_s[rows]
         return values
-    for js in ("measured_joint_state", "desired_joint_state", "measured_joint_motor_state",
-               "tau_ext_hat_filtered"):
+    for js in (
+        "measured_joint_state",
+        "desired_joint_state",
+        "measured_joint_motor_state",
+        "tau_ext_hat_filtered",
+    ):
         values[f"{js}.header.stamp.sec"] = sec
         values[f"{js}.header.stamp.nanosec"] = nsec
     values |= {
@@ -126,14 +139,20 @@ def _template(kind: MessageKind, store: Typestore) -> object:
     sizes["tau_ext_hat_filtered.effort"] = 7  # franka_ros2 fills only the effort of this one
     msg = default_message(store, kind.msgtype, sizes)
     msg.header.frame_id = "base"  # type: ignore[attr-defined]
-    for js in ("measured_joint_state", "desired_joint_state", "measured_joint_motor_state",
-               "tau_ext_hat_filtered"):
+    for js in (
+        "measured_joint_state",
+        "desired_joint_state",
+        "measured_joint_motor_state",
+        "tau_ext_hat_filtered",
+    ):
         getattr(msg, js).name = list(JOINT_NAMES)
     msg.o_t_ee.pose.orientation.w = 1.0  # type: ignore[attr-defined]
     return msg
 
 
-def serialized_messages(kind: MessageKind, run: SimulatedRun, encoding: str) -> Iterator[tuple[int, bytes]]:
+def serialized_messages(
+    kind: MessageKind, run: SimulatedRun, encoding: str
+) -> Iterator[tuple[int, bytes]]:
     """(log time ns, bytes) for every message of ``run``, in log order."""
     store = bundled_typestore(kind.ros_version)
     msg = _template(kind, store)
@@ -151,7 +170,9 @@ def serialized_messages(kind: MessageKind, run: SimulatedRun, encoding: str) -> 
         for path, data in values.items():
             slot = layout.slots[path]
             typed = np.asarray(data).astype(slot.dtype).reshape(n, -1)
-            matrix[:, slot.offset : slot.offset + typed.shape[1] * typed.itemsize] = typed.view(np.uint8)
+            matrix[:, slot.offset : slot.offset + typed.shape[1] * typed.itemsize] = typed.view(
+                np.uint8
+            )
         for log_ns, row in zip(run.log_ns[rows].tolist(), matrix, strict=True):
             yield log_ns, row.tobytes()
 
@@ -174,7 +195,11 @@ def write_log(
         _write_rosbag2(run, out, FRANKA_ROBOT_STATE, storage)
     elif fmt == "mcap":
         ros1 = (encoding or "cdr") == "ros1"
-        kind = (FRANKAPY_STATE if msgtype == "frankapy" else FRANKA_STATE) if ros1 else FRANKA_ROBOT_STATE
+        kind = (
+            (FRANKAPY_STATE if msgtype == "frankapy" else FRANKA_STATE)
+            if ros1
+            else FRANKA_ROBOT_STATE
+        )
         _write_mcap(run, out, kind, "ros1" if ros1 else "cdr", compression)
     else:
         raise ValueError(f"unknown format {fmt!r}; choose from {', '.join(FORMATS)}")
@@ -204,7 +229,9 @@ def _write_rosbag2(run: SimulatedRun, out: Path, kind: MessageKind, storage: str
             writer.write(conn, log_ns, raw)
 
 
-def _write_mcap(run: SimulatedRun, out: Path, kind: MessageKind, encoding: str, compression: str) -> None:
+def _write_mcap(
+    run: SimulatedRun, out: Path, kind: MessageKind, encoding: str, compression: str
+) -> None:
     from mcap.writer import CompressionType, Writer
 
     kinds = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}
@@ -217,7 +244,9 @@ def _write_mcap(run: SimulatedRun, out: Path, kind: MessageKind, encoding: str, 
     with out.open("xb") as f:
         writer = Writer(f, compression=kinds[compression], use_chunking=compression != "none")
         writer.start(profile="ros1" if ros1 else "ros2", library="contactlab simulate")
-        schema_id = writer.register_schema(schema_name, "ros1msg" if ros1 else "ros2msg", msgdef.encode())
+        schema_id = writer.register_schema(
+            schema_name, "ros1msg" if ros1 else "ros2msg", msgdef.encode()
+        )
         channel_id = writer.register_channel(kind.topic, "ros1" if ros1 else "cdr", schema_id)
         for seq, (log_ns, raw) in enumerate(serialized_messages(kind, run, encoding)):
             writer.add_message(channel_id, log_ns, raw, log_ns, sequence=seq)

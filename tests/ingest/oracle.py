@@ -63,7 +63,9 @@ def read_samples(path: Path) -> tuple[np.ndarray, np.ndarray]:
 
         with path.open("rb") as f:
             reader = make_reader(f, decoder_factories=[Ros1Decoders(), Ros2Decoders()])
-            for schema, _channel, message, msg in reader.iter_decoded_messages(log_time_order=False):
+            for schema, _channel, message, msg in reader.iter_decoded_messages(
+                log_time_order=False
+            ):
                 rows.append((_stamp(msg) or message.log_time, _vectors(msg, schema.name)))
     t = np.array([r[0] for r in rows], np.int64)
     v = np.array([r[1] for r in rows])  # (n, 6, 7): tau_J, tau_ext, q, q_d, dq, dq_d
@@ -71,7 +73,9 @@ def read_samples(path: Path) -> tuple[np.ndarray, np.ndarray]:
     return t, x
 
 
-def expected_windows(t: np.ndarray, x: np.ndarray, spec: WindowSpec) -> tuple[np.ndarray, np.ndarray]:
+def expected_windows(
+    t: np.ndarray, x: np.ndarray, spec: WindowSpec
+) -> tuple[np.ndarray, np.ndarray]:
     """(t_start_ns, (k, 784) features) of every window the log should give."""
     order = np.argsort(t, kind="stable")
     t, x = t[order], x[order]
@@ -86,7 +90,9 @@ def expected_windows(t: np.ndarray, x: np.ndarray, spec: WindowSpec) -> tuple[np
         grid = np.arange(first, int(seg_t[-1]) + 1, period)
         # Relative times: float64 cannot hold epoch nanoseconds exactly (256 ns steps at 1.7e18).
         rel_grid, rel_t = (grid - seg_t[0]).astype(float), (seg_t - seg_t[0]).astype(float)
-        values = np.stack([np.interp(rel_grid, rel_t, seg_x[:, c]) for c in range(x.shape[1])], axis=1)
+        values = np.stack(
+            [np.interp(rel_grid, rel_t, seg_x[:, c]) for c in range(x.shape[1])], axis=1
+        )
         for i in range(0, len(grid) - spec.samples + 1, spec.stride):
             starts.append(grid[i])
             features.append(values[i : i + spec.samples].reshape(-1))

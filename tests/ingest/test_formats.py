@@ -37,7 +37,10 @@ def test_export_carries_schema_metadata(log_file: Path, tmp_path: Path, cli) -> 
     schema = pq.read_schema(out)
     assert schema.field("features").type.list_size == 28 * 28
     assert schema.metadata[b"contactlab.channels"].decode().count('"') == 2 * len(CHANNELS)
-    spacing = pq.read_table(out).column("t_end_ns").to_numpy() - pq.read_table(out).column("t_start_ns").to_numpy()
+    spacing = (
+        pq.read_table(out).column("t_end_ns").to_numpy()
+        - pq.read_table(out).column("t_start_ns").to_numpy()
+    )
     assert set(spacing.tolist()) == {28 * 5_000_000}
 
 

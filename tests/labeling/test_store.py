@@ -1,0 +1,46 @@
+"""The runs table on SQLite and PostgreSQL, and migrations matching the models."""
+
+from __future__ import annotations
+
+import uuid
+
+import sqlalchemy as sa
+from alembic.autogenerate import compare_metadata
+from alembic.migration import MigrationContext
+
+from api.services.ingest import ingest_path
+from api.settings import Settings
+from api.workspace import Workspace
+from labeling import Base, list_runs, make_engine, migrate
+
+
+def test_migrations_create_exactly_the_models_schema(tmp_path):
+    engine = make_engine(f"sqlite:///{tmp_path / 'db.sqlite'}")
+    migrate(engine)
+    with engine.connect() as conn:
+        assert compare_metadata(MigrationContext.configure(conn), Base.metadata) == []
+        assert conn.execute(sa.text("PRAGMA journal_mode")).scalar() == "wal"
+
+
+def test_ingest_records_runs_in_postgresql(postgres_url, tmp_path, log_file):
+    schema = f"t{uuid.uuid4().hex[:10]}"  # a schema of our own, dropped afterwards
+    admin = sa.create_engine(postgres_url)
+    with admin.begin() as conn:
+        conn.execute(sa.text(f"CREATE SCHEMA {schema}"))
+    url = sa.make_url(postgres_url).update_query_dict({"options": f"-csearch_path={schema}"})
+    try:
+        ws = Workspace(
+            Settings(data_dir=tmp_path / "data", database_url=url.render_as_string(False))
+        )
+        (outcome,) = ingest_path(ws, log_file, robot="pg")
+        (again,) = ingest_path(ws, log_file, robot="pg")
+        with ws.session() as session:
+            runs = list_runs(session)
+        assert [r.run_id for r in runs] == [outcome.run.run_id]
+        assert again.created is False
+        assert runs[0].quality["messages"] == outcome.run.quality["messages"] > 0
+        ws.close()
+    finally:
+        with admin.begin() as conn:
+            conn.execute(sa.text(f"DROP SCHEMA {schema} CASCADE"))
+        admin.dispose()
