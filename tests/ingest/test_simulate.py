@@ -54,9 +54,7 @@ def test_contacts_have_the_documented_durations_and_truth_covers_the_run(run):
         assert low <= e.duration_s <= high
     truth = run.truth
     assert all(t["label"] in LABELS for t in truth)
-    assert all(
-        a["end_ns"] == b["start_ns"] for a, b in pairwise(truth)
-    )  # no gaps, no overlaps
+    assert all(a["end_ns"] == b["start_ns"] for a, b in pairwise(truth))  # no gaps, no overlaps
     assert all(t["start_ns"] < t["end_ns"] for t in truth)
 
 
