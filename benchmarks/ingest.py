@@ -23,8 +23,11 @@ import sys
 import time
 from pathlib import Path
 
-from ingest.shapes import bundled_typestore
-from ingest.simulate import simulate_run, write_log
+# This file is named like the package it measures; keep its folder off the import path.
+sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).parent.resolve()]
+
+from ingest.shapes import bundled_typestore  # noqa: E402
+from ingest.simulate import simulate_run, write_log  # noqa: E402
 
 VARIANTS = {  # name: (format, writer options, suffix)
     "rosbag1": ("rosbag1", {}, ".bag"),

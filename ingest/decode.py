@@ -16,6 +16,7 @@ from rosbags.typesys.store import Typestore
 
 from .errors import InvalidLogError
 from .layout import LayoutError, MessageLayout, derive_layout
+from .readers.base import RawBatch
 from .shapes import PandaShape
 
 VECTOR_NAMES = ("tau_J", "tau_ext", "q", "q_d", "dq", "dq_d")
@@ -115,18 +116,21 @@ class BulkDecoder:
         stamp += nsec.view(nsec_slot.dtype).astype(np.int64)[:, 0]
         return stamp, vectors
 
-    def decode(self, payloads: Sequence[bytes]) -> DecodedBatch:
-        if not payloads:
+    def decode(self, batch: RawBatch) -> DecodedBatch:
+        if len(batch) == 0:
             return DecodedBatch(np.empty(0, np.int64), np.empty((0, len(VECTOR_NAMES), N_JOINTS)))
+        matrix = batch.matrix
         if not self._layout_tried:
-            self._derive(bytes(payloads[0]))
-        if self.layout is not None and all(len(p) == self.layout.size for p in payloads):
-            matrix = np.frombuffer(b"".join(payloads), dtype=np.uint8)
-            matrix = matrix.reshape(len(payloads), self.layout.size)
-            if self._matches(matrix):
-                stamp, vectors = self._extract(self.layout, matrix)
-                return DecodedBatch(stamp, vectors)
-        return self.decode_reference(payloads)
+            self._derive(matrix[0].tobytes() if matrix is not None else bytes(batch.payloads()[0]))
+        if self.layout is not None and matrix is None:
+            payloads = batch.payloads()
+            if all(len(p) == self.layout.size for p in payloads):
+                matrix = np.frombuffer(b"".join(payloads), dtype=np.uint8)
+                matrix = matrix.reshape(len(payloads), self.layout.size)
+        if self.layout is not None and matrix is not None and self._matches(matrix):
+            stamp, vectors = self._extract(self.layout, matrix)
+            return DecodedBatch(stamp, vectors)
+        return self.decode_reference(batch.payloads())
 
     def decode_reference(self, payloads: Sequence[bytes]) -> DecodedBatch:
         """The slow path: every message through rosbags."""

@@ -10,7 +10,6 @@ from __future__ import annotations
 import hashlib
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
-from itertools import islice
 from pathlib import Path
 
 import numpy as np
@@ -20,7 +19,7 @@ from dataset.schema import N_CHANNELS, WindowSpec, window_schema
 
 from .decode import BulkDecoder, DecodedBatch
 from .errors import InvalidLogError, NoPandaTopicError
-from .readers import LogReader, Topic, open_log
+from .readers import LogReader, RawBatch, Topic, open_log
 from .resample import Quality, Timeline, Windower
 from .shapes import (
     PandaShape,
@@ -126,11 +125,18 @@ class RunIngest:
             typestore = bundled_typestore(self.shape.ros_version)
         return BulkDecoder(typestore, self.shape, msgtype, self.topic.encoding)
 
-    def raw_batches(self) -> Iterator[tuple[np.ndarray, list[bytes]]]:
-        messages = self.reader.messages(self.topic)
-        while batch := list(islice(messages, BATCH_MESSAGES)):
-            log_times = np.fromiter((m[0] for m in batch), np.int64, len(batch))
-            yield log_times, [m[1] for m in batch]
+    def raw_batches(self) -> Iterator[RawBatch]:
+        """The reader's batches, merged to about BATCH_MESSAGES so numpy work amortises."""
+        pending: list[RawBatch] = []
+        size = 0
+        for batch in self.reader.batches(self.topic):
+            pending.append(batch)
+            size += len(batch)
+            if size >= BATCH_MESSAGES:
+                yield RawBatch.merge(pending)
+                pending, size = [], 0
+        if pending:
+            yield RawBatch.merge(pending)
 
     def batches(self, progress: Progress | None = None) -> Iterator[pa.RecordBatch]:
         """Window record batches; the run's counts and quality are final once exhausted."""
@@ -142,10 +148,10 @@ class RunIngest:
         pending: list[tuple[np.ndarray, np.ndarray]] = []
         schema = window_schema(self.spec)
         info = self.info
-        for log_times, payloads in self.raw_batches():
-            t, x = timeline.push(*_samples(decoder.decode(payloads), log_times))
+        for raw in self.raw_batches():
+            t, x = timeline.push(*_samples(decoder.decode(raw), raw.log_ns))
             if progress:
-                progress(len(payloads))
+                progress(len(raw))
             if windower is None:
                 # Wait for enough samples to know the source period, which sets the gap limit.
                 pending.append((t, x))

@@ -5,7 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from ..errors import UnsupportedLogError
-from .base import LogReader, Topic
+from .base import LogReader, RawBatch, Topic
 from .mcap import McapReader
 from .rosbag1 import Rosbag1Reader
 from .rosbag2 import Rosbag2Reader
@@ -32,4 +32,12 @@ def open_log(path: str | Path) -> LogReader:
     raise UnsupportedLogError(f"{path.name}: not a ROS1 bag, rosbag2 folder or MCAP file")
 
 
-__all__ = ["LogReader", "McapReader", "Rosbag1Reader", "Rosbag2Reader", "Topic", "open_log"]
+__all__ = [
+    "LogReader",
+    "McapReader",
+    "RawBatch",
+    "Rosbag1Reader",
+    "Rosbag2Reader",
+    "Topic",
+    "open_log",
+]

@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
 from typing import Protocol, Self
+
+import numpy as np
 
 
 @dataclass(frozen=True)
@@ -16,6 +18,32 @@ class Topic:
     msgdef: str  # embedded definition text; "" when the log has none
     encoding: str  # "ros1" or "cdr"
     count: int
+
+
+@dataclass
+class RawBatch:
+    """Messages of one topic in log order: a list of payloads, or one (n, size) byte matrix."""
+
+    log_ns: np.ndarray  # (n,) int64
+    payload_list: Sequence[bytes] | None = None
+    matrix: np.ndarray | None = None  # uint8, every message the same size
+
+    def __len__(self) -> int:
+        return len(self.log_ns)
+
+    def payloads(self) -> Sequence[bytes]:
+        if self.payload_list is not None:
+            return self.payload_list
+        assert self.matrix is not None
+        return [row.tobytes() for row in self.matrix]
+
+    @staticmethod
+    def merge(batches: list[RawBatch]) -> RawBatch:
+        log_ns = np.concatenate([b.log_ns for b in batches])
+        widths = {b.matrix.shape[1] for b in batches if b.matrix is not None}
+        if len(widths) == 1 and all(b.matrix is not None for b in batches):
+            return RawBatch(log_ns, matrix=np.concatenate([b.matrix for b in batches]))  # type: ignore[misc]
+        return RawBatch(log_ns, [p for b in batches for p in b.payloads()])
 
 
 class LogReader(Protocol):
@@ -38,6 +66,10 @@ class LogReader(Protocol):
         """(log time ns, raw bytes) for every message of ``topic``, in log order."""
         ...
 
+    def batches(self, topic: Topic) -> Iterator[RawBatch]:
+        """The same messages in batches; readers that can skip per-message work override it."""
+        ...
+
     def __enter__(self) -> Self: ...
 
     def __exit__(
@@ -46,7 +78,24 @@ class LogReader(Protocol):
 
 
 class ReaderBase:
-    """Context-manager plumbing shared by the readers."""
+    """Context-manager plumbing and per-message batching shared by the readers."""
+
+    BATCH = 4096
+
+    def messages(self, topic: Topic) -> Iterator[tuple[int, bytes]]:
+        raise NotImplementedError
+
+    def batches(self, topic: Topic) -> Iterator[RawBatch]:
+        times: list[int] = []
+        payloads: list[bytes] = []
+        for log_ns, raw in self.messages(topic):
+            times.append(log_ns)
+            payloads.append(raw)
+            if len(times) == self.BATCH:
+                yield RawBatch(np.array(times, np.int64), payloads)
+                times, payloads = [], []
+        if times:
+            yield RawBatch(np.array(times, np.int64), payloads)
 
     def open(self) -> None:
         raise NotImplementedError
