@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import shutil
 import subprocess
 import sys
@@ -67,19 +66,30 @@ def iterate(path: Path, decode: bool) -> int:
     return count
 
 
+# Runs the CLI and reports its own high-water mark: a child's rusage from wait4 would also
+# count the benchmark process's memory, which the child holds between fork and exec.
+CHILD = """
+import resource, sys
+from api.cli import main
+try:
+    main()
+finally:
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    sys.stderr.write(f"peak_rss_kib={peak}\\n")
+"""
+
+
 def ingest_subprocess(path: Path, data_dir: Path) -> tuple[float, float, dict]:
     """(seconds, peak RSS MiB, run summary) of ``contactlab ingest`` in a fresh process."""
     shutil.rmtree(data_dir, ignore_errors=True)
-    cmd = [sys.executable, "-m", "api", "ingest", str(path), "--data-dir", str(data_dir), "--json"]
+    cmd = [sys.executable, "-c", CHILD, "ingest", str(path), "--data-dir", str(data_dir), "--json"]
     start = time.perf_counter()
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
-    _, status, usage = os.wait4(proc.pid, 0)
+    proc = subprocess.run(cmd, capture_output=True, text=True, check=False)
     seconds = time.perf_counter() - start
-    out = proc.stdout.read().decode() if proc.stdout else ""
-    if os.waitstatus_to_exitcode(status) != 0:
-        err = proc.stderr.read().decode() if proc.stderr else ""
-        raise SystemExit(f"ingest failed: {err}")
-    return seconds, usage.ru_maxrss / 1024, json.loads(out.splitlines()[0])
+    if proc.returncode != 0:
+        raise SystemExit(f"ingest failed: {proc.stderr}")
+    peak_kib = int(proc.stderr.rsplit("peak_rss_kib=", 1)[1].split()[0])
+    return seconds, peak_kib / 1024, json.loads(proc.stdout.splitlines()[0])
 
 
 def main() -> None:

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import hashlib
 from collections.abc import Callable, Iterator
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -19,7 +20,7 @@ from dataset.schema import N_CHANNELS, WindowSpec, window_schema
 
 from .decode import BulkDecoder, DecodedBatch
 from .errors import InvalidLogError, NoPandaTopicError
-from .readers import LogReader, RawBatch, Topic, open_log
+from .readers import LogReader, Topic, open_log
 from .resample import Quality, Timeline, Windower
 from .shapes import (
     PandaShape,
@@ -125,21 +126,30 @@ class RunIngest:
             typestore = bundled_typestore(self.shape.ros_version)
         return BulkDecoder(typestore, self.shape, msgtype, self.topic.encoding)
 
-    def raw_batches(self) -> Iterator[RawBatch]:
-        """The reader's batches, merged to about BATCH_MESSAGES so numpy work amortises."""
-        pending: list[RawBatch] = []
+    def sample_batches(
+        self, decoder: BulkDecoder, progress: Progress | None
+    ) -> Iterator[tuple[np.ndarray, np.ndarray]]:
+        """(times, channels) in log order, decoded per reader batch (a bag chunk, say) and
+        gathered to about BATCH_MESSAGES so the timeline's numpy work amortises."""
+        times: list[np.ndarray] = []
+        channels: list[np.ndarray] = []
         size = 0
-        for batch in self.reader.batches(self.topic):
-            pending.append(batch)
-            size += len(batch)
+        for raw in self.reader.batches(self.topic):
+            t, x = _samples(decoder.decode(raw), raw.log_ns)
+            times.append(t)
+            channels.append(x)
+            size += len(t)
+            if progress:
+                progress(len(t))
             if size >= BATCH_MESSAGES:
-                yield RawBatch.merge(pending)
-                pending, size = [], 0
-        if pending:
-            yield RawBatch.merge(pending)
+                yield np.concatenate(times), np.concatenate(channels)
+                times, channels, size = [], [], 0
+        if times:
+            yield np.concatenate(times), np.concatenate(channels)
 
     def batches(self, progress: Progress | None = None) -> Iterator[pa.RecordBatch]:
-        """Window record batches; the run's counts and quality are final once exhausted."""
+        """Window record batches without the run id column (the id needs the log's digest,
+        which may still be computing); the run's counts and quality are final once exhausted."""
         if self.topic.count == 0:
             raise InvalidLogError(f"{self.reader.path.name}: topic {self.topic.name} is empty")
         decoder = self.decoder()
@@ -148,10 +158,8 @@ class RunIngest:
         pending: list[tuple[np.ndarray, np.ndarray]] = []
         schema = window_schema(self.spec)
         info = self.info
-        for raw in self.raw_batches():
-            t, x = timeline.push(*_samples(decoder.decode(raw), raw.log_ns))
-            if progress:
-                progress(len(raw))
+        for samples in self.sample_batches(decoder, progress):
+            t, x = timeline.push(*samples)
             if windower is None:
                 # Wait for enough samples to know the source period, which sets the gap limit.
                 pending.append((t, x))
@@ -198,20 +206,18 @@ class RunIngest:
         if len(windows.t_start_ns) == 0:
             return
         info.windows += len(windows.t_start_ns)
-        n = len(windows.t_start_ns)
         features = pa.FixedSizeListArray.from_arrays(
             pa.array(windows.features.reshape(-1), pa.float32()),
             schema.field("features").type.list_size,
         )
         yield pa.RecordBatch.from_arrays(
             [
-                pa.array([info.run_id] * n, pa.string()),
                 pa.array(windows.segment, pa.int32()),
                 pa.array(windows.t_start_ns, pa.int64()),
                 pa.array(windows.t_start_ns + self.spec.duration_ns, pa.int64()),
                 features,
             ],
-            schema=schema,
+            schema=schema.remove(schema.get_field_index("run_id")),
         )
 
 
@@ -229,33 +235,53 @@ def _samples(decoded: DecodedBatch, log_times: np.ndarray) -> tuple[np.ndarray, 
 
 @dataclass
 class LogPlan:
+    """An open log, its Panda topics, and its sha256, which a thread computes meanwhile.
+
+    Hashing a multi-GB log takes as long as decoding it; hashlib releases the GIL, so the
+    two overlap. ``resolve`` waits for the digest and gives every run its id.
+    """
+
     reader: LogReader
     runs: list[RunIngest]
+    digest: Future[str]
+
+    def resolve(self) -> None:
+        digest = self.digest.result()
+        for job in self.runs:
+            job.info.digest = digest
+            job.info.run_id = run_id_for(digest, job.topic.name)
+
+    def close(self) -> None:
+        self.digest.cancel()
+        self.reader.close()
 
 
 def plan_log(
     path: str | Path, *, topic: str | None = None, spec: WindowSpec = WindowSpec()
 ) -> LogPlan:
-    """Open ``path``, choose its Panda topics and fingerprint it. The caller closes the reader."""
+    """Open ``path``, choose its Panda topics and start fingerprinting it; close it after."""
     path = Path(path)
     reader = open_log(path)
     reader.open()
     try:
         topics = panda_topics(reader, topic)
-        digest = log_digest(path)
     except BaseException:
         reader.close()
         raise
+    digest = _HASHER.submit(log_digest, path)
     runs = []
     for t in topics:
         info = RunInfo(
-            run_id=run_id_for(digest, t.name),
+            run_id="",  # set by LogPlan.resolve once the digest is known
             source=str(path.resolve()),
             format=reader.format,
             topic=t.name,
             msgtype=normalize_msgtype(t.msgtype),
-            digest=digest,
+            digest="",
             messages_expected=t.count,
         )
         runs.append(RunIngest(reader, t, info, spec))
-    return LogPlan(reader, runs)
+    return LogPlan(reader, runs, digest)
+
+
+_HASHER = ThreadPoolExecutor(max_workers=1, thread_name_prefix="contactlab-digest")

@@ -2,15 +2,22 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from concurrent.futures import Future
 from dataclasses import dataclass
+from itertools import chain
 from pathlib import Path
 
+import pyarrow as pa
+
 from dataset import WindowSpec
-from ingest import RunIngest, plan_log
+from ingest import LogPlan, RunIngest, plan_log
 from labeling import Run, add_run, get_run
 
 from ..workspace import Workspace
+
+# Windows held while waiting for the digest: bounded, so a slow disk never means unbounded memory.
+PREFETCH_BYTES = 64 << 20
 
 ProgressFactory = Callable[[RunIngest], Callable[[int], None] | None]
 
@@ -34,24 +41,35 @@ def ingest_path(
     plan = plan_log(path, topic=topic, spec=spec)
     try:
         return [
-            _ingest_run(ws, job, robot, progress(job) if progress else None) for job in plan.runs
+            _ingest_run(ws, plan, job, robot, progress(job) if progress else None)
+            for job in plan.runs
         ]
     finally:
-        plan.reader.close()
+        plan.close()
 
 
 def _ingest_run(
-    ws: Workspace, job: RunIngest, robot: str, progress: Callable[[int], None] | None
+    ws: Workspace,
+    plan: LogPlan,
+    job: RunIngest,
+    robot: str,
+    progress: Callable[[int], None] | None,
 ) -> IngestOutcome:
+    windows = job.batches(progress)
+    # Decode while the digest thread hashes the log; the run id needs the digest.
+    ahead = _prefetch(windows, plan.digest)
+    plan.resolve()
     info = job.info
     with ws.session() as session:
         existing = get_run(session, info.run_id)
     if existing is not None:
+        windows.close()
         return IngestOutcome(existing, created=False)
     # Windows without a run row are what a killed ingest leaves; start clean.
     if ws.windows.run_window_count(info.run_id):
         ws.windows.delete_run(info.run_id)
-    version = ws.windows.append(job.batches(progress), run_id=info.run_id)
+    batches = (_with_run_id(b, info.run_id) for b in chain(ahead, windows))
+    version = ws.windows.append(batches, run_id=info.run_id)
     try:
         with ws.session() as session:
             run = add_run(session, _run_row(job, robot, version))
@@ -59,6 +77,24 @@ def _ingest_run(
         ws.windows.delete_run(info.run_id)
         raise
     return IngestOutcome(run, created=True)
+
+
+def _prefetch(windows: Iterator[pa.RecordBatch], digest: Future[str]) -> list[pa.RecordBatch]:
+    """Window batches made before the digest is ready, up to PREFETCH_BYTES of them."""
+    ahead: list[pa.RecordBatch] = []
+    size = 0
+    while not digest.done() and size < PREFETCH_BYTES:
+        batch = next(windows, None)
+        if batch is None:
+            break
+        ahead.append(batch)
+        size += batch.nbytes
+    return ahead
+
+
+def _with_run_id(batch: pa.RecordBatch, run_id: str) -> pa.RecordBatch:
+    column = pa.array([run_id] * batch.num_rows, pa.string())
+    return batch.add_column(0, pa.field("run_id", pa.string(), nullable=False), column)
 
 
 def _run_row(job: RunIngest, robot: str, version: int) -> Run:

@@ -37,14 +37,6 @@ class RawBatch:
         assert self.matrix is not None
         return [row.tobytes() for row in self.matrix]
 
-    @staticmethod
-    def merge(batches: list[RawBatch]) -> RawBatch:
-        log_ns = np.concatenate([b.log_ns for b in batches])
-        widths = {b.matrix.shape[1] for b in batches if b.matrix is not None}
-        if len(widths) == 1 and all(b.matrix is not None for b in batches):
-            return RawBatch(log_ns, matrix=np.concatenate([b.matrix for b in batches]))  # type: ignore[misc]
-        return RawBatch(log_ns, [p for b in batches for p in b.payloads()])
-
 
 class LogReader(Protocol):
     """Reads raw messages; decoding is not its concern.

@@ -162,7 +162,8 @@ def test_failed_run_record_removes_the_committed_windows(
     monkeypatch.setattr(service, "add_run", broken_add_run)
     with pytest.raises(RuntimeError, match="database went away"):
         service.ingest_path(workspace, log_file)
-    from ingest import plan_log
+    from ingest import log_digest, run_id_for
 
-    run_id = plan_log(log_file).runs[0].info.run_id
+    run_id = run_id_for(log_digest(log_file), "/franka_state_controller/franka_states")
+    assert workspace.windows.version() is not None  # the windows were committed, then removed
     assert workspace.windows.run_window_count(run_id) == 0

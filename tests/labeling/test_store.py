@@ -12,6 +12,7 @@ from api.services.ingest import ingest_path
 from api.settings import Settings
 from api.workspace import Workspace
 from labeling import Base, list_runs, make_engine, migrate
+from labeling.db import MIGRATIONS, SCHEMA_REVISION, current_revision
 
 
 def test_migrations_create_exactly_the_models_schema(tmp_path):
@@ -20,6 +21,19 @@ def test_migrations_create_exactly_the_models_schema(tmp_path):
     with engine.connect() as conn:
         assert compare_metadata(MigrationContext.configure(conn), Base.metadata) == []
         assert conn.execute(sa.text("PRAGMA journal_mode")).scalar() == "wal"
+
+
+def test_schema_revision_constant_is_alembics_head(tmp_path):
+    from alembic.config import Config
+    from alembic.script import ScriptDirectory
+
+    config = Config()
+    config.set_main_option("script_location", str(MIGRATIONS))
+    assert ScriptDirectory.from_config(config).get_current_head() == SCHEMA_REVISION
+    engine = make_engine(f"sqlite:///{tmp_path / 'db.sqlite'}")
+    assert current_revision(engine) is None
+    migrate(engine)
+    assert current_revision(engine) == SCHEMA_REVISION
 
 
 def test_ingest_records_runs_in_postgresql(postgres_url, tmp_path, log_file):
