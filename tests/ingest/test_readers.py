@@ -69,3 +69,39 @@ def test_compressed_chunks_are_read(compression, tmp_path: Path, short_run):
     with open_log(path) as reader:
         (topic,) = reader.topics()
         assert list(reader.messages(topic)) == reference(path, FRANKA_STATE.topic)
+
+
+@pytest.mark.parametrize("interleaved", [False, True])
+def test_mcap_chunk_reader_matches_the_mcap_library(interleaved, tmp_path: Path, short_run):
+    from mcap.reader import make_reader
+    from mcap.writer import Writer as McapWriter
+
+    from ingest.simulate.writers import FRANKA_ROBOT_STATE
+
+    path = tmp_path / "log.mcap"
+    msgdef, _ = bundled_typestore(2).generate_msgdef(FRANKA_ROBOT_STATE.msgtype, ros_version=2)
+    with path.open("wb") as f:
+        writer = McapWriter(f, chunk_size=64 * 1024)
+        writer.start(profile="ros2")
+        schema = writer.register_schema(FRANKA_ROBOT_STATE.msgtype, "ros2msg", msgdef.encode())
+        state = writer.register_channel(FRANKA_ROBOT_STATE.topic, "cdr", schema)
+        other = writer.register_channel("/other", "cdr", schema)
+        for i, (log_ns, raw) in enumerate(
+            serialized_messages(FRANKA_ROBOT_STATE, short_run, "cdr")
+        ):
+            writer.add_message(state, log_ns, raw, log_ns)
+            if interleaved and i % 5 == 0:
+                writer.add_message(other, log_ns, raw[: len(raw) // 2], log_ns)
+        writer.finish()
+    with path.open("rb") as f:
+        expected = [
+            (m.log_time, m.data)
+            for _, c, m in make_reader(f).iter_messages(log_time_order=False)
+            if c.topic == FRANKA_ROBOT_STATE.topic
+        ]
+    with open_log(path) as reader:
+        (topic,) = [t for t in reader.topics() if t.name == FRANKA_ROBOT_STATE.topic]
+        batches = list(reader.batches(topic))
+        ours = [m for b in batches for m in zip(b.log_ns.tolist(), b.payloads(), strict=True)]
+    assert ours == expected
+    assert all(b.matrix is not None for b in batches) != interleaved
