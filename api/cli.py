@@ -19,7 +19,7 @@ from tqdm import tqdm
 
 from dataset import DatasetError, WindowSpec
 from ingest import IngestError, RunIngest
-from labeling import LabelingError, list_runs, require_run
+from labeling import LabelingError, create_token, import_labels, list_runs, require_run
 
 from .services.ingest import ingest_path, run_summary
 from .settings import Settings
@@ -294,3 +294,109 @@ def demo(settings: Settings, output: Output) -> None:
     if not output.as_json:
         click.echo(f"windows table: {ws.windows.path} (version {ws.windows.version()})")
     ws.close()
+
+
+@main.group()
+def label() -> None:
+    """Label intervals."""
+
+
+@label.command("import")
+@click.argument("run_id")
+@click.argument("file", type=click.Path(path_type=Path, exists=True, dir_okay=False))
+@click.option("--annotator", default="import", show_default=True)
+@common
+def label_import(
+    settings: Settings, output: Output, run_id: str, file: Path, annotator: str
+) -> None:
+    """Add the intervals of a truth/label JSON file to a run (all or none)."""
+    try:
+        intervals = json.loads(file.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as err:
+        raise click.BadParameter(f"{file.name}: not a JSON file: {err}") from err
+    if not isinstance(intervals, list):
+        raise click.BadParameter(f"{file.name}: expected a JSON list of intervals")
+    ws = Workspace(settings)
+    try:
+        with ws.session() as session:
+            require_run(session, run_id)
+            added = import_labels(session, run_id, intervals, annotator)
+    finally:
+        ws.close()
+    output.emit(
+        {"run_id": run_id, "added": len(added)}, f"added {len(added)} intervals to run {run_id}"
+    )
+
+
+@main.group()
+def dataset() -> None:
+    """Dataset versions."""
+
+
+@dataset.command("build")
+@click.argument("name")
+@click.option("--runs", default=None, help="Comma-separated run ids (default: all runs).")
+@click.option(
+    "--policy", type=click.Choice(["majority", "causal"]), default="majority", show_default=True
+)
+@click.option(
+    "--split",
+    "split_method",
+    type=click.Choice(["run", "random"]),
+    default="run",
+    show_default=True,
+    help="Split whole runs, or random windows as in the paper.",
+)
+@click.option("--test-fraction", type=float, default=0.2, show_default=True)
+@click.option("--seed", type=int, default=0, show_default=True)
+@common
+def dataset_build(
+    settings: Settings,
+    output: Output,
+    name: str,
+    runs: str | None,
+    policy: str,
+    split_method: str,
+    test_fraction: float,
+    seed: int,
+) -> None:
+    """Build the next version of dataset NAME from all (or the given) runs."""
+    from dataset.versions import BuildRequest
+
+    from .services.datasets import build_dataset, manifest_summary
+
+    run_ids = tuple(r for r in runs.split(",") if r) if runs else None
+    request = BuildRequest(name, run_ids, policy, split_method, test_fraction, seed)
+    ws = Workspace(settings)
+    try:
+        manifest, created = build_dataset(ws, request)
+    finally:
+        ws.close()
+    summary = manifest_summary(manifest)
+    verb = "built" if created else "unchanged inputs, existing"
+    output.emit(
+        summary | {"created": created},
+        f"{verb} {name} v{manifest['version']}: {manifest['windows']} windows "
+        f"{manifest['splits']} {manifest['counts']}, "
+        f"{manifest['excluded_ambiguous']} ambiguous excluded",
+    )
+
+
+@main.group()
+def token() -> None:
+    """API tokens."""
+
+
+@token.command("create")
+@click.option("--role", type=click.Choice(["admin", "labeler", "viewer"]), required=True)
+@click.option("--name", default="", help="Who or what the token is for.")
+@common
+def token_create(settings: Settings, output: Output, role: str, name: str) -> None:
+    """Create an API token (shown once; only its hash is stored)."""
+    ws = Workspace(settings)
+    try:
+        with ws.session() as session:
+            secret = create_token(session, role, name)
+    finally:
+        ws.close()
+    output.emit({"token": secret, "role": role}, secret)

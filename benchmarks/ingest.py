@@ -66,15 +66,16 @@ def iterate(path: Path, decode: bool) -> int:
     return count
 
 
-# Runs the CLI and reports its own high-water mark: a child's rusage from wait4 would also
-# count the benchmark process's memory, which the child holds between fork and exec.
+# Runs the CLI and reports its own high-water mark. getrusage would also count the benchmark
+# process's pages, which a forked child maps until exec; VmHWM belongs to the exec'd image.
 CHILD = """
-import resource, sys
+import sys
 from api.cli import main
 try:
     main()
 finally:
-    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    status = open("/proc/self/status").read()
+    peak = status.split("VmHWM:")[1].split()[0]
     sys.stderr.write(f"peak_rss_kib={peak}\\n")
 """
 

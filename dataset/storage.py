@@ -18,7 +18,7 @@ from pathlib import Path
 
 import pyarrow as pa
 import pyarrow.compute as pc
-from deltalake import DeltaTable, write_deltalake
+from deltalake import CommitProperties, DeltaTable, write_deltalake
 from deltalake.exceptions import TableNotFoundError
 
 from .errors import StorageError
@@ -74,68 +74,25 @@ class WindowsTable:
         table = self._table()
         return None if table is None else table.version()
 
-    @contextmanager
-    def _write_lock(self) -> Iterator[None]:
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        with (self.path.parent / f".{self.path.name}.lock").open("w") as lock:
-            fcntl.flock(lock, fcntl.LOCK_EX)
-            try:
-                yield
-            finally:
-                fcntl.flock(lock, fcntl.LOCK_UN)
-
     def append(self, batches: Iterable[pa.RecordBatch], *, run_id: str) -> int:
         """Append windows in one commit and return the new version.
 
         ``batches`` may be a lazy generator (the ingest pipeline streams through here); if it
         raises, nothing is committed and the files written so far are removed.
         """
-        schema = window_schema(self.spec, fixed_size=False)
-        source_errors: list[BaseException] = []
-
-        def guarded() -> Iterator[pa.RecordBatch]:
-            # delta-rs pulls batches from Rust and wraps whatever they raise in a DeltaError;
-            # keep the original so callers see the ingest error itself.
-            try:
-                for batch in batches:
-                    yield _to_table_batch(batch, schema)
-            except BaseException as err:
-                source_errors.append(err)
-                raise
-
-        reader = pa.RecordBatchReader.from_batches(schema, guarded())
-        with self._write_lock():
-            before = _data_files(self.path)
-            try:
-                write_deltalake(
-                    str(self.path),
-                    reader,
-                    mode="append",
-                    description=json.dumps({"window": json.loads(self.spec.to_json())}),
-                    configuration={"delta.appendOnly": "false"},
-                )
-            except BaseException:
-                self._remove_uncommitted(before)
-                if source_errors:
-                    raise source_errors[0] from None
-                raise
-        table = self._table()
-        assert table is not None
-        return table.version()
-
-    def _remove_uncommitted(self, before: set[str]) -> None:
-        table = self._table()
-        committed = set(table.file_uris()) if table is not None else set()
-        committed = {os.path.normpath(p.removeprefix("file://")) for p in committed}
-        for path in _data_files(self.path) - before:
-            if os.path.normpath(path) not in committed:
-                Path(path).unlink(missing_ok=True)
+        return atomic_write(
+            self.path,
+            batches,
+            window_schema(self.spec, fixed_size=False),
+            mode="append",
+            description=json.dumps({"window": json.loads(self.spec.to_json())}),
+        )
 
     def delete_run(self, run_id: str) -> None:
         """Remove a run's windows (a compensating commit after a failed run record)."""
         table = self._table()
         if table is not None:
-            with self._write_lock():
+            with write_lock(self.path):
                 table.delete(f"run_id = '{_quote(run_id)}'")
 
     def run_window_count(self, run_id: str) -> int:
@@ -156,6 +113,73 @@ class WindowsTable:
         data = table.to_pyarrow_dataset().to_table(filter=pc.field("run_id") == run_id)
         data = data.sort_by([("segment", "ascending"), ("t_start_ns", "ascending")])
         return data.select(schema.names).cast(schema)
+
+
+@contextmanager
+def write_lock(path: Path) -> Iterator[None]:
+    """One writer per table at a time (across processes on this machine)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with (path.parent / f".{path.name}.lock").open("w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(lock, fcntl.LOCK_UN)
+
+
+def atomic_write(
+    path: Path,
+    batches: Iterable[pa.RecordBatch],
+    schema: pa.Schema,
+    *,
+    mode: str,
+    description: str | None = None,
+    metadata: dict[str, str] | None = None,
+) -> int:
+    """Write ``batches`` as one Delta commit and return the table's new version.
+
+    If ``batches`` raises, or the write fails, nothing is committed, the data files written so
+    far are deleted, and the batches' own exception is re-raised (delta-rs would wrap it).
+    """
+    source_errors: list[BaseException] = []
+
+    def guarded() -> Iterator[pa.RecordBatch]:
+        try:
+            for batch in batches:
+                yield _to_table_batch(batch, schema)
+        except BaseException as err:
+            source_errors.append(err)
+            raise
+
+    reader = pa.RecordBatchReader.from_batches(schema, guarded())
+    with write_lock(path):
+        before = _data_files(path)
+        try:
+            write_deltalake(
+                str(path),
+                reader,
+                mode=mode,  # type: ignore[arg-type]
+                description=description,
+                commit_properties=CommitProperties(custom_metadata=metadata) if metadata else None,
+            )
+        except BaseException:
+            _remove_uncommitted(path, before)
+            if source_errors:
+                raise source_errors[0] from None
+            raise
+        return DeltaTable(str(path)).version()
+
+
+def _remove_uncommitted(path: Path, before: set[str]) -> None:
+    try:
+        committed = {
+            os.path.normpath(p.removeprefix("file://")) for p in DeltaTable(str(path)).file_uris()
+        }
+    except TableNotFoundError:
+        committed = set()
+    for file in _data_files(path) - before:
+        if os.path.normpath(file) not in committed:
+            Path(file).unlink(missing_ok=True)
 
 
 def _to_table_batch(batch: pa.RecordBatch, schema: pa.Schema) -> pa.RecordBatch:

@@ -1,4 +1,4 @@
-"""Errors raised by the label store."""
+"""Errors raised by the label store; the API maps each to an HTTP status in one place."""
 
 
 class LabelingError(Exception):
@@ -7,3 +7,19 @@ class LabelingError(Exception):
 
 class UnknownRunError(LabelingError):
     """No run with that id."""
+
+
+class UnknownLabelError(LabelingError):
+    """No current label interval with that id on that run."""
+
+
+class InvalidLabelError(LabelingError):
+    """Not a known label, an empty interval, or outside the run."""
+
+
+class LabelConflictError(LabelingError):
+    """The interval overlaps another one on the same run."""
+
+
+class AuthError(LabelingError):
+    """Missing, unknown or insufficient token."""

@@ -22,6 +22,18 @@ def require_run(session: Session, run_id: str) -> Run:
     return run
 
 
+def lock_run(session: Session, run_id: str) -> Run:
+    """The run, locked for this transaction: label writes on one run happen one at a time.
+
+    PostgreSQL takes a row lock; SQLite write transactions already run one at a time
+    (``db.make_engine`` begins them IMMEDIATE).
+    """
+    run = session.scalar(select(Run).where(Run.run_id == run_id).with_for_update())
+    if run is None:
+        raise UnknownRunError(f"no run {run_id}")
+    return run
+
+
 def list_runs(session: Session) -> Sequence[Run]:
     return session.scalars(select(Run).order_by(Run.t_start_ns, Run.run_id)).all()
 

@@ -1,0 +1,27 @@
+"""Dataset builds: the label snapshot from the store, the windows from the table."""
+
+from __future__ import annotations
+
+from dataset.schema import LABELS
+from dataset.versions import BuildRequest, LabelInterval, build_version
+from labeling import current_labels, latest_revision
+
+from ..workspace import Workspace
+
+
+def build_dataset(ws: Workspace, request: BuildRequest) -> tuple[dict, bool]:
+    """Build the next version of a dataset from the current labels; (manifest, created)."""
+    with ws.session() as session:
+        revision = latest_revision(session)
+        labels = [
+            LabelInterval(i.run_id, i.start_ns, i.end_ns, i.label)
+            for i in current_labels(session, at_revision=revision)
+        ]
+    return build_version(ws.windows, ws.settings.layout.tables_dir, request, labels, revision)
+
+
+def manifest_summary(manifest: dict) -> dict:
+    """The fields INTERFACE.md promises for ``dataset build``."""
+    keys = ("name", "version", "windows", "splits", "excluded_ambiguous", "digest")
+    counts = {label: manifest["counts"][label] for label in LABELS}  # vocabulary order
+    return {k: manifest[k] for k in keys} | {"counts": counts}

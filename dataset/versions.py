@@ -1,0 +1,284 @@
+"""Dataset versions: windows joined with labels, split by run, committed atomically.
+
+A dataset is a Delta table under ``tables/datasets/<name>``; each build overwrites it in one
+commit, so dataset version N is Delta version N - 1 and every old version stays readable by
+time travel. The manifest rides in that same commit's metadata: it names the windows table
+version and the label revision the build read, the policy, the split, the counts and a
+content digest. Building again from the same inputs returns the existing version.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import itertools
+import json
+import re
+from collections.abc import Sequence
+from dataclasses import dataclass
+from datetime import UTC, datetime
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.compute as pc
+from deltalake import DeltaTable
+from deltalake.exceptions import TableNotFoundError
+
+from .errors import DatasetError
+from .schema import LABELS, WindowSpec, window_schema
+from .storage import WindowsTable, atomic_write
+
+MANIFEST_KEY = "contactlab.manifest"
+POLICIES = ("majority", "causal")
+SPLITS = ("run", "random")
+NAME_PATTERN = re.compile(r"^[a-z0-9][a-z0-9._-]{0,63}$")
+# Majority policy: a window is ambiguous when a second label covers at least this much of it.
+SUBSTANTIAL = 0.25
+
+
+@dataclass(frozen=True)
+class LabelInterval:
+    run_id: str
+    start_ns: int
+    end_ns: int
+    label: str
+
+
+@dataclass(frozen=True)
+class BuildRequest:
+    name: str
+    runs: tuple[str, ...] | None = None  # None: every run in the windows table
+    policy: str = "majority"
+    split: str = "run"
+    test_fraction: float = 0.2
+    seed: int = 0
+
+    def validate(self) -> None:
+        if not NAME_PATTERN.match(self.name):
+            raise DatasetError(
+                f"bad dataset name {self.name!r}: lowercase letters, digits, '.', '_', '-'"
+            )
+        if self.policy not in POLICIES:
+            raise DatasetError(
+                f"unknown label policy {self.policy!r}; choose {', '.join(POLICIES)}"
+            )
+        if self.split not in SPLITS:
+            raise DatasetError(f"unknown split {self.split!r}; choose {', '.join(SPLITS)}")
+        if not 0.0 < self.test_fraction < 1.0:
+            raise DatasetError(f"test fraction must lie in (0, 1), got {self.test_fraction}")
+
+
+def dataset_path(tables_dir: Path, name: str) -> Path:
+    return tables_dir / "datasets" / name
+
+
+def dataset_schema(spec: WindowSpec = WindowSpec(), *, fixed_size: bool = True) -> pa.Schema:
+    base = window_schema(spec, fixed_size=fixed_size)
+    return base.append(pa.field("label", pa.string(), nullable=False)).append(
+        pa.field("split", pa.string(), nullable=False)
+    )
+
+
+def list_versions(tables_dir: Path, name: str) -> list[dict]:
+    """Manifests of every version of dataset ``name``, oldest first."""
+    try:
+        table = DeltaTable(str(dataset_path(tables_dir, name)))
+    except TableNotFoundError:
+        return []
+    manifests = [json.loads(h[MANIFEST_KEY]) for h in table.history() if MANIFEST_KEY in h]
+    return sorted(manifests, key=lambda m: m["version"])
+
+
+def list_datasets(tables_dir: Path) -> list[str]:
+    root = tables_dir / "datasets"
+    return (
+        sorted(p.name for p in root.iterdir() if (p / "_delta_log").is_dir())
+        if root.exists()
+        else []
+    )
+
+
+def get_manifest(tables_dir: Path, name: str, version: int | None = None) -> dict:
+    versions = list_versions(tables_dir, name)
+    if not versions:
+        raise DatasetError(f"no dataset {name}")
+    if version is None:
+        return versions[-1]
+    for manifest in versions:
+        if manifest["version"] == version:
+            return manifest
+    raise DatasetError(
+        f"dataset {name} has no version {version} (latest is {versions[-1]['version']})"
+    )
+
+
+def read_version(
+    tables_dir: Path,
+    name: str,
+    version: int,
+    *,
+    split: str | None = None,
+    offset: int = 0,
+    limit: int | None = None,
+) -> pa.Table:
+    """The labelled windows of one version, in a stable order, with fixed-size features."""
+    get_manifest(tables_dir, name, version)
+    table = DeltaTable(str(dataset_path(tables_dir, name)), version=version - 1)
+    data = table.to_pyarrow_dataset()
+    data = data.to_table(filter=pc.field("split") == split) if split else data.to_table()
+    data = data.sort_by(
+        [("run_id", "ascending"), ("segment", "ascending"), ("t_start_ns", "ascending")]
+    )
+    end = None if limit is None else offset + limit
+    data = data.slice(offset, None if end is None else max(end - offset, 0))
+    schema = dataset_schema()
+    return data.select(schema.names).cast(schema)
+
+
+def build_version(
+    windows: WindowsTable,
+    tables_dir: Path,
+    request: BuildRequest,
+    labels: Sequence[LabelInterval],
+    label_revision: int,
+) -> tuple[dict, bool]:
+    """Build (or find) the version for these inputs; returns (manifest, created)."""
+    request.validate()
+    windows_version = windows.version()
+    if windows_version is None:
+        raise DatasetError("no windows yet: ingest a log first")
+    inputs = {
+        "windows_table_version": windows_version,
+        "label_revision": label_revision,
+        "runs": sorted(request.runs) if request.runs is not None else None,
+        "policy": request.policy,
+        "split": {
+            "method": request.split,
+            "test_fraction": request.test_fraction,
+            "seed": request.seed,
+        },
+    }
+    existing = list_versions(tables_dir, request.name)
+    for manifest in existing:
+        if manifest["inputs"] == inputs:
+            return manifest, False
+
+    source = DeltaTable(str(windows.path), version=windows_version).to_pyarrow_dataset()
+    run_filter = pc.field("run_id").isin(list(request.runs)) if request.runs is not None else None
+    data = source.to_table(filter=run_filter)
+    present = set(pc.unique(data.column("run_id")).to_pylist())
+    if request.runs is not None and (missing := sorted(set(request.runs) - present)):
+        raise DatasetError(f"no windows for run(s) {', '.join(missing)}")
+    data = data.sort_by(
+        [("run_id", "ascending"), ("segment", "ascending"), ("t_start_ns", "ascending")]
+    )
+
+    window_labels, ambiguous = label_windows(data, labels, request.policy, windows.spec)
+    keep = window_labels != ""
+    unlabelled = int((~keep).sum()) - ambiguous
+    data = data.filter(pa.array(keep))
+    window_labels = window_labels[keep]
+    splits = assign_splits(data.column("run_id").to_numpy(zero_copy_only=False), request)
+    data = data.append_column("label", pa.array(window_labels, pa.string()))
+    data = data.append_column("split", pa.array(splits, pa.string()))
+
+    version = (existing[-1]["version"] if existing else 0) + 1
+    counts = {label: int((window_labels == label).sum()) for label in LABELS}
+    manifest = {
+        "name": request.name,
+        "version": version,
+        "inputs": inputs,
+        "window": json.loads(windows.spec.to_json()),
+        "windows": data.num_rows,
+        "counts": counts,
+        "splits": {s: int((splits == s).sum()) for s in ("train", "test")},
+        "counts_by_split": {
+            s: {label: int(((splits == s) & (window_labels == label)).sum()) for label in LABELS}
+            for s in ("train", "test")
+        },
+        "runs_by_split": {
+            s: sorted(
+                set(data.column("run_id").to_numpy(zero_copy_only=False)[splits == s].tolist())
+            )
+            for s in ("train", "test")
+        },
+        "excluded_ambiguous": ambiguous,
+        "excluded_unlabelled": unlabelled,
+        "digest": content_digest(data),
+        "created_at": datetime.now(UTC).isoformat(),
+    }
+    schema = dataset_schema(windows.spec, fixed_size=False)
+    atomic_write(
+        dataset_path(tables_dir, request.name),
+        data.select(schema.names).cast(schema).to_batches(),
+        schema,
+        mode="overwrite",
+        metadata={MANIFEST_KEY: json.dumps(manifest, sort_keys=True)},
+    )
+    return manifest, True
+
+
+def label_windows(
+    windows: pa.Table, labels: Sequence[LabelInterval], policy: str, spec: WindowSpec
+) -> tuple[np.ndarray, int]:
+    """Each window's label under ``policy`` ("" where none applies) and the ambiguous count."""
+    n = windows.num_rows
+    run_ids = windows.column("run_id").to_numpy(zero_copy_only=False)
+    starts = windows.column("t_start_ns").to_numpy()
+    result = np.full(n, "", dtype=object)
+    ambiguous = 0
+    by_run: dict[str, list[LabelInterval]] = {}
+    for interval in labels:
+        by_run.setdefault(interval.run_id, []).append(interval)
+    bounds = np.flatnonzero(np.concatenate([[True], run_ids[1:] != run_ids[:-1], [True]]))
+    for lo, hi in itertools.pairwise(bounds):
+        run_starts = starts[lo:hi]
+        intervals = by_run.get(run_ids[lo], [])
+        if policy == "causal":
+            newest = run_starts + spec.duration_ns - spec.period_ns  # the window's last sample
+            for iv in intervals:
+                inside = (newest >= iv.start_ns) & (newest < iv.end_ns)
+                result[lo:hi][inside] = iv.label
+            continue
+        coverage = np.zeros((hi - lo, len(LABELS)))
+        ends = run_starts + spec.duration_ns
+        for iv in intervals:
+            overlap = np.minimum(ends, iv.end_ns) - np.maximum(run_starts, iv.start_ns)
+            coverage[:, LABELS.index(iv.label)] += np.clip(overlap, 0, None) / spec.duration_ns
+        best = coverage.argmax(axis=1)
+        top = coverage[np.arange(hi - lo), best]
+        second = np.sort(coverage, axis=1)[:, -2]
+        majority = top >= 0.5
+        unclear = majority & (second >= SUBSTANTIAL)
+        ambiguous += int(unclear.sum())
+        chosen = majority & ~unclear
+        result[lo:hi][chosen] = np.array(LABELS, dtype=object)[best[chosen]]
+    return result.astype(str), ambiguous
+
+
+def assign_splits(run_ids: np.ndarray, request: BuildRequest) -> np.ndarray:
+    """ "train"/"test" per window: whole runs (default) or, as in the paper, random windows."""
+    if request.split == "random":
+        rng = np.random.default_rng(request.seed)
+        test = rng.uniform(size=len(run_ids)) < request.test_fraction
+        return np.where(test, "test", "train")
+    runs = sorted(
+        set(run_ids.tolist()),
+        key=lambda r: hashlib.sha256(f"{request.seed}:{r}".encode()).hexdigest(),
+    )
+    n_test = round(len(runs) * request.test_fraction) if len(runs) > 1 else 0
+    n_test = max(n_test, 1) if len(runs) > 1 else 0
+    test_runs = set(runs[:n_test])
+    return np.array(["test" if r in test_runs else "train" for r in run_ids.tolist()])
+
+
+def content_digest(data: pa.Table) -> str:
+    """sha256 over the rows in order: ids, times, labels, splits and every feature value."""
+    digest = hashlib.sha256()
+    for name in ("run_id", "label", "split"):
+        digest.update("\0".join(data.column(name).to_pylist()).encode() + b"\1")
+    for name in ("segment", "t_start_ns"):
+        digest.update(data.column(name).to_numpy().tobytes())
+    features = data.column("features").combine_chunks()
+    digest.update(features.flatten().to_numpy(zero_copy_only=False).astype("<f4").tobytes())
+    return digest.hexdigest()
