@@ -400,3 +400,25 @@ def token_create(settings: Settings, output: Output, role: str, name: str) -> No
     finally:
         ws.close()
     output.emit({"token": secret, "role": role}, secret)
+
+
+@main.command()
+@click.option("--host", default="127.0.0.1", show_default=True)
+@click.option("--port", type=int, default=8000, show_default=True)
+@common
+def serve(settings: Settings, output: Output, host: str, port: int) -> None:
+    """Run the HTTP API and the background worker."""
+    import uvicorn
+
+    from labeling import token_count
+
+    from .app import create_app
+
+    ws = Workspace(settings)
+    with ws.session() as session:
+        first = token_count(session) == 0
+        secret = create_token(session, "admin", "first-login") if first else None
+    ws.close()
+    if secret:
+        click.echo(f"No tokens yet: created an admin token (shown once): {secret}", err=True)
+    uvicorn.run(create_app(settings), host=host, port=port, log_level="info")

@@ -18,6 +18,7 @@ class Settings(BaseSettings):
     storage_url: str | None = None
     mlflow_uri: str | None = None
     ray_address: str | None = None
+    upload_limit_bytes: int = 4 << 30  # 4 GiB
 
     @property
     def layout(self) -> DataLayout:

@@ -3,7 +3,7 @@
 Every other package speaks in these names; this one imports none of them.
 """
 
-from .errors import DatasetError, StorageError
+from .errors import DatasetError, StorageError, UnknownDatasetError
 from .schema import (
     CHANNELS,
     LABELS,
@@ -26,6 +26,7 @@ __all__ = [
     "DataLayout",
     "DatasetError",
     "StorageError",
+    "UnknownDatasetError",
     "WindowSpec",
     "WindowsTable",
     "window_schema",

@@ -7,3 +7,7 @@ class DatasetError(Exception):
 
 class StorageError(DatasetError):
     """The windows table or a stored file could not be read or written."""
+
+
+class UnknownDatasetError(DatasetError):
+    """No dataset, or no version, by that name."""

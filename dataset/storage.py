@@ -102,6 +102,20 @@ class WindowsTable:
         dataset = table.to_pyarrow_dataset()
         return dataset.count_rows(filter=pc.field("run_id") == run_id)
 
+    def read_range(self, run_id: str, start_ns: int, end_ns: int) -> pa.Table:
+        """Windows of a run with any sample in [start_ns, end_ns), by time."""
+        table = self._table()
+        schema = window_schema(self.spec)
+        if table is None:
+            return schema.empty_table()
+        where = (
+            (pc.field("run_id") == run_id)
+            & (pc.field("t_end_ns") > start_ns)
+            & (pc.field("t_start_ns") < end_ns)
+        )
+        data = table.to_pyarrow_dataset().to_table(filter=where)
+        return data.sort_by("t_start_ns").select(schema.names).cast(schema)
+
     def read_run(self, run_id: str, *, version: int | None = None) -> pa.Table:
         """A run's windows sorted by time, with fixed-size features and the schema metadata."""
         table = self._table()

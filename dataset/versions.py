@@ -24,7 +24,7 @@ import pyarrow.compute as pc
 from deltalake import DeltaTable
 from deltalake.exceptions import TableNotFoundError
 
-from .errors import DatasetError
+from .errors import DatasetError, UnknownDatasetError
 from .schema import LABELS, WindowSpec, window_schema
 from .storage import WindowsTable, atomic_write
 
@@ -101,13 +101,13 @@ def list_datasets(tables_dir: Path) -> list[str]:
 def get_manifest(tables_dir: Path, name: str, version: int | None = None) -> dict:
     versions = list_versions(tables_dir, name)
     if not versions:
-        raise DatasetError(f"no dataset {name}")
+        raise UnknownDatasetError(f"no dataset {name}")
     if version is None:
         return versions[-1]
     for manifest in versions:
         if manifest["version"] == version:
             return manifest
-    raise DatasetError(
+    raise UnknownDatasetError(
         f"dataset {name} has no version {version} (latest is {versions[-1]['version']})"
     )
 

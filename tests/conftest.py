@@ -90,3 +90,84 @@ def postgres_url() -> str:
             "CONTACTLAB_TEST_DATABASE_URL is not set (no PostgreSQL server to test against)"
         )
     return url
+
+
+@pytest.fixture(params=["sqlite", "postgresql"])
+def database_url(request, tmp_path: Path):
+    """Each service test runs on SQLite and, where a server is configured, PostgreSQL."""
+    if request.param == "sqlite":
+        yield None  # the embedded default: a file in the data dir
+        return
+    url = os.environ.get("CONTACTLAB_TEST_DATABASE_URL")
+    if not url:
+        pytest.skip(
+            "CONTACTLAB_TEST_DATABASE_URL is not set (no PostgreSQL server to test against)"
+        )
+    import uuid
+
+    import sqlalchemy as sa
+
+    schema = f"t{uuid.uuid4().hex[:12]}"
+    admin = sa.create_engine(url)
+    with admin.begin() as conn:
+        conn.execute(sa.text(f"CREATE SCHEMA {schema}"))
+    scoped = sa.make_url(url).update_query_dict({"options": f"-csearch_path={schema}"})
+    yield scoped.render_as_string(hide_password=False)
+    with admin.begin() as conn:
+        conn.execute(sa.text(f"DROP SCHEMA {schema} CASCADE"))
+    admin.dispose()
+
+
+class Api:
+    """A TestClient on a fresh app, with one token per role."""
+
+    def __init__(self, client, tokens: dict[str, str], settings: Settings) -> None:
+        self.client = client
+        self.tokens = tokens
+        self.settings = settings
+
+    def __call__(self, method: str, path: str, role: str | None = "admin", **kwargs):
+        headers = kwargs.pop("headers", {})
+        if role:
+            headers["Authorization"] = f"Bearer {self.tokens[role]}"
+        return self.client.request(method, f"/api/v1{path}", headers=headers, **kwargs)
+
+    def wait(self, job_id: str, timeout: float = 60.0) -> dict:
+        import time
+
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            job = self("GET", f"/jobs/{job_id}", role="viewer").json()
+            if job["state"] in ("succeeded", "failed"):
+                return job
+            time.sleep(0.05)
+        raise AssertionError(f"job {job_id} did not finish")
+
+
+def make_tokens(settings: Settings) -> dict[str, str]:
+    from labeling import create_token
+
+    ws = Workspace(settings)
+    with ws.session() as session:
+        tokens = {
+            role: create_token(session, role, f"{role}-user")
+            for role in ("viewer", "labeler", "admin")
+        }
+    ws.close()
+    return tokens
+
+
+@pytest.fixture
+def api_settings(data_dir: Path, database_url) -> Settings:
+    return Settings(data_dir=data_dir, database_url=database_url)
+
+
+@pytest.fixture
+def api(api_settings: Settings):
+    from fastapi.testclient import TestClient
+
+    from api.app import create_app
+
+    tokens = make_tokens(api_settings)
+    with TestClient(create_app(api_settings)) as client:
+        yield Api(client, tokens, api_settings)

@@ -1,0 +1,45 @@
+"""The FastAPI application: routes, error mapping, and the worker, per app instance."""
+
+from __future__ import annotations
+
+from collections.abc import AsyncIterator
+from contextlib import asynccontextmanager
+
+from fastapi import FastAPI
+
+from . import errors, jobs
+from .routes import api_router
+from .settings import Settings
+from .worker import Worker
+from .workspace import Workspace
+
+
+def create_app(settings: Settings, *, run_worker: bool = True) -> FastAPI:
+    """An app on its own data dir and database; tests build as many as they like."""
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        ws = Workspace(settings)
+        with ws.session() as session:
+            jobs.fail_interrupted(session)
+        app.state.workspace = ws
+        worker = Worker(ws) if run_worker else None
+        app.state.worker = worker
+        if worker:
+            worker.start()
+        try:
+            yield
+        finally:
+            if worker:
+                worker.stop()
+            ws.close()
+
+    app = FastAPI(
+        title="contactlab",
+        summary="Panda contact logs: upload, label, build datasets, download windows.",
+        version="0.1.0",
+        lifespan=lifespan,
+    )
+    errors.install(app)
+    app.include_router(api_router)
+    return app

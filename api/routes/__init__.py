@@ -1,0 +1,11 @@
+"""HTTP routes, one module per resource, collected under /api/v1."""
+
+from fastapi import APIRouter
+
+from . import datasets, health, jobs, runs, tokens
+
+api_router = APIRouter(prefix="/api/v1")
+for module in (health, runs, jobs, datasets, tokens):
+    api_router.include_router(module.router)
+
+__all__ = ["api_router"]

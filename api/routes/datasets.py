@@ -1,0 +1,83 @@
+"""Dataset versions: build, list, read manifests, download labelled windows."""
+
+from typing import Annotated, Literal
+
+from fastapi import APIRouter, Query
+from fastapi.responses import Response
+
+from dataset.versions import BuildRequest, get_manifest, list_datasets, list_versions, read_version
+from labeling import latest_revision
+
+from .. import jobs
+from ..deps import Admin, SessionDep, Viewer, WorkspaceDep
+from ..payloads import WindowFormat, windows_response
+from ..schemas import DatasetBuild, DatasetPublic, JobAccepted, Manifest
+
+router = APIRouter(prefix="/datasets", tags=["datasets"])
+
+
+@router.post("/{name}/versions", response_model=JobAccepted, status_code=202)
+def build(
+    name: str, body: DatasetBuild, ws: WorkspaceDep, session: SessionDep, _: Admin
+) -> JobAccepted:
+    """Build the next version in a background job.
+
+    The job is keyed by the request and the state it reads (windows table version, label
+    revision): asking again before anything changed returns the same job.
+    """
+    runs = tuple(body.runs) if body.runs is not None else None
+    BuildRequest(name, runs, body.policy, body.split, body.test_fraction, body.seed).validate()
+    params = body.model_dump() | {"name": name}
+    state = (ws.windows.version(), latest_revision(session))
+    key = f"{name}:{sorted(params.items())!r}:{state!r}"
+    return JobAccepted(job_id=jobs.submit(session, "dataset_build", key, params).id)
+
+
+@router.get("", response_model=list[DatasetPublic])
+def datasets(ws: WorkspaceDep, _: Viewer) -> list[DatasetPublic]:
+    tables = ws.settings.layout.tables_dir
+    return [
+        DatasetPublic(name=n, latest=Manifest(**get_manifest(tables, n)))
+        for n in list_datasets(tables)
+    ]
+
+
+@router.get("/{name}/versions", response_model=list[Manifest])
+def versions(name: str, ws: WorkspaceDep, _: Viewer) -> list[dict]:
+    get_manifest(ws.settings.layout.tables_dir, name)  # 404 for an unknown dataset
+    return list_versions(ws.settings.layout.tables_dir, name)
+
+
+@router.get("/{name}/versions/{version}", response_model=Manifest)
+def manifest(name: str, version: int, ws: WorkspaceDep, _: Viewer) -> dict:
+    return get_manifest(ws.settings.layout.tables_dir, name, version)
+
+
+@router.get(
+    "/{name}/versions/{version}/windows",
+    response_class=Response,
+    responses={
+        200: {
+            "content": {
+                "application/vnd.apache.arrow.stream": {},
+                "application/vnd.apache.parquet": {},
+                "application/json": {},
+            },
+            "description": "Labelled windows, one row each.",
+        }
+    },
+)
+def version_windows(
+    name: str,
+    version: int,
+    ws: WorkspaceDep,
+    _: Viewer,
+    split: Literal["train", "test"] | None = None,
+    format: WindowFormat = "arrow",
+    offset: Annotated[int, Query(ge=0)] = 0,
+    limit: Annotated[int | None, Query(ge=1)] = None,
+) -> Response:
+    table = read_version(
+        ws.settings.layout.tables_dir, name, version, split=split, offset=offset, limit=limit
+    )
+    return windows_response(table, format)

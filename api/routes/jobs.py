@@ -1,0 +1,18 @@
+"""Job status and progress."""
+
+from fastapi import APIRouter, HTTPException
+
+from labeling import Job
+
+from ..deps import SessionDep, Viewer
+from ..schemas import JobPublic
+
+router = APIRouter(prefix="/jobs", tags=["jobs"])
+
+
+@router.get("/{job_id}", response_model=JobPublic)
+def get_job(job_id: str, session: SessionDep, _: Viewer) -> Job:
+    job = session.get(Job, job_id)
+    if job is None:
+        raise HTTPException(404, f"no job {job_id}")
+    return job

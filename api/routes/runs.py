@@ -1,0 +1,173 @@
+"""Runs: upload and ingest, metadata, signals for plotting, label intervals, windows."""
+
+from __future__ import annotations
+
+import shutil
+from typing import Annotated
+
+from fastapi import APIRouter, File, Form, HTTPException, Query, Request, UploadFile
+from fastapi.responses import Response
+
+from ingest import IngestError, open_log
+from ingest.pipeline import panda_topics
+from labeling import (
+    Run,
+    add_label,
+    current_labels,
+    delete_label,
+    label_history,
+    list_runs,
+    require_run,
+    update_label,
+)
+
+from .. import jobs
+from ..deps import Labeler, SessionDep, Viewer, WorkspaceDep
+from ..payloads import WindowFormat, windows_response
+from ..schemas import (
+    JobAccepted,
+    LabelCreate,
+    LabelPublic,
+    LabelRevisionPublic,
+    LabelUpdate,
+    RunPublic,
+    Signals,
+)
+from ..services.signals import run_signals
+from ..uploads import UploadTooLargeError, store_upload
+
+router = APIRouter(prefix="/runs", tags=["runs"])
+
+
+def _public(run: Run, labelled_ns: int) -> RunPublic:
+    span = max(run.t_end_ns - run.t_start_ns, 1)
+    return RunPublic.model_validate(run).model_copy(
+        update={"labelled_fraction": round(min(labelled_ns / span, 1.0), 4)}
+    )
+
+
+@router.get("", response_model=list[RunPublic])
+def runs(session: SessionDep, _: Viewer) -> list[RunPublic]:
+    covered: dict[str, int] = {}
+    for interval in current_labels(session):
+        covered[interval.run_id] = (
+            covered.get(interval.run_id, 0) + interval.end_ns - interval.start_ns
+        )
+    return [_public(r, covered.get(r.run_id, 0)) for r in list_runs(session)]
+
+
+@router.get("/{run_id}", response_model=RunPublic)
+def run(run_id: str, session: SessionDep, _: Viewer) -> RunPublic:
+    labelled = sum(i.end_ns - i.start_ns for i in current_labels(session, run_id))
+    return _public(require_run(session, run_id), labelled)
+
+
+@router.post("", response_model=JobAccepted, status_code=202)
+def upload(
+    request: Request,
+    ws: WorkspaceDep,
+    session: SessionDep,
+    _: Labeler,
+    file: Annotated[UploadFile, File(description=".bag, .mcap, or a rosbag2 folder as .zip/.tar")],
+    robot: Annotated[str, Form(max_length=64)] = "panda",
+    topic: Annotated[str | None, Form(max_length=256)] = None,
+) -> JobAccepted:
+    """Store the log (content-addressed, deduplicated) and ingest it in a background job."""
+    limit = ws.settings.upload_limit_bytes
+    declared = request.headers.get("content-length")
+    if declared and declared.isdigit() and int(declared) > limit + (1 << 20):
+        raise UploadTooLargeError(f"upload of {declared} bytes exceeds the {limit} byte limit")
+    stored = store_upload(file.file, ws.settings.layout.logs_dir, limit)
+    try:  # a quick look now, so a log that cannot be ingested is refused, not queued
+        with open_log(stored.path) as reader:
+            panda_topics(reader, topic)
+    except IngestError:
+        if stored.created:
+            target = stored.path.parent if stored.path.is_dir() else stored.path
+            shutil.rmtree(target) if target.is_dir() else target.unlink(missing_ok=True)
+        raise
+    params = {"path": str(stored.path), "robot": robot, "topic": topic, "digest": stored.digest}
+    job = jobs.submit(session, "ingest", f"{stored.digest}:{robot}:{topic}", params)
+    return JobAccepted(job_id=job.id)
+
+
+@router.get("/{run_id}/signals", response_model=Signals)
+def signals(
+    run_id: str,
+    ws: WorkspaceDep,
+    session: SessionDep,
+    _: Viewer,
+    start_ns: int | None = None,
+    end_ns: int | None = None,
+    max_points: Annotated[int, Query(ge=2, le=100_000)] = 2000,
+) -> dict:
+    """The 28 channels between two times, min/max-downsampled to at most max_points each."""
+    found = require_run(session, run_id)
+    start = found.t_start_ns if start_ns is None else start_ns
+    end = found.t_end_ns + 1 if end_ns is None else end_ns
+    if start >= end:
+        raise HTTPException(422, f"start_ns {start} must be before end_ns {end}")
+    return run_signals(ws.windows, run_id, start, end, max_points)
+
+
+@router.get("/{run_id}/labels", response_model=list[LabelPublic])
+def labels(run_id: str, session: SessionDep, _: Viewer) -> list:
+    require_run(session, run_id)
+    return current_labels(session, run_id)
+
+
+@router.post("/{run_id}/labels", response_model=LabelPublic, status_code=201)
+def new_label(run_id: str, body: LabelCreate, session: SessionDep, token: Labeler):
+    interval, _created = add_label(
+        session, run_id, body.start_ns, body.end_ns, body.label, token.name
+    )
+    return interval
+
+
+@router.patch("/{run_id}/labels/{label_id}", response_model=LabelPublic)
+def edit_label(run_id: str, label_id: str, body: LabelUpdate, session: SessionDep, token: Labeler):
+    return update_label(
+        session,
+        run_id,
+        label_id,
+        token.name,
+        start_ns=body.start_ns,
+        end_ns=body.end_ns,
+        label=body.label,
+    )
+
+
+@router.delete("/{run_id}/labels/{label_id}", status_code=204)
+def remove_label(run_id: str, label_id: str, session: SessionDep, token: Labeler) -> Response:
+    delete_label(session, run_id, label_id, token.name)
+    return Response(status_code=204)
+
+
+@router.get("/{run_id}/labels/{label_id}/history", response_model=list[LabelRevisionPublic])
+def history(run_id: str, label_id: str, session: SessionDep, _: Viewer) -> list:
+    require_run(session, run_id)
+    rows = [r for r in label_history(session, label_id) if r.run_id == run_id]
+    if not rows:
+        raise HTTPException(404, f"no label {label_id} on run {run_id}")
+    return rows
+
+
+@router.get(
+    "/{run_id}/windows",
+    response_class=Response,
+    responses={
+        200: {
+            "content": {
+                "application/vnd.apache.arrow.stream": {},
+                "application/vnd.apache.parquet": {},
+                "application/json": {},
+            },
+            "description": "The run's windows, one row each.",
+        }
+    },
+)
+def windows(
+    run_id: str, ws: WorkspaceDep, session: SessionDep, _: Viewer, format: WindowFormat = "arrow"
+) -> Response:
+    require_run(session, run_id)
+    return windows_response(ws.windows.read_run(run_id), format)

@@ -1,0 +1,15 @@
+"""Token management (admin)."""
+
+from fastapi import APIRouter
+
+from labeling import create_token
+
+from ..deps import Admin, SessionDep
+from ..schemas import TokenCreate, TokenCreated
+
+router = APIRouter(prefix="/tokens", tags=["tokens"])
+
+
+@router.post("", response_model=TokenCreated, status_code=201)
+def new_token(body: TokenCreate, session: SessionDep, _: Admin) -> TokenCreated:
+    return TokenCreated(token=create_token(session, body.role, body.name), role=body.role)

@@ -1,0 +1,137 @@
+"""Request and response models of the HTTP API: what goes in, and what may come out."""
+
+from __future__ import annotations
+
+from datetime import datetime
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field
+
+from dataset.schema import LABELS
+
+LabelName = Literal[LABELS]  # type: ignore[valid-type]
+
+
+class Health(BaseModel):
+    status: Literal["ok"]
+    version: str
+
+
+class RunPublic(BaseModel):
+    model_config = ConfigDict(from_attributes=True)
+
+    run_id: str
+    source: str
+    format: str
+    topic: str
+    msgtype: str
+    robot: str
+    samples: int
+    windows: int
+    t_start_ns: int
+    t_end_ns: int
+    rate_hz: int
+    source_rate_hz: float
+    quality: dict[str, Any]
+    labelled_fraction: float = 0.0
+
+
+class JobPublic(BaseModel):
+    model_config = ConfigDict(from_attributes=True)
+
+    id: str
+    kind: str
+    state: Literal["queued", "running", "succeeded", "failed"]
+    progress: float
+    error: str | None
+    result: dict[str, Any] | None
+    created_at: datetime
+    updated_at: datetime
+
+
+class JobAccepted(BaseModel):
+    job_id: str
+
+
+class LabelCreate(BaseModel):
+    start_ns: int = Field(description="inclusive, nanoseconds of the log's clock")
+    end_ns: int = Field(description="exclusive")
+    label: LabelName
+
+
+class LabelUpdate(BaseModel):
+    start_ns: int | None = None
+    end_ns: int | None = None
+    label: LabelName | None = None
+
+
+class LabelPublic(BaseModel):
+    model_config = ConfigDict(from_attributes=True)
+
+    label_id: str
+    run_id: str
+    start_ns: int
+    end_ns: int
+    label: str
+    annotator: str
+    revision: int
+    created_at: datetime
+
+
+class LabelRevisionPublic(BaseModel):
+    model_config = ConfigDict(from_attributes=True)
+
+    revision: int
+    label_id: str
+    action: str
+    start_ns: int
+    end_ns: int
+    label: str
+    annotator: str
+    created_at: datetime
+
+
+class Signals(BaseModel):
+    run_id: str
+    start_ns: int
+    end_ns: int
+    period_ns: int
+    downsampled: bool
+    t_ns: list[int]
+    channels: dict[str, list[float]]
+
+
+class DatasetBuild(BaseModel):
+    runs: list[str] | None = None
+    policy: Literal["majority", "causal"] = "majority"
+    split: Literal["run", "random"] = "run"
+    test_fraction: float = Field(0.2, gt=0.0, lt=1.0)
+    seed: int = 0
+
+
+class Manifest(BaseModel):
+    model_config = ConfigDict(extra="allow")
+
+    name: str
+    version: int
+    windows: int
+    counts: dict[str, int]
+    splits: dict[str, int]
+    excluded_ambiguous: int
+    digest: str
+    inputs: dict[str, Any]
+
+
+class DatasetPublic(BaseModel):
+    name: str
+    latest: Manifest
+
+
+class TokenCreate(BaseModel):
+    role: Literal["admin", "labeler", "viewer"]
+    name: str = Field("", max_length=128)
+
+
+class TokenCreated(BaseModel):
+    token: str
+    role: str

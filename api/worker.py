@@ -1,0 +1,118 @@
+"""The background worker: a thread that runs queued jobs one at a time."""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+import traceback
+import uuid
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+from dataset import DatasetError
+from dataset.versions import BuildRequest
+from ingest import IngestError, RunIngest
+from labeling import LabelingError
+
+from . import jobs
+from .services.datasets import build_dataset, manifest_summary
+from .services.ingest import ingest_path, run_summary
+from .workspace import Workspace
+
+log = logging.getLogger("contactlab.worker")
+BAD_INPUT = (IngestError, DatasetError, LabelingError)
+PROGRESS_EVERY_S = 0.5
+
+
+class Worker:
+    def __init__(self, ws: Workspace, poll_s: float = 0.2) -> None:
+        self.ws = ws
+        self.poll_s = poll_s
+        self.name = f"worker-{uuid.uuid4().hex[:8]}"
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._loop, name=self.name, daemon=True)
+        self.handlers: dict[str, Callable[[str, dict[str, Any]], dict[str, Any]]] = {
+            "ingest": self._ingest,
+            "dataset_build": self._dataset_build,
+        }
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=30)
+
+    def _loop(self) -> None:
+        while not self._stop.is_set():
+            if not self.run_one():
+                self._stop.wait(self.poll_s)
+
+    def run_one(self) -> bool:
+        """Run the next queued job, if any; True if one ran."""
+        with self.ws.session() as session:
+            job = jobs.claim_next(session, self.name)
+            if job is None:
+                return False
+            job_id, kind, params = job.id, job.kind, dict(job.params)
+        try:
+            result = self.handlers[kind](job_id, params)
+        except BAD_INPUT as err:
+            self._finish(job_id, error=" ".join(str(err).split()))
+        except Exception as err:
+            log.error("job %s failed:\n%s", job_id, traceback.format_exc())
+            self._finish(job_id, error=f"internal error: {type(err).__name__}: {err}")
+        else:
+            self._finish(job_id, result=result)
+        return True
+
+    def _finish(self, job_id: str, **kwargs: Any) -> None:
+        with self.ws.session() as session:
+            jobs.finish(session, job_id, **kwargs)
+
+    def _progress(self, job_id: str) -> Callable[[RunIngest], Callable[[int], None]]:
+        def factory(run: RunIngest) -> Callable[[int], None]:
+            done, last = 0, 0.0
+
+            def update(n: int) -> None:
+                nonlocal done, last
+                done += n
+                now = time.monotonic()
+                if now - last >= PROGRESS_EVERY_S:
+                    last = now
+                    with self.ws.session() as session:
+                        jobs.set_progress(
+                            session, job_id, done / max(run.info.messages_expected, 1)
+                        )
+
+            return update
+
+        return factory
+
+    def _ingest(self, job_id: str, params: dict[str, Any]) -> dict[str, Any]:
+        outcomes = ingest_path(
+            self.ws,
+            Path(params["path"]),
+            topic=params.get("topic"),
+            robot=params.get("robot", "panda"),
+            progress=self._progress(job_id),
+        )
+        return {
+            "run_ids": [o.run.run_id for o in outcomes],
+            "runs": [run_summary(o.run) | {"created": o.created} for o in outcomes],
+        }
+
+    def _dataset_build(self, job_id: str, params: dict[str, Any]) -> dict[str, Any]:
+        runs = params.get("runs")
+        request = BuildRequest(
+            name=params["name"],
+            runs=tuple(runs) if runs is not None else None,
+            policy=params["policy"],
+            split=params["split"],
+            test_fraction=params["test_fraction"],
+            seed=params["seed"],
+        )
+        manifest, created = build_dataset(self.ws, request)
+        return manifest_summary(manifest) | {"created": created}
