@@ -12,6 +12,23 @@ from dataset.schema import LABELS
 LabelName = Literal[LABELS]  # type: ignore[valid-type]
 
 
+class ErrorBody(BaseModel):
+    detail: str | list[Any]
+
+
+def errors(*codes: int) -> dict[int | str, dict[str, Any]]:
+    """OpenAPI ``responses`` for error statuses, all with the {"detail": ...} body."""
+    reasons = {
+        401: "missing or unknown token",
+        403: "the token's role may not do this",
+        404: "no such object",
+        409: "conflicts with what is stored",
+        413: "upload over the size limit",
+        422: "invalid input",
+    }
+    return {code: {"model": ErrorBody, "description": reasons[code]} for code in codes}
+
+
 class Health(BaseModel):
     status: Literal["ok"]
     version: str

@@ -171,3 +171,42 @@ def api(api_settings: Settings):
     tokens = make_tokens(api_settings)
     with TestClient(create_app(api_settings)) as client:
         yield Api(client, tokens, api_settings)
+
+
+def free_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture
+def live_server(api_settings: Settings):
+    """contactlab's app under a real uvicorn server on 127.0.0.1, in a thread."""
+    import threading
+    import time
+
+    import httpx
+    import uvicorn
+
+    from api.app import create_app
+
+    tokens = make_tokens(api_settings)
+    port = free_port()
+    server = uvicorn.Server(
+        uvicorn.Config(create_app(api_settings), host="127.0.0.1", port=port, log_level="warning")
+    )
+    thread = threading.Thread(target=server.run, daemon=True)
+    thread.start()
+    base = f"http://127.0.0.1:{port}"
+    deadline = time.monotonic() + 20
+    while time.monotonic() < deadline:
+        try:
+            if httpx.get(f"{base}/api/v1/health").status_code == 200:
+                break
+        except httpx.TransportError:
+            time.sleep(0.05)
+    yield base, tokens
+    server.should_exit = True
+    thread.join(timeout=20)

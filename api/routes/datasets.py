@@ -11,9 +11,9 @@ from labeling import latest_revision
 from .. import jobs
 from ..deps import Admin, SessionDep, Viewer, WorkspaceDep
 from ..payloads import WindowFormat, windows_response
-from ..schemas import DatasetBuild, DatasetPublic, JobAccepted, Manifest
+from ..schemas import DatasetBuild, DatasetPublic, JobAccepted, Manifest, errors
 
-router = APIRouter(prefix="/datasets", tags=["datasets"])
+router = APIRouter(prefix="/datasets", tags=["datasets"], responses=errors(401, 403, 422, 404))
 
 
 @router.post("/{name}/versions", response_model=JobAccepted, status_code=202)

@@ -5,9 +5,9 @@ from fastapi import APIRouter, HTTPException
 from labeling import Job
 
 from ..deps import SessionDep, Viewer
-from ..schemas import JobPublic
+from ..schemas import JobPublic, errors
 
-router = APIRouter(prefix="/jobs", tags=["jobs"])
+router = APIRouter(prefix="/jobs", tags=["jobs"], responses=errors(401, 403, 422, 404))
 
 
 @router.get("/{job_id}", response_model=JobPublic)

@@ -32,11 +32,12 @@ from ..schemas import (
     LabelUpdate,
     RunPublic,
     Signals,
+    errors,
 )
 from ..services.signals import run_signals
 from ..uploads import UploadTooLargeError, store_upload
 
-router = APIRouter(prefix="/runs", tags=["runs"])
+router = APIRouter(prefix="/runs", tags=["runs"], responses=errors(401, 403, 422, 404, 409, 413))
 
 
 def _public(run: Run, labelled_ns: int) -> RunPublic:

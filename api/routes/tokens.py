@@ -5,9 +5,9 @@ from fastapi import APIRouter
 from labeling import create_token
 
 from ..deps import Admin, SessionDep
-from ..schemas import TokenCreate, TokenCreated
+from ..schemas import TokenCreate, TokenCreated, errors
 
-router = APIRouter(prefix="/tokens", tags=["tokens"])
+router = APIRouter(prefix="/tokens", tags=["tokens"], responses=errors(401, 403, 422))
 
 
 @router.post("", response_model=TokenCreated, status_code=201)

@@ -1,0 +1,87 @@
+"""20 clients posting, editing and deleting labels at once against a live server."""
+
+from __future__ import annotations
+
+import threading
+import time
+from pathlib import Path
+
+import httpx
+
+from ingest.simulate import simulate_run, write_log
+
+CLIENTS = 20
+OPS = 12  # intervals per client
+
+
+def test_concurrent_label_writes_are_all_kept_and_consistent(live_server, tmp_path: Path):
+    base, tokens = live_server
+    headers = {"Authorization": f"Bearer {tokens['labeler']}"}
+    path = tmp_path / "run.bag"
+    write_log(simulate_run(30.0, seed=8), path, "rosbag1")
+    with httpx.Client(base_url=f"{base}/api/v1", headers=headers, timeout=60) as client:
+        with path.open("rb") as f:
+            job_id = client.post("/runs", files={"file": ("run.bag", f)}).json()["job_id"]
+        while (job := client.get(f"/jobs/{job_id}").json())["state"] not in ("succeeded", "failed"):
+            time.sleep(0.05)
+        (run_id,) = job["result"]["run_ids"]
+        t0 = client.get(f"/runs/{run_id}").json()["t_start_ns"]
+
+    statuses: list[int] = []
+    expected: dict[str, tuple[int, int, str]] = {}  # label_id -> what the server acknowledged
+    lock = threading.Lock()
+
+    def work(k: int) -> None:
+        span = 10**9  # each client owns one second of the run, split into OPS intervals
+        with httpx.Client(base_url=f"{base}/api/v1", headers=headers, timeout=60) as client:
+            for i in range(OPS):
+                start = t0 + k * span + i * span // OPS
+                end = start + span // OPS
+                created = client.post(
+                    f"/runs/{run_id}/labels",
+                    json={"start_ns": start, "end_ns": end, "label": "non_contact"},
+                )
+                with lock:
+                    statuses.append(created.status_code)
+                if created.status_code != 201:
+                    continue
+                label_id = created.json()["label_id"]
+                final: tuple[int, int, str] | None = (start, end, "non_contact")
+                if i % 3 == 1:
+                    edited = client.patch(
+                        f"/runs/{run_id}/labels/{label_id}", json={"label": "intentional_link6"}
+                    )
+                    with lock:
+                        statuses.append(edited.status_code)
+                    if edited.status_code == 200:
+                        final = (start, end, "intentional_link6")
+                elif i % 3 == 2:
+                    deleted = client.delete(f"/runs/{run_id}/labels/{label_id}")
+                    with lock:
+                        statuses.append(deleted.status_code)
+                    if deleted.status_code == 204:
+                        final = None
+                with lock:
+                    if final is not None:
+                        expected[label_id] = final
+
+    threads = [threading.Thread(target=work, args=(k,)) for k in range(CLIENTS)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+
+    assert not [s for s in statuses if s >= 500]
+    assert statuses.count(201) == CLIENTS * OPS  # disjoint intervals: none may be refused
+    with httpx.Client(base_url=f"{base}/api/v1", headers=headers, timeout=60) as client:
+        labels = client.get(f"/runs/{run_id}/labels").json()
+        assert {
+            lab["label_id"]: (lab["start_ns"], lab["end_ns"], lab["label"]) for lab in labels
+        } == expected
+        revisions = []
+        for label_id in list(expected)[:40]:
+            history = client.get(f"/runs/{run_id}/labels/{label_id}/history").json()
+            assert history[0]["action"] == "create"
+            assert "delete" not in [h["action"] for h in history]
+            revisions += [h["revision"] for h in history]
+    assert len(revisions) == len(set(revisions))  # every write got its own revision number
