@@ -10,6 +10,7 @@ from fastapi import FastAPI
 from . import errors, jobs
 from .routes import api_router
 from .settings import Settings
+from .uploads import remove_partial_uploads
 from .worker import Worker
 from .workspace import Workspace
 
@@ -22,6 +23,7 @@ def create_app(settings: Settings, *, run_worker: bool = True) -> FastAPI:
         ws = Workspace(settings)
         with ws.session() as session:
             jobs.fail_interrupted(session)
+        remove_partial_uploads(settings.layout.logs_dir)
         app.state.workspace = ws
         worker = Worker(ws) if run_worker else None
         app.state.worker = worker

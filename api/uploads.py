@@ -67,6 +67,13 @@ def store_upload(source: BinaryIO, logs_dir: Path, limit_bytes: int) -> StoredLo
         incoming.unlink(missing_ok=True)
 
 
+def remove_partial_uploads(logs_dir: Path) -> None:
+    """On start-up: what an upload or unpack cut short by a dying process left behind."""
+    if logs_dir.exists():
+        for leftover in [*logs_dir.glob(".incoming-*"), *logs_dir.glob(".unpack-*")]:
+            shutil.rmtree(leftover) if leftover.is_dir() else leftover.unlink(missing_ok=True)
+
+
 def sniff(path: Path) -> str:
     with path.open("rb") as f:
         head = f.read(512)
