@@ -28,14 +28,20 @@ def get_session(ws: WorkspaceDep) -> Iterator[Session]:
         yield session
 
 
-SessionDep = Annotated[Session, Depends(get_session)]
+def get_reader(ws: WorkspaceDep) -> Iterator[Session]:
+    with ws.reader() as session:
+        yield session
+
+
+SessionDep = Annotated[Session, Depends(get_session)]  # for requests that write
+ReaderDep = Annotated[Session, Depends(get_reader)]  # for requests that only read
 
 
 def current_token(
     ws: WorkspaceDep,
     credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(bearer)],
 ) -> Token:
-    with ws.session() as session:
+    with ws.reader() as session:
         try:
             return authenticate(session, credentials.credentials if credentials else None)
         except AuthError as err:

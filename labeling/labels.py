@@ -14,7 +14,7 @@ from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from datetime import datetime
 
-from sqlalchemy import func, select
+from sqlalchemy import func, literal, select
 from sqlalchemy.orm import Session
 
 from dataset.schema import LABELS, WindowSpec
@@ -65,6 +65,36 @@ def current_labels(
     return [_interval(r) for r in rows]
 
 
+def _standing(session: Session, label_ids: select) -> list[Interval]:  # type: ignore[type-arg]
+    """The current state of the labels whose ids ``label_ids`` selects."""
+    newest = (
+        select(LabelRevision.label_id, func.max(LabelRevision.revision).label("rev"))
+        .where(LabelRevision.label_id.in_(label_ids))
+        .group_by(LabelRevision.label_id)
+        .subquery()
+    )
+    rows = session.scalars(
+        select(LabelRevision)
+        .join(newest, LabelRevision.revision == newest.c.rev)
+        .where(LabelRevision.action != "delete")
+    ).all()
+    return [_interval(r) for r in rows]
+
+
+def overlapping(session: Session, run_id: str, start_ns: int, end_ns: int) -> list[Interval]:
+    """Current intervals of a run that overlap [start_ns, end_ns).
+
+    Only labels that ever touched the range are looked at (an index on run and start keeps
+    that small), then judged by their newest revision: one may have moved away since.
+    """
+    touched = select(LabelRevision.label_id).where(
+        LabelRevision.run_id == run_id,
+        LabelRevision.start_ns < end_ns,
+        LabelRevision.end_ns > start_ns,
+    )
+    return [i for i in _standing(session, touched) if i.start_ns < end_ns and start_ns < i.end_ns]
+
+
 def label_history(session: Session, label_id: str) -> Sequence[LabelRevision]:
     return session.scalars(
         select(LabelRevision)
@@ -79,7 +109,7 @@ def add_label(
     """Record a new interval; returns it and whether it was created (False: already there)."""
     run = lock_run(session, run_id)
     _validate(run, start_ns, end_ns, label)
-    standing = current_labels(session, run_id)
+    standing = overlapping(session, run_id, start_ns, end_ns)
     for other in standing:
         if (other.start_ns, other.end_ns, other.label) == (start_ns, end_ns, label):
             return other, False
@@ -101,19 +131,18 @@ def update_label(
     label: str | None = None,
 ) -> Interval:
     run = lock_run(session, run_id)
-    standing = current_labels(session, run_id)
-    old = _find(standing, label_id, run_id)
+    old = _find(session, label_id, run_id)
     start = old.start_ns if start_ns is None else start_ns
     end = old.end_ns if end_ns is None else end_ns
     name = old.label if label is None else label
     _validate(run, start, end, name)
-    _refuse_overlap(standing, start, end, name, ignore=label_id)
+    _refuse_overlap(overlapping(session, run_id, start, end), start, end, name, ignore=label_id)
     return _interval(_append(session, label_id, run_id, "update", start, end, name, annotator))
 
 
 def delete_label(session: Session, run_id: str, label_id: str, annotator: str) -> Interval:
     lock_run(session, run_id)
-    old = _find(current_labels(session, run_id), label_id, run_id)
+    old = _find(session, label_id, run_id)
     row = _append(
         session, label_id, run_id, "delete", old.start_ns, old.end_ns, old.label, annotator
     )
@@ -166,9 +195,9 @@ def _refuse_overlap(
             )
 
 
-def _find(standing: list[Interval], label_id: str, run_id: str) -> Interval:
-    for interval in standing:
-        if interval.label_id == label_id:
+def _find(session: Session, label_id: str, run_id: str) -> Interval:
+    for interval in _standing(session, select(literal(label_id))):
+        if interval.run_id == run_id:
             return interval
     raise UnknownLabelError(f"no label {label_id} on run {run_id}")
 

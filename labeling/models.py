@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from datetime import UTC, datetime
 
-from sqlalchemy import JSON, BigInteger, DateTime, Float, ForeignKey, Integer, String
+from sqlalchemy import JSON, BigInteger, DateTime, Float, ForeignKey, Index, Integer, String
 from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column
 
 
@@ -51,6 +51,7 @@ class LabelRevision(Base):
     """
 
     __tablename__ = "label_revisions"
+    __table_args__ = (Index("ix_label_revisions_run_span", "run_id", "start_ns"),)
 
     revision: Mapped[int] = mapped_column(Integer, primary_key=True, autoincrement=True)
     label_id: Mapped[str] = mapped_column(String(32), index=True)

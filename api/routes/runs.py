@@ -22,7 +22,7 @@ from labeling import (
 )
 
 from .. import jobs
-from ..deps import Labeler, SessionDep, Viewer, WorkspaceDep
+from ..deps import Labeler, ReaderDep, SessionDep, Viewer, WorkspaceDep
 from ..payloads import WindowFormat, windows_response
 from ..schemas import (
     JobAccepted,
@@ -48,7 +48,7 @@ def _public(run: Run, labelled_ns: int) -> RunPublic:
 
 
 @router.get("", response_model=list[RunPublic])
-def runs(session: SessionDep, _: Viewer) -> list[RunPublic]:
+def runs(session: ReaderDep, _: Viewer) -> list[RunPublic]:
     covered: dict[str, int] = {}
     for interval in current_labels(session):
         covered[interval.run_id] = (
@@ -58,7 +58,7 @@ def runs(session: SessionDep, _: Viewer) -> list[RunPublic]:
 
 
 @router.get("/{run_id}", response_model=RunPublic)
-def run(run_id: str, session: SessionDep, _: Viewer) -> RunPublic:
+def run(run_id: str, session: ReaderDep, _: Viewer) -> RunPublic:
     labelled = sum(i.end_ns - i.start_ns for i in current_labels(session, run_id))
     return _public(require_run(session, run_id), labelled)
 
@@ -67,7 +67,6 @@ def run(run_id: str, session: SessionDep, _: Viewer) -> RunPublic:
 def upload(
     request: Request,
     ws: WorkspaceDep,
-    session: SessionDep,
     _: Labeler,
     file: Annotated[UploadFile, File(description=".bag, .mcap, or a rosbag2 folder as .zip/.tar")],
     robot: Annotated[str, Form(max_length=64)] = "panda",
@@ -88,15 +87,16 @@ def upload(
             shutil.rmtree(target) if target.is_dir() else target.unlink(missing_ok=True)
         raise
     params = {"path": str(stored.path), "robot": robot, "topic": topic, "digest": stored.digest}
-    job = jobs.submit(session, "ingest", f"{stored.digest}:{robot}:{topic}", params)
-    return JobAccepted(job_id=job.id)
+    with ws.session() as session:  # only now: the copy above must not hold the write lock
+        job = jobs.submit(session, "ingest", f"{stored.digest}:{robot}:{topic}", params)
+        return JobAccepted(job_id=job.id)
 
 
 @router.get("/{run_id}/signals", response_model=Signals)
 def signals(
     run_id: str,
     ws: WorkspaceDep,
-    session: SessionDep,
+    session: ReaderDep,
     _: Viewer,
     start_ns: int | None = None,
     end_ns: int | None = None,
@@ -112,7 +112,7 @@ def signals(
 
 
 @router.get("/{run_id}/labels", response_model=list[LabelPublic])
-def labels(run_id: str, session: SessionDep, _: Viewer) -> list:
+def labels(run_id: str, session: ReaderDep, _: Viewer) -> list:
     require_run(session, run_id)
     return current_labels(session, run_id)
 
@@ -145,7 +145,7 @@ def remove_label(run_id: str, label_id: str, session: SessionDep, token: Labeler
 
 
 @router.get("/{run_id}/labels/{label_id}/history", response_model=list[LabelRevisionPublic])
-def history(run_id: str, label_id: str, session: SessionDep, _: Viewer) -> list:
+def history(run_id: str, label_id: str, session: ReaderDep, _: Viewer) -> list:
     require_run(session, run_id)
     rows = [r for r in label_history(session, label_id) if r.run_id == run_id]
     if not rows:
@@ -168,7 +168,7 @@ def history(run_id: str, label_id: str, session: SessionDep, _: Viewer) -> list:
     },
 )
 def windows(
-    run_id: str, ws: WorkspaceDep, session: SessionDep, _: Viewer, format: WindowFormat = "arrow"
+    run_id: str, ws: WorkspaceDep, session: ReaderDep, _: Viewer, format: WindowFormat = "arrow"
 ) -> Response:
     require_run(session, run_id)
     return windows_response(ws.windows.read_run(run_id), format)
