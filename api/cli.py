@@ -267,33 +267,55 @@ def windows(settings: Settings, output: Output, run_id: str, out_path: Path) -> 
 @main.command()
 @common
 def demo(settings: Settings, output: Output) -> None:
-    """Simulate a source and a target robot log, ingest both, and show what was stored."""
+    """Simulate source and target robot logs, ingest them, label them from the simulator's
+    truth and build a dataset version of each robot."""
+    from dataset.versions import BuildRequest
     from ingest.simulate import simulate_run, write_log, write_truth
+
+    from .services.datasets import build_dataset, manifest_summary
 
     logs = settings.data_dir / "demo-logs"
     logs.mkdir(parents=True, exist_ok=True)
     ws = Workspace(settings)
-    for robot, fmt, name in (
-        ("source", "rosbag1", "source.bag"),
-        ("target", "mcap", "target.mcap"),
-    ):
-        path = logs / name
-        if not path.exists():
-            run = simulate_run(120.0, seed=1 if robot == "source" else 2, robot=robot)
-            write_log(run, path, fmt)
-            write_truth(run, path.with_name(path.name + ".truth.json"))
-        for outcome in ingest_path(ws, path, robot=robot, progress=progress_bar):
-            run_row = outcome.run
-            q = run_row.quality
+    try:
+        for robot, fmt, seeds in (("source", "rosbag1", (1, 2, 3)), ("target", "mcap", (4,))):
+            run_ids = []
+            for seed in seeds:
+                path = logs / f"{robot}-{seed}.{'bag' if fmt == 'rosbag1' else 'mcap'}"
+                truth = path.with_name(path.name + ".truth.json")
+                if not path.exists():
+                    run = simulate_run(120.0, seed=seed, robot=robot)
+                    write_log(run, path, fmt)
+                    write_truth(run, truth)
+                for outcome in ingest_path(ws, path, robot=robot, progress=progress_bar):
+                    row = outcome.run
+                    with ws.session() as session:
+                        added = import_labels(
+                            session, row.run_id, json.loads(truth.read_text()), "demo"
+                        )
+                    q = row.quality
+                    output.emit(
+                        run_summary(row) | {"labels_added": len(added)},
+                        f"{robot:6s} {path.name:14s} run {row.run_id}: {row.windows} windows, "
+                        f"{q['source_rate_hz']:.0f} Hz, jitter {q['jitter_us']:.0f} µs, "
+                        f"{q['dropouts']} dropped, {len(added)} labels imported",
+                    )
+                    run_ids.append(row.run_id)
+            manifest, _ = build_dataset(ws, BuildRequest(f"demo-{robot}", tuple(run_ids)))
+            summary = manifest_summary(manifest)
             output.emit(
-                run_summary(run_row),
-                f"{robot:6s} {name:12s} run {run_row.run_id}: {run_row.windows} windows, "
-                f"source {q['source_rate_hz']:.0f} Hz, jitter {q['jitter_us']:.0f} µs, "
-                f"{q['dropouts']} dropped, {q['segments']} segment(s)",
+                summary,
+                f"dataset demo-{robot} v{summary['version']}: {summary['windows']} "
+                f"windows {summary['splits']}, {summary['excluded_ambiguous']} ambiguous; "
+                f"counts {summary['counts']}",
             )
-    if not output.as_json:
-        click.echo(f"windows table: {ws.windows.path} (version {ws.windows.version()})")
-    ws.close()
+        if not output.as_json:
+            click.echo(
+                f"data dir: {settings.data_dir} — `contactlab serve --data-dir "
+                f"{settings.data_dir}` serves it over HTTP"
+            )
+    finally:
+        ws.close()
 
 
 @main.group()
