@@ -14,7 +14,7 @@ from fastapi.responses import JSONResponse, StreamingResponse
 WindowFormat = Literal["arrow", "parquet", "json"]
 ARROW_TYPE = "application/vnd.apache.arrow.stream"
 PARQUET_TYPE = "application/vnd.apache.parquet"
-STREAM_ROWS = 1024
+STREAM_ROWS = 8192
 
 
 class _Sink:

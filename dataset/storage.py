@@ -114,7 +114,7 @@ class WindowsTable:
             & (pc.field("t_start_ns") < end_ns)
         )
         data = table.to_pyarrow_dataset().to_table(filter=where)
-        return data.sort_by("t_start_ns").select(schema.names).cast(schema)
+        return in_order(data, ["t_start_ns"]).select(schema.names).cast(schema)
 
     def read_run(self, run_id: str, *, version: int | None = None) -> pa.Table:
         """A run's windows sorted by time, with fixed-size features and the schema metadata."""
@@ -125,7 +125,7 @@ class WindowsTable:
         if version is not None:
             table.load_as_version(version)
         data = table.to_pyarrow_dataset().to_table(filter=pc.field("run_id") == run_id)
-        data = data.sort_by([("segment", "ascending"), ("t_start_ns", "ascending")])
+        data = in_order(data, ["segment", "t_start_ns"])
         return data.select(schema.names).cast(schema)
 
 
@@ -194,6 +194,18 @@ def _remove_uncommitted(path: Path, before: set[str]) -> None:
     for file in _data_files(path) - before:
         if os.path.normpath(file) not in committed:
             Path(file).unlink(missing_ok=True)
+
+
+def in_order(table: pa.Table, keys: list[str]) -> pa.Table:
+    """``table`` sorted by ``keys``; free when it already is (tables are written in order).
+
+    Sorting decides on the key columns alone, and only a table out of order pays for moving
+    its 3 KB feature rows.
+    """
+    order = pc.sort_indices(table.select(keys), sort_keys=[(k, "ascending") for k in keys])
+    if pc.all(pc.equal(order, pa.array(range(len(order)), order.type))).as_py() in (True, None):
+        return table
+    return table.take(order)
 
 
 def _to_table_batch(batch: pa.RecordBatch, schema: pa.Schema) -> pa.RecordBatch:

@@ -26,9 +26,10 @@ from deltalake.exceptions import TableNotFoundError
 
 from .errors import DatasetError, UnknownDatasetError
 from .schema import LABELS, WindowSpec, window_schema
-from .storage import WindowsTable, atomic_write
+from .storage import WindowsTable, atomic_write, in_order
 
 MANIFEST_KEY = "contactlab.manifest"
+ORDER = ["run_id", "segment", "t_start_ns"]  # the row order of every dataset version
 POLICIES = ("majority", "causal")
 SPLITS = ("run", "random")
 NAME_PATTERN = re.compile(r"^[a-z0-9][a-z0-9._-]{0,63}$")
@@ -126,9 +127,7 @@ def read_version(
     table = DeltaTable(str(dataset_path(tables_dir, name)), version=version - 1)
     data = table.to_pyarrow_dataset()
     data = data.to_table(filter=pc.field("split") == split) if split else data.to_table()
-    data = data.sort_by(
-        [("run_id", "ascending"), ("segment", "ascending"), ("t_start_ns", "ascending")]
-    )
+    data = in_order(data, ORDER)
     end = None if limit is None else offset + limit
     data = data.slice(offset, None if end is None else max(end - offset, 0))
     schema = dataset_schema()
@@ -169,9 +168,7 @@ def build_version(
     present = set(pc.unique(data.column("run_id")).to_pylist())
     if request.runs is not None and (missing := sorted(set(request.runs) - present)):
         raise DatasetError(f"no windows for run(s) {', '.join(missing)}")
-    data = data.sort_by(
-        [("run_id", "ascending"), ("segment", "ascending"), ("t_start_ns", "ascending")]
-    )
+    data = in_order(data, ORDER)
 
     window_labels, ambiguous = label_windows(data, labels, request.policy, windows.spec)
     keep = window_labels != ""
