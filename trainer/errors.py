@@ -1,0 +1,5 @@
+"""Errors raised by the trainer."""
+
+
+class TrainerError(Exception):
+    """A training or evaluation request that cannot be met; the message says why."""
