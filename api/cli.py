@@ -25,7 +25,21 @@ from .services.ingest import ingest_path, run_summary
 from .settings import Settings
 from .workspace import Workspace
 
-BAD_INPUT = (IngestError, DatasetError, LabelingError, click.BadParameter)
+BAD_INPUT: tuple[type[Exception], ...] = (
+    IngestError,
+    DatasetError,
+    LabelingError,
+    click.BadParameter,
+)
+
+
+def _bad_input() -> tuple[type[Exception], ...]:
+    """Domain errors that mean "your input": the trainer's only once it is importable."""
+    try:
+        from trainer.errors import TrainerError
+    except ImportError:  # torch is an optional extra
+        return BAD_INPUT
+    return (*BAD_INPUT, TrainerError)
 
 
 class ContactlabGroup(click.Group):
@@ -34,7 +48,7 @@ class ContactlabGroup(click.Group):
     def invoke(self, ctx: click.Context) -> Any:
         try:
             return super().invoke(ctx)
-        except BAD_INPUT as err:
+        except _bad_input() as err:
             click.echo(f"contactlab: error: {_one_line(err)}", err=True)
             sys.exit(2)
         except (click.exceptions.Exit, click.exceptions.Abort, click.ClickException):
@@ -444,3 +458,96 @@ def serve(settings: Settings, output: Output, host: str, port: int) -> None:
     if secret:
         click.echo(f"No tokens yet: created an admin token (shown once): {secret}", err=True)
     uvicorn.run(create_app(settings), host=host, port=port, log_level="info")
+
+
+def _dataset_ref(text: str) -> tuple[str, int | None]:
+    name, _, version = text.partition("@")
+    if version and not version.isdigit():
+        raise click.BadParameter(f"bad dataset version in {text!r}; use NAME or NAME@VERSION")
+    return name, int(version) if version else None
+
+
+@main.command()
+@click.option("--dataset", "dataset_ref", required=True, help="NAME or NAME@VERSION.")
+@click.option(
+    "--arch",
+    type=click.Choice(["conv1d", "conv2d", "facenet"]),
+    default="conv1d",
+    show_default=True,
+)
+@click.option(
+    "--loss",
+    type=click.Choice(["triplet", "pairwise", "magnet", "ce"]),
+    default="triplet",
+    show_default=True,
+)
+@click.option(
+    "--target", type=click.Choice(["3class", "5class"]), default="3class", show_default=True
+)
+@click.option("--epochs", type=click.IntRange(min=1), default=30, show_default=True)
+@click.option("--seed", type=int, default=0, show_default=True)
+@common
+def train(
+    settings: Settings,
+    output: Output,
+    dataset_ref: str,
+    arch: str,
+    loss: str,
+    target: str,
+    epochs: int,
+    seed: int,
+) -> None:
+    """Train on a dataset version, evaluate on its test split, register the model."""
+    from trainer.train import TrainConfig
+
+    from .services.training import train_model
+
+    name, version = _dataset_ref(dataset_ref)
+    config = TrainConfig(arch=arch, loss=loss, target=target, epochs=epochs, seed=seed)
+    bar = tqdm(total=100, unit="%", file=sys.stderr, disable=not sys.stderr.isatty(), leave=False)
+
+    def progress(fraction: float, what: str) -> None:
+        bar.n = round(100 * fraction)
+        bar.set_description(what)
+        bar.refresh()
+
+    ws = Workspace(settings)
+    try:
+        result = train_model(ws, name, version, config, progress)
+    finally:
+        bar.close()
+        ws.close()
+    m = result["metrics"]
+    output.emit(
+        result,
+        f"registered {result['model']} v{result['version']} "
+        f"(champion: {result['champion']}; {result['champion_reason']}): accuracy "
+        f"{m['accuracy']:.4f}, contact accuracy {m['contact_accuracy']:.4f}, "
+        f"confusion {m['confusion_matrix']}",
+    )
+
+
+@main.command()
+@click.option("--model", "model_ref", required=True, help="NAME, NAME@VERSION or NAME@champion.")
+@click.option("--dataset", "dataset_ref", required=True, help="NAME or NAME@VERSION.")
+@click.option("--split", type=click.Choice(["test", "all"]), default="test", show_default=True)
+@common
+def evaluate(
+    settings: Settings, output: Output, model_ref: str, dataset_ref: str, split: str
+) -> None:
+    """Score a registered model on a dataset version without retraining."""
+    from .services.training import evaluate_model
+
+    name, version = _dataset_ref(dataset_ref)
+    ws = Workspace(settings)
+    try:
+        result = evaluate_model(ws, model_ref, name, version, split)
+    finally:
+        ws.close()
+    m = result["metrics"]
+    output.emit(
+        result,
+        f"{result['model']} v{result['version']} on {name}@{result['dataset_version']} "
+        f"({split}): accuracy {m['accuracy']:.4f}, contact accuracy "
+        f"{m['contact_accuracy']:.4f}, confusion {m['confusion_matrix']}",
+    )

@@ -1,0 +1,144 @@
+"""Training, evaluation and the champion rule, shared by the CLI, HTTP jobs and the worker."""
+
+from __future__ import annotations
+
+import tempfile
+from collections.abc import Callable
+from pathlib import Path
+
+from dataset.versions import dataset_path, get_manifest
+
+from ..settings import Settings
+from ..workspace import Workspace
+
+
+def registry_for(settings: Settings):  # type: ignore[no-untyped-def]
+    from trainer.registry import Registry
+
+    uri = settings.mlflow_uri or f"sqlite:///{(settings.data_dir / 'mlflow.db').resolve()}"
+    return Registry(uri, settings.data_dir / "mlartifacts")
+
+
+def train_model(
+    ws: Workspace,
+    dataset: str,
+    version: int | None,
+    config,  # trainer.train.TrainConfig
+    progress: Callable[[float, str], None] | None = None,
+) -> dict:
+    """Train on ``dataset@version``'s train split, score its test split, register the model,
+    and move ``champion`` to it if it beats the champion on that same test split."""
+    from trainer.data import classes_for, load_windows
+    from trainer.errors import TrainerError
+    from trainer.evaluate import metrics, plot_confusion, plot_curves, plot_embedding, predict
+    from trainer.export import export, load
+    from trainer.train import train
+
+    config.validate()
+    tables = ws.settings.layout.tables_dir
+    manifest = get_manifest(tables, dataset, version)
+    v = manifest["version"]
+    classes = classes_for(config.target)
+    train_windows = load_windows(tables, dataset, v, "train", config.target)
+    test_windows = load_windows(tables, dataset, v, "test", config.target)
+    if len(test_windows) == 0:
+        raise TrainerError(
+            f"{dataset}@{v} has no test windows: build it from more runs (or with the random split)"
+        )
+    trained = train(config, train_windows, classes, progress)
+    probs, embeddings = predict(trained.model, test_windows.x)
+    scores = metrics(test_windows.y, probs.argmax(axis=1), classes)
+
+    recipe = f"{config.arch} + {config.loss}, {config.target}"
+    with tempfile.TemporaryDirectory(prefix="contactlab-train-") as tmp:
+        work = Path(tmp)
+        metadata = {
+            "classes": list(classes),
+            "dataset": dataset,
+            "dataset_version": v,
+            "window": manifest["window"],
+            **config.params(),
+        }
+        artifact = export(trained.model, work / "model.pt", metadata)
+        plots = [
+            plot_confusion(scores, work / "confusion_matrix.png", f"{recipe}: test"),
+            plot_embedding(
+                embeddings,
+                test_windows.y,
+                classes,
+                work / "embedding_pca.png",
+                f"{recipe}: test embeddings (PCA)",
+            ),
+            plot_curves(trained.history, work / "training_curves.png", recipe),
+        ]
+        registry = registry_for(ws.settings)
+        params = config.params() | {"window": str(manifest["window"])}
+        name, model_version, _run = registry.log(
+            params=params,
+            metrics=scores,
+            manifest=manifest,
+            dataset_path=dataset_path(tables, dataset),
+            artifact=artifact,
+            plots=plots,
+            history=trained.history,
+            target=config.target,
+        )
+        champion = registry.champion(name)
+        if champion is None:
+            promoted, reason = True, "first version"
+        else:
+            module, _ = load(registry.artifact(name, champion))
+            champion_probs, _ = predict(module, test_windows.x)
+            champion_accuracy = metrics(test_windows.y, champion_probs.argmax(axis=1), classes)[
+                "accuracy"
+            ]
+            promoted = scores["accuracy"] > champion_accuracy
+            reason = (
+                f"test accuracy {scores['accuracy']:.4f} vs champion v{champion} "
+                f"{champion_accuracy:.4f} on {dataset}@{v}"
+            )
+        if promoted:
+            registry.promote(name, model_version, reason)
+    return {
+        "model": name,
+        "version": model_version,
+        "metrics": scores,
+        "dataset": dataset,
+        "dataset_version": v,
+        "champion": promoted,
+        "champion_reason": reason,
+    }
+
+
+def evaluate_model(
+    ws: Workspace, model_ref: str, dataset: str, version: int | None, split: str = "test"
+) -> dict:
+    """Score a registered model on any dataset version (e.g. another robot's) as it is."""
+    from trainer.data import load_windows
+    from trainer.errors import TrainerError
+    from trainer.evaluate import metrics, predict
+    from trainer.export import load
+    from trainer.registry import ModelRef
+
+    if split not in ("test", "all", "train"):
+        raise TrainerError(f"unknown split {split!r}; choose test, train or all")
+    ref = ModelRef.parse(model_ref)
+    registry = registry_for(ws.settings)
+    number, _ = registry.version(ref)
+    module, meta = load(registry.artifact(ref.name, number))
+    tables = ws.settings.layout.tables_dir
+    manifest = get_manifest(tables, dataset, version)
+    windows = load_windows(
+        tables, dataset, manifest["version"], None if split == "all" else split, meta["target"]
+    )
+    if len(windows) == 0:
+        raise TrainerError(f"{dataset}@{manifest['version']} has no {split} windows")
+    probs, _ = predict(module, windows.x)
+    return {
+        "model": ref.name,
+        "version": number,
+        "dataset": dataset,
+        "dataset_version": manifest["version"],
+        "split": split,
+        "metrics": metrics(windows.y, probs.argmax(axis=1), tuple(meta["classes"])),
+    }

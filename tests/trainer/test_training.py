@@ -1,0 +1,160 @@
+"""Training end to end on simulated data: registry lineage, the champion rule, the artifact."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import torch
+
+from api.services.datasets import build_dataset
+from api.services.ingest import ingest_path
+from api.services.training import evaluate_model, registry_for, train_model
+from api.settings import Settings
+from api.workspace import Workspace
+from dataset.versions import BuildRequest
+from ingest.simulate import simulate_run, write_log
+from labeling import import_labels
+from trainer.data import Normalizer, classes_for, load_windows
+from trainer.errors import TrainerError
+from trainer.export import load
+from trainer.networks import NETWORKS, Classifier
+from trainer.train import TrainConfig
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    root = tmp_path_factory.mktemp("train")
+    ws = Workspace(Settings(data_dir=root / "data"))
+    for robot, seeds in (("source", (1, 2, 3)), ("target", (7,))):
+        ids = []
+        for seed in seeds:
+            sim = simulate_run(25.0, seed=seed, robot=robot)
+            path = root / f"{robot}{seed}.bag"
+            write_log(sim, path, "rosbag1")
+            (outcome,) = ingest_path(ws, path, robot=robot)
+            with ws.session() as session:
+                import_labels(session, outcome.run.run_id, sim.truth, "truth")
+            ids.append(outcome.run.run_id)
+        build_dataset(ws, BuildRequest(robot, tuple(ids)))
+    config = TrainConfig(arch="conv1d", loss="triplet", epochs=3, seed=0)
+    first = train_model(ws, "source", None, config)
+    second = train_model(ws, "source", 1, config)  # same recipe and seed: the same scores
+    yield ws, first, second
+    ws.close()
+
+
+def test_every_network_maps_windows_to_64_dims():
+    for name, network in NETWORKS.items():
+        out = network()(torch.randn(3, 28, 28))
+        assert out.shape == (3, 64), name
+    assert Classifier(5)(torch.randn(3, 64)).shape == (3, 5)
+
+
+def test_metrics_and_registry_lineage(trained):
+    ws, first, _ = trained
+    m = first["metrics"]
+    assert m["classes"] == ["non_contact", "intentional", "collision"]
+    matrix = np.array(m["confusion_matrix"])
+    assert matrix.sum() == m["windows"] and np.trace(matrix) / matrix.sum() == pytest.approx(
+        m["accuracy"]
+    )
+    assert m["accuracy"] > 0.8 and m["contact_accuracy"] >= m["accuracy"]
+    registry = registry_for(ws.settings)
+    (v1, v2) = registry.versions("contact-3class")
+    assert (v1["version"], v2["version"]) == (1, 2)
+    run = registry.client.get_run(v1["run_id"])
+    assert run.data.params["arch"] == "conv1d" and run.data.params["loss"] == "triplet"
+    assert run.data.metrics["accuracy"] == pytest.approx(m["accuracy"])
+    (dataset_input,) = run.inputs.dataset_inputs
+    manifest = json.loads(
+        registry.mlflow.artifacts.load_text(f"runs:/{v1['run_id']}/dataset_manifest.json")
+    )
+    assert dataset_input.dataset.name == "source@1"
+    assert manifest["digest"].startswith(dataset_input.dataset.digest)
+    artifacts = {a.path for a in registry.client.list_artifacts(v1["run_id"], "plots")}
+    assert artifacts == {
+        "plots/confusion_matrix.png",
+        "plots/embedding_pca.png",
+        "plots/training_curves.png",
+    }
+    model_info = registry.mlflow.models.get_model_info("models:/contact-3class/1")
+    assert tuple(model_info.signature.inputs.to_dict()[0]["tensor-spec"]["shape"]) == (-1, 28, 28)
+
+
+def test_champion_moves_only_to_a_better_model(trained):
+    ws, first, second = trained
+    assert first["champion"] and first["champion_reason"] == "first version"
+    assert second["metrics"]["accuracy"] == first["metrics"]["accuracy"]  # seeded: identical
+    assert not second["champion"]  # a tie keeps the champion
+    assert registry_for(ws.settings).champion("contact-3class") == 1
+
+
+def test_artifact_runs_in_a_fresh_process_without_contactlab(trained, tmp_path):
+    ws, first, _ = trained
+    path = registry_for(ws.settings).artifact("contact-3class", first["version"])
+    windows = load_windows(ws.settings.layout.tables_dir, "source", 1, "test", "3class")
+    np.save(tmp_path / "x.npy", windows.x[:64])
+    script = f"""
+import importlib.util, os, sys
+# Hide the project, however it is installed (an editable install adds a finder class; a
+# source checkout may be on sys.path): only torch and numpy remain importable.
+sys.meta_path = [f for f in sys.meta_path if "editable" not in getattr(f, "__module__", "")]
+sys.path = [p for p in sys.path if not os.path.exists(os.path.join(p or ".", "trainer"))]
+sys.path_importer_cache.clear()
+for name in ("api", "trainer", "dataset", "ingest", "labeling"):
+    assert importlib.util.find_spec(name) is None, name
+import json, numpy as np, torch
+model = torch.jit.load({str(path)!r})
+probs = model(torch.from_numpy(np.load({str(tmp_path / "x.npy")!r})))
+print(json.dumps({{"sums": probs.sum(dim=1).tolist(), "predicted": probs.argmax(dim=1).tolist()}}))
+"""
+    out = subprocess.run(
+        [sys.executable, "-I", "-c", script],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        check=True,
+    ).stdout
+    result = json.loads(out.strip().splitlines()[-1])
+    assert result["sums"] == pytest.approx([1.0] * 64, abs=1e-5)
+    module, meta = load(path)
+    expected = module(torch.from_numpy(windows.x[:64])).argmax(dim=1).tolist()
+    assert result["predicted"] == expected
+    assert meta["classes"] == list(classes_for("3class")) and meta["arch"] == "conv1d"
+
+
+def test_saved_normalisation_is_the_training_splits(trained):
+    ws, first, _ = trained
+    module, _ = load(registry_for(ws.settings).artifact("contact-3class", first["version"]))
+    train = load_windows(ws.settings.layout.tables_dir, "source", 1, "train", "3class")
+    # The validation runs are carved out of the training split before fitting.
+    from trainer.data import carve_validation
+
+    fit, _ = carve_validation(train, seed=0)
+    norm = Normalizer.fit(fit.x)
+    np.testing.assert_allclose(module.mean.numpy(), norm.mean, rtol=1e-6)
+    np.testing.assert_allclose(module.std.numpy(), norm.std, rtol=1e-6)
+    x = fit.x[:10]
+    np.testing.assert_allclose(norm.apply(x) * norm.std + norm.mean, x, rtol=1e-4, atol=1e-4)
+
+
+def test_evaluate_on_another_robots_dataset(trained):
+    ws, first, _ = trained
+    result = evaluate_model(ws, "contact-3class@champion", "target", None, split="all")
+    assert result["version"] == first["version"] and result["dataset"] == "target"
+    total = np.array(result["metrics"]["confusion_matrix"]).sum()
+    assert total == result["metrics"]["windows"] > 0
+    with pytest.raises(TrainerError, match="no model contact-3class@9"):
+        evaluate_model(ws, "contact-3class@9", "target", None)
+
+
+def test_bad_training_requests(trained):
+    ws, _, _ = trained
+    with pytest.raises(TrainerError, match="unknown arch"):
+        train_model(ws, "source", None, TrainConfig(arch="resnet"))
+    with pytest.raises(TrainerError, match="no test windows"):
+        train_model(ws, "target", None, TrainConfig(epochs=1))  # one run: all of it is train

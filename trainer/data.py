@@ -1,0 +1,87 @@
+"""Training data from a dataset version: windows, class targets, normalisation, splits."""
+
+from __future__ import annotations
+
+import hashlib
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from dataset.schema import CLASSES_3, LABEL_TO_CLASS_3, LABELS, N_CHANNELS, WINDOW_SAMPLES
+from dataset.versions import get_manifest, read_version
+
+from .errors import TrainerError
+
+TARGETS = {"3class": CLASSES_3, "5class": LABELS}
+
+
+@dataclass
+class Windows:
+    x: np.ndarray  # (n, 28, 28) float32, (time, channel)
+    y: np.ndarray  # (n,) int64 class index under the target
+    run_ids: np.ndarray  # (n,) str
+
+    def __len__(self) -> int:
+        return len(self.y)
+
+    def subset(self, mask: np.ndarray) -> Windows:
+        return Windows(self.x[mask], self.y[mask], self.run_ids[mask])
+
+
+def classes_for(target: str) -> tuple[str, ...]:
+    if target not in TARGETS:
+        raise TrainerError(f"unknown target {target!r}; choose {', '.join(TARGETS)}")
+    return TARGETS[target]
+
+
+def load_windows(
+    tables_dir: Path, name: str, version: int, split: str | None, target: str
+) -> Windows:
+    classes = classes_for(target)
+    table = read_version(tables_dir, name, version, split=split)
+    n = table.num_rows
+    features = table.column("features").combine_chunks().flatten().to_numpy()
+    x = features.reshape(n, WINDOW_SAMPLES, N_CHANNELS).astype(np.float32, copy=False)
+    labels = table.column("label").to_pylist()
+    names = [LABEL_TO_CLASS_3[label] for label in labels] if target == "3class" else labels
+    y = np.array([classes.index(c) for c in names], dtype=np.int64)
+    return Windows(x, y, np.array(table.column("run_id").to_pylist(), dtype=object))
+
+
+def resolve_version(tables_dir: Path, name: str, version: int | None) -> dict:
+    """The manifest of ``name@version`` (latest when None)."""
+    return get_manifest(tables_dir, name, version)
+
+
+@dataclass
+class Normalizer:
+    """Per-channel standardisation fitted on the training split; saved with the model."""
+
+    mean: np.ndarray  # (28,)
+    std: np.ndarray  # (28,)
+
+    @classmethod
+    def fit(cls, x: np.ndarray) -> Normalizer:
+        mean = x.mean(axis=(0, 1))
+        std = x.std(axis=(0, 1))
+        return cls(mean.astype(np.float32), np.where(std > 1e-8, std, 1.0).astype(np.float32))
+
+    def apply(self, x: np.ndarray) -> np.ndarray:
+        return ((x - self.mean) / self.std).astype(np.float32)
+
+
+def carve_validation(train: Windows, seed: int, fraction: float = 0.2) -> tuple[Windows, Windows]:
+    """Hold out whole training runs for early stopping (random windows if under three runs)."""
+    runs = sorted(
+        set(train.run_ids.tolist()),
+        key=lambda r: hashlib.sha256(f"val:{seed}:{r}".encode()).hexdigest(),
+    )
+    if len(runs) >= 3:
+        held = set(runs[: max(1, round(fraction * len(runs)))])
+        mask = np.array([r in held for r in train.run_ids.tolist()])
+    else:
+        mask = np.random.default_rng(seed).uniform(size=len(train)) < fraction
+    if mask.all() or not mask.any():
+        raise TrainerError("too few training windows to hold out a validation set")
+    return train.subset(~mask), train.subset(mask)

@@ -1,0 +1,129 @@
+"""Scores on a test split (the paper's Tables II and III) and the plots people look at."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import torch
+
+BATCH = 4096
+
+
+def predict(model: torch.nn.Module, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(probabilities (n, classes), embeddings (n, 64)) from a Deployable or its TorchScript."""
+    probs, embs = [], []
+    with torch.no_grad():
+        for i in range(0, len(x), BATCH):
+            batch = torch.from_numpy(np.array(x[i : i + BATCH], dtype=np.float32))
+            probs.append(model(batch).numpy())
+            embs.append(model.embed(batch).numpy())
+    return np.concatenate(probs), np.concatenate(embs)
+
+
+def metrics(y_true: np.ndarray, y_pred: np.ndarray, classes: tuple[str, ...]) -> dict:
+    """Accuracy, contact-vs-no-contact accuracy, per-class precision/recall, detection
+    failures (missed) and false alarms per class, and the confusion matrix (rows: true)."""
+    k = len(classes)
+    matrix = np.zeros((k, k), dtype=int)
+    np.add.at(matrix, (y_true, y_pred), 1)
+    per_class = {}
+    for i, name in enumerate(classes):
+        tp = int(matrix[i, i])
+        support = int(matrix[i].sum())
+        predicted = int(matrix[:, i].sum())
+        per_class[name] = {
+            "support": support,
+            "precision": tp / predicted if predicted else 0.0,
+            "recall": tp / support if support else 0.0,
+            "detection_failures": support - tp,
+            "false_alarms": predicted - tp,
+        }
+    contact_true, contact_pred = y_true != 0, y_pred != 0  # class 0 is non_contact
+    n = max(len(y_true), 1)
+    return {
+        "accuracy": float((y_true == y_pred).sum() / n),
+        "contact_accuracy": float((contact_true == contact_pred).sum() / n),
+        "classes": list(classes),
+        "confusion_matrix": matrix.tolist(),
+        "per_class": per_class,
+        "windows": len(y_true),
+    }
+
+
+def plot_confusion(result: dict, path: Path, title: str) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    matrix = np.array(result["confusion_matrix"])
+    fig, ax = plt.subplots(figsize=(4.8, 4.2))
+    ax.imshow(matrix, cmap="Blues")
+    ax.set_xticks(range(len(result["classes"])), result["classes"], rotation=35, ha="right")
+    ax.set_yticks(range(len(result["classes"])), result["classes"])
+    ax.set_xlabel("predicted")
+    ax.set_ylabel("true")
+    for (i, j), v in np.ndenumerate(matrix):
+        ax.text(
+            j,
+            i,
+            str(v),
+            ha="center",
+            va="center",
+            color="white" if v > matrix.max() / 2 else "black",
+        )
+    ax.set_title(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def plot_embedding(
+    embeddings: np.ndarray, y: np.ndarray, classes: tuple[str, ...], path: Path, title: str
+) -> Path:
+    """PCA of the test embeddings coloured by class (the paper's Fig. 5)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    centred = embeddings - embeddings.mean(axis=0)
+    _, _, vt = np.linalg.svd(centred, full_matrices=False)
+    xy = centred @ vt[:2].T
+    fig, ax = plt.subplots(figsize=(5, 4.2))
+    for i, name in enumerate(classes):
+        sel = y == i
+        if sel.any():
+            ax.scatter(xy[sel, 0], xy[sel, 1], s=6, alpha=0.6, label=name)
+    ax.set_xlabel("PC 1")
+    ax.set_ylabel("PC 2")
+    ax.legend(fontsize=7, markerscale=2)
+    ax.set_title(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def plot_curves(history: dict[str, list[float]], path: Path, title: str) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (left, right) = plt.subplots(1, 2, figsize=(8, 3.2))
+    left.plot(history.get("train_loss", []), label="train")
+    left.plot(history.get("val_loss", []), label="validation")
+    left.set_xlabel("epoch")
+    left.set_ylabel("objective")
+    left.legend()
+    right.plot(history.get("val_accuracy", []))
+    right.set_xlabel("epoch (classifier)")
+    right.set_ylabel("validation accuracy")
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
