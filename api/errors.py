@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from functools import cache
+
 from fastapi import FastAPI, Request
 from fastapi.responses import JSONResponse
 
@@ -18,7 +20,7 @@ from labeling import (
 
 from .uploads import UploadTooLargeError
 
-STATUS: list[tuple[type[Exception], int]] = [  # first match wins: subclasses before bases
+BASE_STATUS: list[tuple[type[Exception], int]] = [  # first match wins: subclasses first
     (UnknownRunError, 404),
     (UnknownLabelError, 404),
     (UnknownDatasetError, 404),
@@ -32,11 +34,20 @@ STATUS: list[tuple[type[Exception], int]] = [  # first match wins: subclasses be
 ]
 
 
+@cache
+def status_table() -> tuple[tuple[type[Exception], int], ...]:
+    try:  # the trainer needs torch, an optional extra
+        from trainer.errors import TrainerError, UnknownModelError
+    except ImportError:
+        return tuple(BASE_STATUS)
+    return ((UnknownModelError, 404), *BASE_STATUS, (TrainerError, 422))
+
+
 def install(app: FastAPI) -> None:
-    for kind, _ in STATUS:
+    for kind, _ in status_table():
         app.add_exception_handler(kind, _handle)
 
 
 async def _handle(request: Request, exc: Exception) -> JSONResponse:
-    status = next(code for kind, code in STATUS if isinstance(exc, kind))
+    status = next(code for kind, code in status_table() if isinstance(exc, kind))
     return JSONResponse({"detail": " ".join(str(exc).split())}, status_code=status)

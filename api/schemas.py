@@ -152,3 +152,35 @@ class TokenCreate(BaseModel):
 class TokenCreated(BaseModel):
     token: str
     role: str
+
+
+class TrainingRequest(BaseModel):
+    dataset: str
+    version: int | None = None
+    arch: Literal["conv1d", "conv2d", "facenet"] = "conv1d"
+    loss: Literal["triplet", "pairwise", "magnet", "ce"] = "triplet"
+    target: Literal["3class", "5class"] = "3class"
+    epochs: int = Field(30, ge=1, le=500)
+    seed: int = 0
+
+
+class ModelVersionPublic(BaseModel):
+    name: str
+    version: int
+    run_id: str
+    champion: bool
+    tags: dict[str, str]
+    metrics: dict[str, Any]
+
+
+class PredictRequest(BaseModel):
+    windows: list[list[float]] = Field(min_length=1, max_length=4096)
+    version: int | None = Field(None, description="default: the champion")
+
+
+class Prediction(BaseModel):
+    model: str
+    version: int
+    classes: list[str]
+    probabilities: list[list[float]]
+    predicted: list[str]

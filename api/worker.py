@@ -22,7 +22,13 @@ from .services.ingest import ingest_path, run_summary
 from .workspace import Workspace
 
 log = logging.getLogger("contactlab.worker")
-BAD_INPUT = (IngestError, DatasetError, LabelingError)
+BAD_INPUT: tuple[type[Exception], ...] = (IngestError, DatasetError, LabelingError)
+try:  # the trainer needs torch, an optional extra
+    from trainer.errors import TrainerError
+
+    BAD_INPUT = (*BAD_INPUT, TrainerError)
+except ImportError:
+    pass
 PROGRESS_EVERY_S = 0.5
 
 
@@ -36,6 +42,7 @@ class Worker:
         self.handlers: dict[str, Callable[[str, dict[str, Any]], dict[str, Any]]] = {
             "ingest": self._ingest,
             "dataset_build": self._dataset_build,
+            "train": self._train,
         }
 
     def start(self) -> None:
@@ -103,6 +110,23 @@ class Worker:
             "run_ids": [o.run.run_id for o in outcomes],
             "runs": [run_summary(o.run) | {"created": o.created} for o in outcomes],
         }
+
+    def _train(self, job_id: str, params: dict[str, Any]) -> dict[str, Any]:
+        from trainer.train import TrainConfig
+
+        from .services.training import train_model
+
+        config = TrainConfig(**{k: v for k, v in params.items() if k not in ("dataset", "version")})
+        last = 0.0
+
+        def progress(fraction: float, _what: str) -> None:
+            nonlocal last
+            if time.monotonic() - last >= PROGRESS_EVERY_S:
+                last = time.monotonic()
+                with self.ws.session() as session:
+                    jobs.set_progress(session, job_id, fraction)
+
+        return train_model(self.ws, params["dataset"], params["version"], config, progress)
 
     def _dataset_build(self, job_id: str, params: dict[str, Any]) -> dict[str, Any]:
         runs = params.get("runs")

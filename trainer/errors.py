@@ -3,3 +3,7 @@
 
 class TrainerError(Exception):
     """A training or evaluation request that cannot be met; the message says why."""
+
+
+class UnknownModelError(TrainerError):
+    """No registered model or version by that name."""

@@ -18,7 +18,7 @@ import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
-from .errors import TrainerError
+from .errors import TrainerError, UnknownModelError
 
 CHAMPION = "champion"
 EXPERIMENT = "contactlab"
@@ -159,7 +159,7 @@ class Registry:
             else:
                 mv = self.client.get_model_version(ref.name, str(ref.version))
         except MlflowException as err:
-            raise TrainerError(f"no model {ref.name}@{ref.alias or ref.version}") from err
+            raise UnknownModelError(f"no model {ref.name}@{ref.alias or ref.version}") from err
         return int(mv.version), mv
 
     def champion(self, name: str) -> int | None:

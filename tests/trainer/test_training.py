@@ -158,3 +158,59 @@ def test_bad_training_requests(trained):
         train_model(ws, "source", None, TrainConfig(arch="resnet"))
     with pytest.raises(TrainerError, match="no test windows"):
         train_model(ws, "target", None, TrainConfig(epochs=1))  # one run: all of it is train
+
+
+def test_models_over_http(trained):
+    from fastapi.testclient import TestClient
+
+    from api.app import create_app
+    from tests.conftest import make_tokens
+
+    ws, first, _ = trained
+    tokens = make_tokens(ws.settings)
+    with TestClient(create_app(ws.settings)) as client:
+        viewer = {"Authorization": f"Bearer {tokens['viewer']}"}
+        admin = {"Authorization": f"Bearer {tokens['admin']}"}
+        assert client.get("/api/v1/models", headers=viewer).json() == ["contact-3class"]
+        champion = client.get("/api/v1/models/contact-3class/champion", headers=viewer).json()
+        assert (
+            champion["version"] == 1
+            and champion["metrics"]["accuracy"] == first["metrics"]["accuracy"]
+        )
+        assert champion["tags"]["dataset"] == "source"
+        blob = client.get("/api/v1/models/contact-3class/versions/1/artifact", headers=viewer)
+        assert blob.status_code == 200 and blob.content[:2] == b"PK"  # TorchScript is a zip
+        windows = load_windows(ws.settings.layout.tables_dir, "source", 1, "test", "3class")
+        body = {"windows": windows.x[:5].reshape(5, -1).tolist()}
+        out = client.post("/api/v1/models/contact-3class/predict", headers=viewer, json=body).json()
+        module, _ = load(registry_for(ws.settings).artifact("contact-3class", 1))
+        expected = module(torch.from_numpy(windows.x[:5])).detach().numpy()
+        np.testing.assert_allclose(out["probabilities"], expected, atol=1e-5)
+        bad = client.post(
+            "/api/v1/models/contact-3class/predict", headers=viewer, json={"windows": [[0.0] * 10]}
+        )
+        assert bad.status_code == 422
+        assert client.get("/api/v1/models/nope/versions", headers=viewer).status_code == 404
+        refused = client.post("/api/v1/training-jobs", headers=viewer, json={"dataset": "source"})
+        assert refused.status_code == 403
+        started = client.post(
+            "/api/v1/training-jobs",
+            headers=admin,
+            json={"dataset": "source", "epochs": 1, "arch": "facenet", "loss": "ce"},
+        )
+        assert started.status_code == 202
+        again = client.post(
+            "/api/v1/training-jobs",
+            headers=admin,
+            json={"dataset": "source", "epochs": 1, "arch": "facenet", "loss": "ce"},
+        )
+        assert again.json()["job_id"] == started.json()["job_id"]
+        import time
+
+        for _ in range(600):
+            job = client.get(f"/api/v1/jobs/{started.json()['job_id']}", headers=viewer).json()
+            if job["state"] in ("succeeded", "failed"):
+                break
+            time.sleep(0.1)
+        assert job["state"] == "succeeded", job
+        assert job["result"]["version"] == 3 and job["result"]["model"] == "contact-3class"

@@ -1,0 +1,109 @@
+"""Training jobs and the model registry: versions, metrics, lineage, the artifact, predictions."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from fastapi import APIRouter, HTTPException
+from fastapi.responses import FileResponse
+
+from dataset.versions import get_manifest
+
+from .. import jobs
+from ..deps import Admin, SessionDep, Viewer, WorkspaceDep
+from ..schemas import (
+    JobAccepted,
+    ModelVersionPublic,
+    Prediction,
+    PredictRequest,
+    TrainingRequest,
+    errors,
+)
+from ..services.training import registry_for
+
+router = APIRouter(tags=["models"], responses=errors(401, 403, 422, 404))
+
+
+@router.post("/training-jobs", response_model=JobAccepted, status_code=202)
+def start_training(
+    body: TrainingRequest, ws: WorkspaceDep, session: SessionDep, _: Admin
+) -> JobAccepted:
+    """Train, evaluate and register a model in a background job (progress per epoch).
+
+    The same recipe on the same dataset version is the same job: a retry gets its id.
+    """
+    from trainer.train import TrainConfig
+
+    TrainConfig(**body.model_dump(exclude={"dataset", "version"})).validate()
+    manifest = get_manifest(ws.settings.layout.tables_dir, body.dataset, body.version)
+    params = body.model_dump() | {"version": manifest["version"]}
+    job = jobs.submit(session, "train", f"train:{sorted(params.items())!r}", params)
+    return JobAccepted(job_id=job.id)
+
+
+def _registry(ws):  # type: ignore[no-untyped-def]
+    return registry_for(ws.settings)
+
+
+@router.get("/models", response_model=list[str])
+def models(ws: WorkspaceDep, _: Viewer) -> list[str]:
+    return sorted(m.name for m in _registry(ws).client.search_registered_models())
+
+
+@router.get("/models/{name}/versions", response_model=list[ModelVersionPublic])
+def versions(name: str, ws: WorkspaceDep, _: Viewer) -> list[dict[str, Any]]:
+    rows = _registry(ws).versions(name)
+    if not rows:
+        raise HTTPException(404, f"no model {name}")
+    return rows
+
+
+@router.get("/models/{name}/champion", response_model=ModelVersionPublic)
+def champion(name: str, ws: WorkspaceDep, _: Viewer) -> dict[str, Any]:
+    for row in _registry(ws).versions(name):
+        if row["champion"]:
+            return row
+    raise HTTPException(404, f"model {name} has no champion")
+
+
+@router.get(
+    "/models/{name}/versions/{version}/artifact",
+    response_class=FileResponse,
+    responses={
+        200: {
+            "content": {"application/octet-stream": {}},
+            "description": "TorchScript file: torch.jit.load(f)(x) → probabilities",
+        }
+    },
+)
+def artifact(name: str, version: int, ws: WorkspaceDep, _: Viewer) -> FileResponse:
+    path = _registry(ws).artifact(name, version)
+    return FileResponse(
+        path, media_type="application/octet-stream", filename=f"{name}-v{version}.pt"
+    )
+
+
+@router.post("/models/{name}/predict", response_model=Prediction)
+def predict(name: str, body: PredictRequest, ws: WorkspaceDep, _: Viewer) -> Prediction:
+    """Windows (row-major 28 × 28 = 784 values each) in, class probabilities out."""
+    from trainer.evaluate import predict as run_model
+    from trainer.export import load
+    from trainer.registry import ModelRef
+
+    registry = _registry(ws)
+    number, _mv = registry.version(
+        ModelRef(name, body.version, None if body.version else "champion")
+    )
+    module, meta = load(registry.artifact(name, number))
+    x = np.asarray(body.windows, dtype=np.float32)
+    if x.ndim != 2 or x.shape[1] != 784 or not np.isfinite(x).all():
+        raise HTTPException(422, "windows must be finite lists of 784 values (28 × 28, row-major)")
+    probs, _ = run_model(module, x.reshape(-1, 28, 28))
+    return Prediction(
+        model=name,
+        version=number,
+        classes=meta["classes"],
+        probabilities=probs.round(6).tolist(),
+        predicted=[meta["classes"][i] for i in probs.argmax(axis=1)],
+    )
