@@ -551,3 +551,63 @@ def evaluate(
         f"({split}): accuracy {m['accuracy']:.4f}, contact accuracy "
         f"{m['contact_accuracy']:.4f}, confusion {m['confusion_matrix']}",
     )
+
+
+@main.command()
+@click.option("--dataset", "dataset_ref", required=True, help="NAME or NAME@VERSION.")
+@click.option("--arch", "archs", default="conv1d,conv2d,facenet", show_default=True)
+@click.option("--loss", "losses", default="triplet,pairwise,magnet,ce", show_default=True)
+@click.option("--seeds", type=click.IntRange(min=1), default=3, show_default=True)
+@click.option(
+    "--target", type=click.Choice(["3class", "5class"]), default="3class", show_default=True
+)
+@click.option("--epochs", type=click.IntRange(min=1), default=30, show_default=True)
+@common
+def sweep(
+    settings: Settings,
+    output: Output,
+    dataset_ref: str,
+    archs: str,
+    losses: str,
+    seeds: int,
+    target: str,
+    epochs: int,
+) -> None:
+    """Train the grid of architectures × objectives × seeds (on Ray when configured)."""
+    from .services.sweep import grid, run_sweep
+
+    name, version = _dataset_ref(dataset_ref)
+    configs = grid(archs.split(","), losses.split(","), seeds, target, epochs)
+    ws = Workspace(settings)
+    bar = tqdm(
+        total=len(configs),
+        unit="model",
+        file=sys.stderr,
+        disable=not sys.stderr.isatty(),
+        leave=False,
+    )
+
+    def show(result: dict) -> None:
+        bar.update(1)
+        r = result["recipe"]
+        output.emit(
+            result,
+            f"{r['arch']:8s} {r['loss']:9s} seed {r['seed']}: v{result['version']} "
+            f"accuracy {result['metrics']['accuracy']:.4f} ({result['train_seconds']:.0f} s)",
+        )
+
+    try:
+        _, table = run_sweep(ws, name, version, configs, show)
+    finally:
+        bar.close()
+        ws.close()
+    if output.as_json:
+        output.emit({"table": table}, "")
+        return
+    click.echo(f"{'':18s} {'accuracy (mean ± std)':>24s} {'contact':>8s} {'train s':>8s}")
+    for row in table:
+        click.echo(
+            f"{row['arch']:8s} {row['loss']:9s} {row['accuracy_mean']:15.4f} ± "
+            f"{row['accuracy_std']:.4f} {row['contact_accuracy_mean']:8.4f} "
+            f"{row['train_seconds_mean']:8.1f}"
+        )

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import os
 import tempfile
+import time
 from collections.abc import Callable
 from pathlib import Path
 
@@ -19,43 +21,46 @@ def registry_for(settings: Settings):  # type: ignore[no-untyped-def]
     return Registry(uri, settings.data_dir / "mlartifacts")
 
 
-def train_model(
-    ws: Workspace,
+def fit_and_score(
+    tables_dir: Path,
     dataset: str,
-    version: int | None,
-    config,  # trainer.train.TrainConfig
+    version: int,
+    config,
     progress: Callable[[float, str], None] | None = None,
 ) -> dict:
-    """Train on ``dataset@version``'s train split, score its test split, register the model,
-    and move ``champion`` to it if it beats the champion on that same test split."""
+    """Train one recipe and score it on the test split: pure computation, no registry, so it
+    can run anywhere the dataset is readable (a local process or a Ray task).
+
+    Returns the metrics, the training history, the TorchScript file and the plots as bytes.
+    """
     from trainer.data import classes_for, load_windows
     from trainer.errors import TrainerError
     from trainer.evaluate import metrics, plot_confusion, plot_curves, plot_embedding, predict
-    from trainer.export import export, load
+    from trainer.export import export
     from trainer.train import train
 
     config.validate()
-    tables = ws.settings.layout.tables_dir
-    manifest = get_manifest(tables, dataset, version)
-    v = manifest["version"]
+    manifest = get_manifest(tables_dir, dataset, version)
     classes = classes_for(config.target)
-    train_windows = load_windows(tables, dataset, v, "train", config.target)
-    test_windows = load_windows(tables, dataset, v, "test", config.target)
+    train_windows = load_windows(tables_dir, dataset, version, "train", config.target)
+    test_windows = load_windows(tables_dir, dataset, version, "test", config.target)
     if len(test_windows) == 0:
         raise TrainerError(
-            f"{dataset}@{v} has no test windows: build it from more runs (or with the random split)"
+            f"{dataset}@{version} has no test windows: build it from more runs "
+            "(or with the random split)"
         )
+    started = time.perf_counter()
     trained = train(config, train_windows, classes, progress)
+    seconds = time.perf_counter() - started
     probs, embeddings = predict(trained.model, test_windows.x)
     scores = metrics(test_windows.y, probs.argmax(axis=1), classes)
-
     recipe = f"{config.arch} + {config.loss}, {config.target}"
     with tempfile.TemporaryDirectory(prefix="contactlab-train-") as tmp:
         work = Path(tmp)
         metadata = {
             "classes": list(classes),
             "dataset": dataset,
-            "dataset_version": v,
+            "dataset_version": version,
             "window": manifest["window"],
             **config.params(),
         }
@@ -71,8 +76,41 @@ def train_model(
             ),
             plot_curves(trained.history, work / "training_curves.png", recipe),
         ]
-        registry = registry_for(ws.settings)
-        params = config.params() | {"window": str(manifest["window"])}
+        return {
+            "config": config.params(),
+            "metrics": scores,
+            "history": trained.history,
+            "train_seconds": seconds,
+            "artifact": artifact.read_bytes(),
+            "plots": {p.name: p.read_bytes() for p in plots},
+            "pid": os.getpid(),
+        }
+
+
+def register(ws: Workspace, dataset: str, version: int, fitted: dict) -> dict:
+    """Log a fitted model to the registry and apply the champion rule on the same test split."""
+    from trainer.data import load_windows
+    from trainer.evaluate import metrics, predict
+    from trainer.export import load
+    from trainer.train import TrainConfig
+
+    config = TrainConfig(**fitted["config"])
+    tables = ws.settings.layout.tables_dir
+    manifest = get_manifest(tables, dataset, version)
+    scores = fitted["metrics"]
+    registry = registry_for(ws.settings)
+    with tempfile.TemporaryDirectory(prefix="contactlab-register-") as tmp:
+        work = Path(tmp)
+        artifact = work / "model.pt"
+        artifact.write_bytes(fitted["artifact"])
+        plots = []
+        for name, data in fitted["plots"].items():
+            (work / name).write_bytes(data)
+            plots.append(work / name)
+        params = config.params() | {
+            "window": str(manifest["window"]),
+            "train_seconds": round(fitted["train_seconds"], 2),
+        }
         name, model_version, _run = registry.log(
             params=params,
             metrics=scores,
@@ -80,34 +118,52 @@ def train_model(
             dataset_path=dataset_path(tables, dataset),
             artifact=artifact,
             plots=plots,
-            history=trained.history,
+            history=fitted["history"],
             target=config.target,
         )
-        champion = registry.champion(name)
-        if champion is None:
-            promoted, reason = True, "first version"
-        else:
-            module, _ = load(registry.artifact(name, champion))
-            champion_probs, _ = predict(module, test_windows.x)
-            champion_accuracy = metrics(test_windows.y, champion_probs.argmax(axis=1), classes)[
-                "accuracy"
-            ]
-            promoted = scores["accuracy"] > champion_accuracy
-            reason = (
-                f"test accuracy {scores['accuracy']:.4f} vs champion v{champion} "
-                f"{champion_accuracy:.4f} on {dataset}@{v}"
-            )
-        if promoted:
-            registry.promote(name, model_version, reason)
+    champion = registry.champion(name)
+    if champion is None:
+        promoted, reason = True, "first version"
+    else:
+        test_windows = load_windows(tables, dataset, version, "test", config.target)
+        module, meta = load(registry.artifact(name, champion))
+        champion_probs, _ = predict(module, test_windows.x)
+        champion_accuracy = metrics(
+            test_windows.y, champion_probs.argmax(axis=1), tuple(meta["classes"])
+        )["accuracy"]
+        promoted = scores["accuracy"] > champion_accuracy
+        reason = (
+            f"test accuracy {scores['accuracy']:.4f} vs champion v{champion} "
+            f"{champion_accuracy:.4f} on {dataset}@{version}"
+        )
+    if promoted:
+        registry.promote(name, model_version, reason)
     return {
         "model": name,
         "version": model_version,
         "metrics": scores,
         "dataset": dataset,
-        "dataset_version": v,
+        "dataset_version": version,
         "champion": promoted,
         "champion_reason": reason,
+        "train_seconds": round(fitted["train_seconds"], 2),
+        "recipe": fitted["config"],
     }
+
+
+def train_model(
+    ws: Workspace,
+    dataset: str,
+    version: int | None,
+    config,  # trainer.train.TrainConfig
+    progress: Callable[[float, str], None] | None = None,
+) -> dict:
+    """Train on ``dataset@version``'s train split, score its test split, register the model,
+    and move ``champion`` to it if it beats the champion on that same test split."""
+    config.validate()
+    tables = ws.settings.layout.tables_dir
+    v = get_manifest(tables, dataset, version)["version"]
+    return register(ws, dataset, v, fit_and_score(tables, dataset, v, config, progress))
 
 
 def evaluate_model(

@@ -1,0 +1,88 @@
+"""The paper's grid (networks × objectives × seeds), locally or as Ray tasks.
+
+Each cell is trained and scored by ``fit_and_score`` — in this process, or as a Ray task when
+``CONTACTLAB_RAY_ADDRESS`` names a cluster — and the driver registers the results one by one,
+so the registry sees a single writer.
+"""
+
+from __future__ import annotations
+
+import statistics
+from collections.abc import Callable, Iterator
+
+from dataset.versions import get_manifest
+
+from ..workspace import Workspace
+from .training import fit_and_score, register
+
+
+def grid(archs: list[str], losses: list[str], seeds: int, target: str, epochs: int):  # type: ignore[no-untyped-def]
+    from trainer.train import TrainConfig
+
+    return [
+        TrainConfig(arch=arch, loss=loss, target=target, epochs=epochs, seed=seed)
+        for arch in archs
+        for loss in losses
+        for seed in range(seeds)
+    ]
+
+
+def run_sweep(
+    ws: Workspace,
+    dataset: str,
+    version: int | None,
+    configs: list,
+    on_result: Callable[[dict], None] | None = None,
+) -> tuple[list[dict], list[dict]]:
+    """Train every config; returns (registered results, summary table rows)."""
+    for config in configs:
+        config.validate()
+    tables = ws.settings.layout.tables_dir
+    v = get_manifest(tables, dataset, version)["version"]
+    results = []
+    for fitted in _fitted(ws, tables, dataset, v, configs):
+        result = register(ws, dataset, v, fitted) | {"worker_pid": fitted["pid"]}
+        results.append(result)
+        if on_result:
+            on_result(result)
+    return results, summarise(results)
+
+
+def _fitted(ws: Workspace, tables, dataset: str, version: int, configs: list) -> Iterator[dict]:  # type: ignore[no-untyped-def]
+    address = ws.settings.ray_address
+    if not address:
+        for config in configs:
+            yield fit_and_score(tables, dataset, version, config)
+        return
+    import ray
+
+    ray.init(address=address, ignore_reinit_error=True, log_to_driver=False)
+    remote = ray.remote(num_cpus=1)(fit_and_score)
+    pending = [remote.remote(tables, dataset, version, config) for config in configs]
+    while pending:  # register in completion order
+        done, pending = ray.wait(pending, num_returns=1)
+        yield ray.get(done[0])
+
+
+def summarise(results: list[dict]) -> list[dict]:
+    """Mean ± std of test accuracy per (arch, loss), like the paper's Table I."""
+    cells: dict[tuple[str, str], list[dict]] = {}
+    for r in results:
+        cells.setdefault((r["recipe"]["arch"], r["recipe"]["loss"]), []).append(r)
+    table = []
+    for (arch, loss), rows in sorted(cells.items()):
+        acc = [r["metrics"]["accuracy"] for r in rows]
+        contact = [r["metrics"]["contact_accuracy"] for r in rows]
+        table.append(
+            {
+                "arch": arch,
+                "loss": loss,
+                "seeds": len(rows),
+                "accuracy_mean": statistics.fmean(acc),
+                "accuracy_std": statistics.stdev(acc) if len(acc) > 1 else 0.0,
+                "contact_accuracy_mean": statistics.fmean(contact),
+                "train_seconds_mean": statistics.fmean(r["train_seconds"] for r in rows),
+                "versions": [r["version"] for r in rows],
+            }
+        )
+    return table
