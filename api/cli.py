@@ -279,14 +279,17 @@ def windows(settings: Settings, output: Output, run_id: str, out_path: Path) -> 
 
 
 @main.command()
+@click.option("--epochs", type=click.IntRange(min=1), default=15, show_default=True)
 @common
-def demo(settings: Settings, output: Output) -> None:
-    """Simulate source and target robot logs, ingest them, label them from the simulator's
-    truth and build a dataset version of each robot."""
+def demo(settings: Settings, output: Output, epochs: int) -> None:
+    """The main job on the embedded default: simulate source- and target-robot logs, ingest
+    and label them, build datasets, train Conv1DNet + triplet, evaluate source → target."""
     from dataset.versions import BuildRequest
     from ingest.simulate import simulate_run, write_log, write_truth
+    from trainer.train import TrainConfig
 
     from .services.datasets import build_dataset, manifest_summary
+    from .services.training import evaluate_model, registry_for, train_model
 
     logs = settings.data_dir / "demo-logs"
     logs.mkdir(parents=True, exist_ok=True)
@@ -323,13 +326,56 @@ def demo(settings: Settings, output: Output) -> None:
                 f"windows {summary['splits']}, {summary['excluded_ambiguous']} ambiguous; "
                 f"counts {summary['counts']}",
             )
-        if not output.as_json:
-            click.echo(
-                f"data dir: {settings.data_dir} — `contactlab serve --data-dir "
-                f"{settings.data_dir}` serves it over HTTP"
+
+        bar = tqdm(
+            total=100,
+            unit="%",
+            file=sys.stderr,
+            disable=not sys.stderr.isatty(),
+            leave=False,
+            desc="training conv1d + triplet",
+        )
+
+        def progress(fraction: float, what: str) -> None:
+            bar.n = round(100 * fraction)
+            bar.set_postfix_str(what)
+            bar.refresh()
+
+        config = TrainConfig(arch="conv1d", loss="triplet", target="3class", epochs=epochs)
+        trained = train_model(ws, "demo-source", None, config, progress)
+        bar.close()
+        target = evaluate_model(
+            ws, f"{trained['model']}@{trained['version']}", "demo-target", None, split="all"
+        )
+        registry = registry_for(settings)
+        champion = registry.champion(trained["model"])
+        run_id = registry.client.get_model_version(trained["model"], str(trained["version"])).run_id
+        artifacts = registry.client.get_run(run_id).info.artifact_uri
+        for label, result in (
+            ("source test split", trained),
+            ("target robot, all windows", target),
+        ):
+            m = result["metrics"]
+            output.emit(
+                result,
+                f"{trained['model']} v{trained['version']} on {label}: accuracy "
+                f"{m['accuracy']:.4f}, contact accuracy {m['contact_accuracy']:.4f}\n"
+                + _confusion_text(m),
             )
+        if not output.as_json:
+            click.echo(f"champion: {trained['model']} v{champion} ({trained['champion_reason']})")
+            click.echo(f"plots and artifact: {artifacts}/plots, {artifacts}/deploy/model.pt")
+            click.echo(f"open the service: contactlab serve --data-dir {settings.data_dir}")
     finally:
         ws.close()
+
+
+def _confusion_text(metrics: dict) -> str:
+    classes = metrics["classes"]
+    lines = ["    true \\ predicted " + " ".join(f"{c[:11]:>11s}" for c in classes)]
+    for name, row in zip(classes, metrics["confusion_matrix"], strict=True):
+        lines.append(f"    {name[:18]:18s} " + " ".join(f"{v:11d}" for v in row))
+    return "\n".join(lines)
 
 
 @main.group()
