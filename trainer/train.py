@@ -37,7 +37,8 @@ class TrainConfig:
     seed: int = 0
     batch_size: int = 64
     lr: float = 1e-3
-    patience: int = 5
+    patience: int = 8
+    min_epochs: int = 10  # validation scores are noisy early on: never stop before this
     classifier_epochs: int = 40
 
     def validate(self) -> None:
@@ -139,12 +140,15 @@ def train(
                 (epoch + 1) / config.epochs * (1.0 if objective.joint_classifier else 0.8),
                 f"epoch {epoch + 1}: val loss {val_loss:.4f}",
             )
-        if val_loss < best_loss - 1e-6:
-            best_loss, waited = val_loss, 0
+        # The baseline stops on validation accuracy: its cross-entropy on the imbalanced
+        # validation split rises as balanced batches shift its priors, long before it is done.
+        score = -history["val_accuracy"][-1] if objective.joint_classifier else val_loss
+        if score < best_loss - 1e-6:
+            best_loss, waited = score, 0
             best = copy.deepcopy((embedder.state_dict(), classifier.state_dict()))
         else:
             waited += 1
-            if waited >= config.patience:
+            if waited >= config.patience and epoch + 1 >= config.min_epochs:
                 break
     if best is not None:
         embedder.load_state_dict(best[0])
