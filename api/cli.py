@@ -9,7 +9,8 @@ from __future__ import annotations
 import functools
 import json
 import sys
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -105,6 +106,29 @@ def progress_bar(job: RunIngest) -> Callable[[int], None] | None:
         leave=False,
     )
     return bar.update
+
+
+@contextmanager
+def fraction_bar(desc: str) -> Iterator[Callable[[float, str], None]]:
+    """A 0-100 % bar on stderr (when it is a terminal) fed by (fraction, what) callbacks."""
+    bar = tqdm(
+        total=100,
+        unit="%",
+        desc=desc,
+        file=sys.stderr,
+        disable=not sys.stderr.isatty(),
+        leave=False,
+    )
+
+    def update(fraction: float, what: str) -> None:
+        bar.n = round(100 * fraction)
+        bar.set_postfix_str(what)
+        bar.refresh()
+
+    try:
+        yield update
+    finally:
+        bar.close()
 
 
 @click.group(cls=ContactlabGroup)
@@ -327,23 +351,9 @@ def demo(settings: Settings, output: Output, epochs: int) -> None:
                 f"counts {summary['counts']}",
             )
 
-        bar = tqdm(
-            total=100,
-            unit="%",
-            file=sys.stderr,
-            disable=not sys.stderr.isatty(),
-            leave=False,
-            desc="training conv1d + triplet",
-        )
-
-        def progress(fraction: float, what: str) -> None:
-            bar.n = round(100 * fraction)
-            bar.set_postfix_str(what)
-            bar.refresh()
-
         config = TrainConfig(arch="conv1d", loss="triplet", target="3class", epochs=epochs)
-        trained = train_model(ws, "demo-source", None, config, progress)
-        bar.close()
+        with fraction_bar("training conv1d + triplet") as progress:
+            trained = train_model(ws, "demo-source", None, config, progress)
         target = evaluate_model(
             ws, f"{trained['model']}@{trained['version']}", "demo-target", None, split="all"
         )
@@ -550,18 +560,11 @@ def train(
 
     name, version = _dataset_ref(dataset_ref)
     config = TrainConfig(arch=arch, loss=loss, target=target, epochs=epochs, seed=seed)
-    bar = tqdm(total=100, unit="%", file=sys.stderr, disable=not sys.stderr.isatty(), leave=False)
-
-    def progress(fraction: float, what: str) -> None:
-        bar.n = round(100 * fraction)
-        bar.set_description(what)
-        bar.refresh()
-
     ws = Workspace(settings)
     try:
-        result = train_model(ws, name, version, config, progress)
+        with fraction_bar(f"training {arch} + {loss}") as progress:
+            result = train_model(ws, name, version, config, progress)
     finally:
-        bar.close()
         ws.close()
     m = result["metrics"]
     output.emit(

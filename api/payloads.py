@@ -15,6 +15,13 @@ WindowFormat = Literal["arrow", "parquet", "json"]
 ARROW_TYPE = "application/vnd.apache.arrow.stream"
 PARQUET_TYPE = "application/vnd.apache.parquet"
 STREAM_ROWS = 8192
+# OpenAPI ``responses`` of a route that returns windows in any of the three formats.
+WINDOW_RESPONSES = {
+    200: {
+        "content": {ARROW_TYPE: {}, PARQUET_TYPE: {}, "application/json": {}},
+        "description": "Windows, one row each.",
+    }
+}
 
 
 class _Sink:

@@ -10,7 +10,7 @@ from labeling import latest_revision
 
 from .. import jobs
 from ..deps import Admin, SessionDep, Viewer, WorkspaceDep
-from ..payloads import WindowFormat, windows_response
+from ..payloads import WINDOW_RESPONSES, WindowFormat, windows_response
 from ..schemas import DatasetBuild, DatasetPublic, JobAccepted, Manifest, errors
 
 router = APIRouter(prefix="/datasets", tags=["datasets"], responses=errors(401, 403, 422, 404))
@@ -56,16 +56,7 @@ def manifest(name: str, version: int, ws: WorkspaceDep, _: Viewer) -> dict:
 @router.get(
     "/{name}/versions/{version}/windows",
     response_class=Response,
-    responses={
-        200: {
-            "content": {
-                "application/vnd.apache.arrow.stream": {},
-                "application/vnd.apache.parquet": {},
-                "application/json": {},
-            },
-            "description": "Labelled windows, one row each.",
-        }
-    },
+    responses=WINDOW_RESPONSES,
 )
 def version_windows(
     name: str,

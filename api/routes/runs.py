@@ -23,7 +23,7 @@ from labeling import (
 
 from .. import jobs
 from ..deps import Labeler, ReaderDep, SessionDep, Viewer, WorkspaceDep
-from ..payloads import WindowFormat, windows_response
+from ..payloads import WINDOW_RESPONSES, WindowFormat, windows_response
 from ..schemas import (
     JobAccepted,
     LabelCreate,
@@ -156,16 +156,7 @@ def history(run_id: str, label_id: str, session: ReaderDep, _: Viewer) -> list:
 @router.get(
     "/{run_id}/windows",
     response_class=Response,
-    responses={
-        200: {
-            "content": {
-                "application/vnd.apache.arrow.stream": {},
-                "application/vnd.apache.parquet": {},
-                "application/json": {},
-            },
-            "description": "The run's windows, one row each.",
-        }
-    },
+    responses=WINDOW_RESPONSES,
 )
 def windows(
     run_id: str, ws: WorkspaceDep, session: ReaderDep, _: Viewer, format: WindowFormat = "arrow"

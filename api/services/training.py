@@ -6,6 +6,7 @@ import os
 import tempfile
 import time
 from collections.abc import Callable
+from functools import cache
 from pathlib import Path
 
 from dataset.versions import dataset_path, get_manifest
@@ -15,10 +16,16 @@ from ..workspace import Workspace
 
 
 def registry_for(settings: Settings):  # type: ignore[no-untyped-def]
+    uri = settings.mlflow_uri or f"sqlite:///{(settings.data_dir / 'mlflow.db').resolve()}"
+    return _registry(uri, (settings.data_dir / "mlartifacts").resolve())
+
+
+@cache
+def _registry(uri: str, artifact_root: Path):  # type: ignore[no-untyped-def]
+    """One registry per tracking URI: opening MLflow's store checks its schema, which is slow."""
     from trainer.registry import Registry
 
-    uri = settings.mlflow_uri or f"sqlite:///{(settings.data_dir / 'mlflow.db').resolve()}"
-    return Registry(uri, settings.data_dir / "mlartifacts")
+    return Registry(uri, artifact_root)
 
 
 def fit_and_score(
