@@ -58,8 +58,9 @@ class Registry:
         logging.getLogger("mlflow").setLevel(logging.WARNING)  # keep the CLI's stderr readable
         os.environ.setdefault("MLFLOW_ENABLE_ARTIFACTS_PROGRESS_BAR", "false")
         self.mlflow = mlflow
-        mlflow.set_tracking_uri(tracking_uri)
-        mlflow.set_registry_uri(tracking_uri)
+        self.uri = tracking_uri
+        self.cache_dir = artifact_root.parent / "model-cache"
+        self._use()
         self.client = MlflowClient(tracking_uri=tracking_uri, registry_uri=tracking_uri)
         experiment = self.client.get_experiment_by_name(EXPERIMENT)
         if experiment is None:
@@ -69,6 +70,11 @@ class Registry:
             )
         else:
             self.experiment_id = experiment.experiment_id
+
+    def _use(self) -> None:
+        """Point MLflow's module-level functions (start_run, artifacts) at this registry."""
+        self.mlflow.set_tracking_uri(self.uri)
+        self.mlflow.set_registry_uri(self.uri)
 
     def log(
         self,
@@ -89,6 +95,7 @@ class Registry:
         from mlflow.data.meta_dataset import MetaDataset
         from mlflow.models import infer_signature
 
+        self._use()
         mlflow = self.mlflow
         name = model_name(target)
         with mlflow.start_run(experiment_id=self.experiment_id) as run:
@@ -173,13 +180,19 @@ class Registry:
         self.client.set_model_version_tag(name, str(version), "promoted", reason)
 
     def artifact(self, name: str, version: int) -> Path:
-        """The version's TorchScript file, downloaded to a local path."""
+        """The version's TorchScript file as a local path (downloaded once, then cached)."""
+        cached = self.cache_dir / name / str(version) / "model.pt"
+        if cached.exists():
+            return cached
         _, mv = self.version(ModelRef(name, version))
-        target = Path(tempfile.mkdtemp(prefix="contactlab-model-"))
-        local = self.mlflow.artifacts.download_artifacts(
-            run_id=mv.run_id, artifact_path="deploy/model.pt", dst_path=str(target)
-        )
-        return Path(local)
+        self._use()
+        cached.parent.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryDirectory(dir=cached.parent) as tmp:
+            local = self.mlflow.artifacts.download_artifacts(
+                run_id=mv.run_id, artifact_path="deploy/model.pt", dst_path=tmp
+            )
+            Path(local).replace(cached)  # atomic: readers never see half a file
+        return cached
 
     def versions(self, name: str) -> list[dict]:
         from mlflow.exceptions import MlflowException
@@ -189,6 +202,7 @@ class Registry:
         except MlflowException:
             return []
         champion = self.champion(name)
+        self._use()
         out = []
         for mv in sorted(rows, key=lambda m: int(m.version)):
             metrics = json.loads(self.mlflow.artifacts.load_text(f"runs:/{mv.run_id}/metrics.json"))
