@@ -10,6 +10,7 @@ from fastapi import FastAPI
 from . import errors, jobs
 from .routes import api_router
 from .settings import Settings
+from .ui import router as ui_router
 from .uploads import remove_partial_uploads
 from .worker import Worker
 from .workspace import Workspace
@@ -44,4 +45,5 @@ def create_app(settings: Settings, *, run_worker: bool = True) -> FastAPI:
     )
     errors.install(app)
     app.include_router(api_router)
+    app.include_router(ui_router)
     return app

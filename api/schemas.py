@@ -184,3 +184,10 @@ class Prediction(BaseModel):
     classes: list[str]
     probabilities: list[list[float]]
     predicted: list[str]
+
+
+class WindowPrediction(BaseModel):
+    t_start_ns: int
+    t_end_ns: int
+    predicted: str
+    probability: float

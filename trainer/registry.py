@@ -181,7 +181,13 @@ class Registry:
 
     def artifact(self, name: str, version: int) -> Path:
         """The version's TorchScript file as a local path (downloaded once, then cached)."""
-        cached = self.cache_dir / name / str(version) / "model.pt"
+        return self._cached(name, version, "deploy/model.pt")
+
+    def plot(self, name: str, version: int, plot: str) -> Path:
+        return self._cached(name, version, f"plots/{plot}")
+
+    def _cached(self, name: str, version: int, artifact_path: str) -> Path:
+        cached = self.cache_dir / name / str(version) / artifact_path
         if cached.exists():
             return cached
         _, mv = self.version(ModelRef(name, version))
@@ -189,7 +195,7 @@ class Registry:
         cached.parent.mkdir(parents=True, exist_ok=True)
         with tempfile.TemporaryDirectory(dir=cached.parent) as tmp:
             local = self.mlflow.artifacts.download_artifacts(
-                run_id=mv.run_id, artifact_path="deploy/model.pt", dst_path=tmp
+                run_id=mv.run_id, artifact_path=artifact_path, dst_path=tmp
             )
             Path(local).replace(cached)  # atomic: readers never see half a file
         return cached

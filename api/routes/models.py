@@ -9,15 +9,17 @@ from fastapi import APIRouter, HTTPException
 from fastapi.responses import FileResponse
 
 from dataset.versions import get_manifest
+from labeling import require_run
 
 from .. import jobs
-from ..deps import Admin, SessionDep, Viewer, WorkspaceDep
+from ..deps import Admin, ReaderDep, SessionDep, Viewer, WorkspaceDep
 from ..schemas import (
     JobAccepted,
     ModelVersionPublic,
     Prediction,
     PredictRequest,
     TrainingRequest,
+    WindowPrediction,
     errors,
 )
 from ..services.training import registry_for
@@ -107,3 +109,56 @@ def predict(name: str, body: PredictRequest, ws: WorkspaceDep, _: Viewer) -> Pre
         probabilities=probs.round(6).tolist(),
         predicted=[meta["classes"][i] for i in probs.argmax(axis=1)],
     )
+
+
+PLOTS = ("confusion_matrix.png", "embedding_pca.png", "training_curves.png")
+
+
+@router.get(
+    "/models/{name}/versions/{version}/plots/{plot}",
+    response_class=FileResponse,
+    responses={200: {"content": {"image/png": {}}, "description": "A plot of the version"}},
+)
+def plot(name: str, version: int, plot: str, ws: WorkspaceDep, _: Viewer) -> FileResponse:
+    if plot not in PLOTS:
+        raise HTTPException(404, f"no plot {plot}; plots are {', '.join(PLOTS)}")
+    return FileResponse(_registry(ws).plot(name, version, plot), media_type="image/png")
+
+
+@router.get("/runs/{run_id}/predictions", response_model=list[WindowPrediction])
+def run_predictions(
+    run_id: str,
+    ws: WorkspaceDep,
+    session: ReaderDep,
+    _: Viewer,
+    model: str = "contact-3class",
+    start_ns: int | None = None,
+    end_ns: int | None = None,
+) -> list[WindowPrediction]:
+    """The champion's class for each window of a run in a time range (pre-labelling)."""
+    from trainer.evaluate import predict as run_model
+    from trainer.export import load
+    from trainer.registry import ModelRef
+
+    found = require_run(session, run_id)
+    start = found.t_start_ns if start_ns is None else start_ns
+    end = found.t_end_ns + 1 if end_ns is None else end_ns
+    registry = _registry(ws)
+    number, _mv = registry.version(ModelRef(model, None, "champion"))
+    module, meta = load(registry.artifact(model, number))
+    table = ws.windows.read_range(run_id, start, end)
+    if table.num_rows == 0:
+        return []
+    x = table.column("features").combine_chunks().flatten().to_numpy().reshape(-1, 28, 28)
+    probs, _ = run_model(module, x)
+    classes = meta["classes"]
+    return [
+        WindowPrediction(t_start_ns=s, t_end_ns=e, predicted=classes[i], probability=float(p.max()))
+        for s, e, i, p in zip(
+            table.column("t_start_ns").to_pylist(),
+            table.column("t_end_ns").to_pylist(),
+            probs.argmax(axis=1),
+            probs,
+            strict=True,
+        )
+    ]

@@ -1,0 +1,137 @@
+"""The web UI in a real browser: Debian's chromium, headless, driven by Playwright."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import httpx
+import pytest
+
+from ingest.simulate import simulate_run, write_log
+
+CHROMIUM = "/usr/bin/chromium"
+FLAGS = [
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-quic",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+]
+SAMPLE_NS = 5_000_000
+
+pytestmark = pytest.mark.skipif(
+    not Path(CHROMIUM).exists(), reason="Debian's chromium is not installed (.ci/run installs it)"
+)
+
+
+def upload(base: str, token: str, path: Path) -> str:
+    headers = {"Authorization": f"Bearer {token}"}
+    with path.open("rb") as f:
+        job_id = httpx.post(
+            f"{base}/api/v1/runs", headers=headers, files={"file": (path.name, f)}, timeout=60
+        ).json()["job_id"]
+    for _ in range(600):
+        job = httpx.get(f"{base}/api/v1/jobs/{job_id}", headers=headers).json()
+        if job["state"] == "succeeded":
+            return job["result"]["run_ids"][0]
+        assert job["state"] != "failed", job
+        time.sleep(0.05)
+    raise AssertionError("ingest did not finish")
+
+
+def axis(page) -> dict:
+    """Where the first plot's x axis lies on the page, and which seconds it spans."""
+    return page.evaluate("""() => {
+        const gd = document.getElementById('plot'), xa = gd._fullLayout.xaxis;
+        const ya = gd._fullLayout.yaxis, box = gd.getBoundingClientRect();
+        return {left: box.left + xa._offset, width: xa._length, top: box.top + ya._offset,
+                height: ya._length, r0: xa.range[0], r1: xa.range[1]};
+    }""")
+
+
+def drag(page, ax: dict, a: float, b: float) -> tuple[float, float]:
+    """Drag across fractions a..b of the axis; returns the seconds under the mouse."""
+    y = ax["top"] + ax["height"] / 2
+    xa, xb = ax["left"] + a * ax["width"], ax["left"] + b * ax["width"]
+    page.mouse.move(xa, y)
+    page.mouse.down()
+    page.mouse.move(xb, y, steps=12)
+    page.mouse.up()
+    seconds = lambda px: ax["r0"] + (px - ax["left"]) / ax["width"] * (ax["r1"] - ax["r0"])  # noqa: E731
+    return seconds(xa), seconds(xb)
+
+
+def test_label_a_run_in_the_browser(live_server, tmp_path):
+    from playwright.sync_api import expect, sync_playwright
+
+    base, tokens = live_server
+    log = tmp_path / "run.bag"
+    write_log(simulate_run(20.0, seed=5), log, "rosbag1")
+    run_id = upload(base, tokens["admin"], log)
+    headers = {"Authorization": f"Bearer {tokens['labeler']}"}
+    t0 = httpx.get(f"{base}/api/v1/runs/{run_id}", headers=headers).json()["t_start_ns"]
+
+    with sync_playwright() as pw:
+        browser = pw.chromium.launch(executable_path=CHROMIUM, headless=True, args=FLAGS)
+        page = browser.new_page(viewport={"width": 1400, "height": 1000})
+        page.goto(f"{base}/")
+        page.fill("#token", tokens["labeler"])
+        page.click("#login button")
+        page.click(f"tr[data-run='{run_id}']")
+        page.wait_for_function(
+            "document.getElementById('plot') && document.getElementById('plot').data"
+            " && document.getElementById('plot').data.length === 28"
+        )
+        ax = axis(page)
+        mouse_a, mouse_b = drag(page, ax, 0.30, 0.40)
+        expect(page.locator("#message")).to_contain_text("press 1–5")
+        box = page.evaluate(
+            "() => { const s = document.getElementById('plot').layout.selections;"
+            " return s[s.length - 1]; }"
+        )
+        page.keyboard.press("2")
+        expect(page.locator("#message")).to_contain_text("labelled intentional_link5")
+
+        (label,) = httpx.get(f"{base}/api/v1/runs/{run_id}/labels", headers=headers).json()
+        assert label["label"] == "intentional_link5" and label["annotator"] == "labeler-user"
+        selected = sorted([box["x0"], box["x1"]])
+        assert abs(label["start_ns"] - (t0 + selected[0] * 1e9)) <= SAMPLE_NS  # within one sample
+        assert abs(label["end_ns"] - (t0 + selected[1] * 1e9)) <= SAMPLE_NS
+        pixel_s = (ax["r1"] - ax["r0"]) / ax["width"]
+        assert abs((label["start_ns"] - t0) / 1e9 - mouse_a) <= 2 * pixel_s  # where the mouse went
+        assert abs((label["end_ns"] - t0) / 1e9 - mouse_b) <= 2 * pixel_s
+
+        page.reload()
+        page.wait_for_function(
+            "document.getElementById('plot') && document.getElementById('plot').layout"
+            " && (document.getElementById('plot').layout.shapes || []).length > 0"
+        )
+        shapes = page.evaluate("() => document.getElementById('plot').layout.shapes")
+        assert any(abs(s["x0"] - (label["start_ns"] - t0) / 1e9) < 1e-6 for s in shapes)
+
+        ax = axis(page)
+        drag(page, ax, 0.35, 0.45)  # overlaps the label just made
+        expect(page.locator("#message")).to_contain_text("press 1–5")
+        page.keyboard.press("4")
+        expect(page.locator("#message")).to_contain_text("overlaps label")
+        assert len(httpx.get(f"{base}/api/v1/runs/{run_id}/labels", headers=headers).json()) == 1
+
+        middle = (label["start_ns"] + label["end_ns"]) / 2e9 - t0 / 1e9  # click inside the label
+        x = ax["left"] + (middle - ax["r0"]) / (ax["r1"] - ax["r0"]) * ax["width"]
+        page.mouse.click(x, ax["top"] + ax["height"] / 2)
+        expect(page.locator("#message")).to_contain_text("selected: 1–5 relabels")
+        page.keyboard.press("5")
+        expect(page.locator("#message")).to_contain_text("relabelled as incidental_link6")
+        (now,) = httpx.get(f"{base}/api/v1/runs/{run_id}/labels", headers=headers).json()
+        assert now["label"] == "incidental_link6" and now["label_id"] == label["label_id"]
+        page.keyboard.press("u")  # undo the relabel
+        expect(page.locator("#message")).to_contain_text("undone")
+        (back,) = httpx.get(f"{base}/api/v1/runs/{run_id}/labels", headers=headers).json()
+        assert back["label"] == "intentional_link5"
+        screenshot = tmp_path / "run-view.png"
+        page.screenshot(path=str(screenshot), full_page=True)
+        assert screenshot.stat().st_size > 20_000
+        browser.close()
