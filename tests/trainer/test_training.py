@@ -189,6 +189,18 @@ def test_models_over_http(trained):
         module, _ = load(registry_for(ws.settings).artifact("contact-3class", 1))
         expected = module(torch.from_numpy(windows.x[:5])).detach().numpy()
         np.testing.assert_allclose(out["probabilities"], expected, atol=1e-5)
+        png = client.get(
+            "/api/v1/models/contact-3class/versions/1/plots/confusion_matrix.png", headers=viewer
+        )
+        assert png.status_code == 200 and png.content[:4] == b"\x89PNG"
+        run_id = windows.run_ids[0]
+        strip = client.get(f"/api/v1/runs/{run_id}/predictions", headers=viewer).json()
+        table = ws.windows.read_run(run_id)
+        assert [p["t_start_ns"] for p in strip] == table.column("t_start_ns").to_pylist()
+        x = np.stack(table.column("features").to_numpy(zero_copy_only=False)).reshape(-1, 28, 28)
+        champion_says = module(torch.from_numpy(x.astype(np.float32))).argmax(dim=1).tolist()
+        classes = list(classes_for("3class"))
+        assert [p["predicted"] for p in strip] == [classes[i] for i in champion_says]
         bad = client.post(
             "/api/v1/models/contact-3class/predict", headers=viewer, json={"windows": [[0.0] * 10]}
         )

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import time
 from pathlib import Path
 
@@ -22,6 +23,8 @@ FLAGS = [
 ]
 SAMPLE_NS = 5_000_000
 
+if os.environ.get("CI") and not Path(CHROMIUM).exists():
+    raise RuntimeError(f"{CHROMIUM} is missing in CI: .ci/run should have installed it")
 pytestmark = pytest.mark.skipif(
     not Path(CHROMIUM).exists(), reason="Debian's chromium is not installed (.ci/run installs it)"
 )

@@ -173,12 +173,14 @@ async function drawSignals() {
   const layout = {
     margin: { t: 40, l: 60, r: 20, b: 40 }, dragmode: "select", selectdirection: "h",
     legend: { orientation: "h", y: -0.06, groupclick: "togglegroup" },
-    xaxis: { title: "s since the run's start", range: [toX(run.start), toX(run.end)], anchor: "y4" },
+    xaxis: { title: { text: "s since the run's start" }, range: [toX(run.start), toX(run.end)], anchor: "y4" },
     shapes: [...labelShapes(), ...await predictionShapes()],
   };
   GROUPS.forEach((_, g) => {
     const top = 1 - g * 0.25;
-    layout[g === 0 ? "yaxis" : `yaxis${g + 1}`] = { title: GROUP_TITLES[g], domain: [top - 0.23, top], fixedrange: true };
+    layout[g === 0 ? "yaxis" : `yaxis${g + 1}`] = {
+      title: { text: GROUP_TITLES[g] }, domain: [top - 0.23, top], fixedrange: true,
+    };
   });
   await Plotly.react(run.plot, traces, layout, { scrollZoom: true, displaylogo: false, responsive: true });
 }
