@@ -191,3 +191,39 @@ class WindowPrediction(BaseModel):
     t_end_ns: int
     predicted: str
     probability: float
+
+
+class RetrainPolicyPublic(BaseModel):
+    enabled: bool
+    min_new_windows: int
+    debounce_minutes: float
+    check_every_s: float
+    dataset: str
+    arch: Literal["conv1d", "conv2d", "facenet"]
+    loss: Literal["triplet", "pairwise", "magnet", "ce"]
+    target: Literal["3class", "5class"]
+    epochs: int
+
+
+class RetrainPolicyUpdate(BaseModel):
+    enabled: bool | None = None
+    min_new_windows: int | None = Field(None, ge=1)
+    debounce_minutes: float | None = Field(None, ge=0)
+    check_every_s: float | None = Field(None, ge=0.1)
+    dataset: str | None = Field(None, pattern=r"^[a-z0-9][a-z0-9._-]{0,63}$")
+    arch: Literal["conv1d", "conv2d", "facenet"] | None = None
+    loss: Literal["triplet", "pairwise", "magnet", "ce"] | None = None
+    target: Literal["3class", "5class"] | None = None
+    epochs: int | None = Field(None, ge=1, le=500)
+
+
+class RetrainEventPublic(BaseModel):
+    id: int
+    created_at: datetime
+    reason: str
+    new_windows: int
+    label_revision: int
+    job_id: str
+    state: str
+    error: str | None
+    result: dict[str, Any] | None

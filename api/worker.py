@@ -43,7 +43,9 @@ class Worker:
             "ingest": self._ingest,
             "dataset_build": self._dataset_build,
             "train": self._train,
+            "retrain": self._retrain,
         }
+        self._last_check = float("-inf")
 
     def start(self) -> None:
         self._thread.start()
@@ -54,8 +56,23 @@ class Worker:
 
     def _loop(self) -> None:
         while not self._stop.is_set():
+            self._check_retrain()
             if not self.run_one():
                 self._stop.wait(self.poll_s)
+
+    def _check_retrain(self) -> None:
+        """Evaluate the retrain policy every ``check_every_s`` seconds."""
+        from .retrain import evaluate_trigger, get_policy
+
+        try:
+            with self.ws.reader() as session:  # read each time: the policy may just have changed
+                interval = float(get_policy(session)["check_every_s"])
+            if time.monotonic() - self._last_check < interval:
+                return
+            self._last_check = time.monotonic()
+            evaluate_trigger(self.ws)
+        except Exception:  # a failed check must not stop the worker; the next one retries
+            log.error("retrain check failed:\n%s", traceback.format_exc())
 
     def run_one(self) -> bool:
         """Run the next queued job, if any; True if one ran."""
@@ -127,6 +144,33 @@ class Worker:
                     jobs.set_progress(session, job_id, fraction)
 
         return train_model(self.ws, params["dataset"], params["version"], config, progress)
+
+    def _retrain(self, job_id: str, params: dict[str, Any]) -> dict[str, Any]:
+        """Build the next version of the policy's dataset, train, register, maybe promote."""
+        from trainer.train import TrainConfig
+
+        from .services.training import train_model
+
+        manifest, created = build_dataset(self.ws, BuildRequest(params["dataset"]))
+        with self.ws.session() as session:
+            jobs.set_progress(session, job_id, 0.1)
+        config = TrainConfig(
+            arch=params["arch"],
+            loss=params["loss"],
+            target=params["target"],
+            epochs=params["epochs"],
+        )
+        last = 0.0
+
+        def progress(fraction: float, _what: str) -> None:
+            nonlocal last
+            if time.monotonic() - last >= PROGRESS_EVERY_S:
+                last = time.monotonic()
+                with self.ws.session() as session:
+                    jobs.set_progress(session, job_id, 0.1 + 0.9 * fraction)
+
+        result = train_model(self.ws, params["dataset"], manifest["version"], config, progress)
+        return result | {"dataset_created": created, "promoted": result["champion"]}
 
     def _dataset_build(self, job_id: str, params: dict[str, Any]) -> dict[str, Any]:
         runs = params.get("runs")

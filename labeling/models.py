@@ -92,3 +92,26 @@ class Job(Base):
     worker: Mapped[str | None] = mapped_column(String(64), nullable=True)
     created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
     updated_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
+
+
+class RetrainPolicy(Base):
+    """The automatic-retraining policy (one row): when to retrain, and what recipe."""
+
+    __tablename__ = "retrain_policy"
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    policy: Mapped[dict] = mapped_column(JSON)
+    updated_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
+
+
+class RetrainEvent(Base):
+    """One automatic retrain: why it fired, the job that ran it, what came of it."""
+
+    __tablename__ = "retrain_events"
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True, autoincrement=True)
+    created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
+    reason: Mapped[str] = mapped_column(String(512))
+    new_windows: Mapped[int] = mapped_column(Integer)
+    label_revision: Mapped[int] = mapped_column(Integer)
+    job_id: Mapped[str] = mapped_column(String(32))

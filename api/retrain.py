@@ -1,0 +1,152 @@
+"""Automatic retraining: when enough newly labelled windows exist, build, train, promote.
+
+The policy (stored in the database, visible and editable over HTTP) fires when at least
+``min_new_windows`` labelled windows exist beyond the label revision of the champion's dataset
+(or of the last retrain, so an unpromoted retrain does not repeat itself on the same labels),
+and no retrain was started in the last ``debounce_minutes``. The retrain itself is a job: build
+the next dataset version, train the recipe, register, and promote only under the champion rule.
+"""
+
+from __future__ import annotations
+
+from datetime import UTC, datetime, timedelta
+from typing import Any
+
+from sqlalchemy import select
+from sqlalchemy.orm import Session
+
+from dataset.schema import WindowSpec
+from dataset.versions import get_manifest
+from labeling import Job, current_labels, latest_revision
+from labeling.models import RetrainEvent, RetrainPolicy
+
+from . import jobs
+from .workspace import Workspace
+
+DEFAULT_POLICY: dict[str, Any] = {
+    "enabled": True,
+    "min_new_windows": 200,
+    "debounce_minutes": 10.0,
+    "check_every_s": 30.0,
+    "dataset": "auto",
+    "arch": "conv1d",
+    "loss": "triplet",
+    "target": "3class",
+    "epochs": 30,
+}
+
+
+def get_policy(session: Session) -> dict[str, Any]:
+    row = session.get(RetrainPolicy, 1)
+    return DEFAULT_POLICY | (row.policy if row else {})
+
+
+def set_policy(session: Session, changes: dict[str, Any]) -> dict[str, Any]:
+    policy = get_policy(session) | changes
+    row = session.get(RetrainPolicy, 1)
+    if row is None:
+        session.add(RetrainPolicy(id=1, policy=policy))
+    else:
+        row.policy = policy
+        row.updated_at = datetime.now(UTC)
+    session.flush()
+    return policy
+
+
+def labelled_windows(intervals, spec: WindowSpec = WindowSpec()) -> int:  # type: ignore[no-untyped-def]
+    """How many whole windows the intervals hold (a cheap count, no table scan)."""
+    total = 0
+    for i in intervals:
+        span = i.end_ns - i.start_ns - spec.duration_ns
+        if span >= 0:
+            total += span // (spec.stride * spec.period_ns) + 1
+    return total
+
+
+def _baseline_revision(ws: Workspace, session: Session, target: str) -> int:
+    """The label revision the current state is compared with."""
+    revisions = [0]
+    last = session.scalar(select(RetrainEvent).order_by(RetrainEvent.id.desc()).limit(1))
+    if last is not None:
+        job = session.get(Job, last.job_id)
+        if job is not None and job.state == "succeeded":
+            revisions.append(last.label_revision)
+    try:
+        from trainer.registry import ModelRef, model_name
+
+        from .services.training import registry_for
+
+        registry = registry_for(ws.settings)
+        name = model_name(target)
+        if registry.champion(name) is not None:
+            _, mv = registry.version(ModelRef(name, None, "champion"))
+            manifest = get_manifest(
+                ws.settings.layout.tables_dir, mv.tags["dataset"], int(mv.tags["dataset_version"])
+            )
+            revisions.append(manifest["inputs"]["label_revision"])
+    except ImportError:  # no trainer installed: nothing to compare with
+        pass
+    return max(revisions)
+
+
+def evaluate_trigger(ws: Workspace) -> RetrainEvent | None:
+    """Start a retrain job if the policy says so; the event records why."""
+    with ws.session() as session:
+        policy = get_policy(session)
+        if not policy["enabled"]:
+            return None
+        busy = session.scalar(
+            select(Job).where(Job.kind == "retrain", Job.state.in_(("queued", "running")))
+        )
+        if busy is not None:
+            return None
+        last = session.scalar(select(RetrainEvent).order_by(RetrainEvent.id.desc()).limit(1))
+        if last is not None:
+            started = (
+                last.created_at if last.created_at.tzinfo else last.created_at.replace(tzinfo=UTC)
+            )
+            if datetime.now(UTC) - started < timedelta(minutes=policy["debounce_minutes"]):
+                return None
+        revision = latest_revision(session)
+        baseline = _baseline_revision(ws, session, policy["target"])
+        new = labelled_windows(current_labels(session)) - (
+            labelled_windows(current_labels(session, at_revision=baseline)) if baseline else 0
+        )
+        if new < policy["min_new_windows"]:
+            return None
+        params = {k: policy[k] for k in ("dataset", "arch", "loss", "target", "epochs")}
+        job = jobs.submit(
+            session, "retrain", f"retrain:{revision}", params | {"label_revision": revision}
+        )
+        event = RetrainEvent(
+            reason=(
+                f"{new} newly labelled windows since label revision {baseline} "
+                f"(threshold {policy['min_new_windows']})"
+            ),
+            new_windows=new,
+            label_revision=revision,
+            job_id=job.id,
+        )
+        session.add(event)
+        session.flush()
+        return event
+
+
+def history(session: Session) -> list[dict[str, Any]]:
+    rows = []
+    for event in session.scalars(select(RetrainEvent).order_by(RetrainEvent.id)).all():
+        job = session.get(Job, event.job_id)
+        rows.append(
+            {
+                "id": event.id,
+                "created_at": event.created_at,
+                "reason": event.reason,
+                "new_windows": event.new_windows,
+                "label_revision": event.label_revision,
+                "job_id": event.job_id,
+                "state": job.state if job else "unknown",
+                "error": job.error if job else None,
+                "result": job.result if job else None,
+            }
+        )
+    return rows
