@@ -497,9 +497,16 @@ def token_create(settings: Settings, output: Output, role: str, name: str) -> No
 @main.command()
 @click.option("--host", default="127.0.0.1", show_default=True)
 @click.option("--port", type=int, default=8000, show_default=True)
+@click.option(
+    "--worker/--no-worker",
+    default=True,
+    show_default=True,
+    help="Run the background worker in this process (--no-worker: `contactlab worker`"
+    " runs it elsewhere).",
+)
 @common
-def serve(settings: Settings, output: Output, host: str, port: int) -> None:
-    """Run the HTTP API and the background worker."""
+def serve(settings: Settings, output: Output, host: str, port: int, worker: bool) -> None:
+    """Run the HTTP API, the web UI and (by default) the background worker."""
     import uvicorn
 
     from labeling import token_count
@@ -513,7 +520,36 @@ def serve(settings: Settings, output: Output, host: str, port: int) -> None:
     ws.close()
     if secret:
         click.echo(f"No tokens yet: created an admin token (shown once): {secret}", err=True)
-    uvicorn.run(create_app(settings), host=host, port=port, log_level="info")
+    uvicorn.run(create_app(settings, run_worker=worker), host=host, port=port, log_level="info")
+
+
+@main.command("worker")
+@common
+def worker_command(settings: Settings, output: Output) -> None:
+    """Run only the background worker: jobs and automatic retraining, no HTTP."""
+    import signal
+    import threading
+
+    from . import jobs
+    from .uploads import remove_partial_uploads
+    from .worker import Worker
+
+    ws = Workspace(settings)
+    with ws.session() as session:
+        jobs.fail_interrupted(session)
+    remove_partial_uploads(settings.layout.logs_dir)
+    stop = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    worker = Worker(ws)
+    worker.start()
+    click.echo(f"worker {worker.name} running on {settings.data_dir}; Ctrl-C stops it", err=True)
+    try:
+        stop.wait()
+    except KeyboardInterrupt:
+        pass
+    finally:
+        worker.stop()
+        ws.close()
 
 
 def _dataset_ref(text: str) -> tuple[str, int | None]:
