@@ -238,6 +238,21 @@ def ingest(
 ) -> None:
     """Ingest Panda logs (ROS1 bags, rosbag2 folders, MCAP files) into the windows table."""
     ws = Workspace(settings)
+    if settings.ray_address and len(paths) > 1:
+        from .services.ingest import ingest_many_on_ray
+
+        try:
+            for summary in ingest_many_on_ray(
+                ws, list(paths), topic=topic, robot=robot, stride=stride
+            ):
+                output.emit(
+                    summary,
+                    f"ingested run {summary['run_id']} ({summary['topic']}, "
+                    f"{summary['windows']} windows) on Ray",
+                )
+        finally:
+            ws.close()
+        return
     try:
         for path in paths:
             for outcome in ingest_path(

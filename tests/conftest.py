@@ -210,3 +210,56 @@ def live_server(api_settings: Settings):
     yield base, tokens
     server.should_exit = True
     thread.join(timeout=20)
+
+
+@pytest.fixture(scope="session")
+def ray_cluster(tmp_path_factory):
+    """A local Ray cluster for the session: ``ray start --head``, loopback only, token auth.
+
+    Ray otherwise binds the machine's interface address; RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER=0
+    keeps every socket on 127.0.0.1. Yields the address for CONTACTLAB_RAY_ADDRESS.
+    """
+    import secrets
+    import shutil
+    import subprocess
+    import sys
+    import tempfile
+
+    token = tmp_path_factory.mktemp("ray") / "token"
+    token.write_text(secrets.token_hex(32))
+    env = {
+        "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER": "0",
+        "RAY_USAGE_STATS_ENABLED": "0",
+        "RAY_AUTH_TOKEN_PATH": str(token),
+    }
+    saved = {k: os.environ.get(k) for k in env}
+    os.environ.update(env)  # the driver (this process) needs them too
+    ray_bin = str(Path(sys.executable).with_name("ray"))
+    port = free_port()
+    temp = Path(tempfile.mkdtemp(prefix="ray-"))  # socket paths must stay under 108 bytes
+    subprocess.run(
+        [
+            ray_bin,
+            "start",
+            "--head",
+            f"--port={port}",
+            "--num-cpus=2",
+            "--include-dashboard=false",
+            f"--temp-dir={temp}",
+        ],
+        check=True,
+        capture_output=True,
+    )
+    try:
+        yield f"127.0.0.1:{port}"
+    finally:
+        import ray
+
+        ray.shutdown()
+        subprocess.run([ray_bin, "stop", "--force"], capture_output=True)
+        shutil.rmtree(temp, ignore_errors=True)
+        for key, value in saved.items():
+            if value is None:
+                os.environ.pop(key, None)
+            else:
+                os.environ[key] = value

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from collections.abc import Callable, Iterator
 from concurrent.futures import Future
 from dataclasses import dataclass
@@ -135,3 +136,38 @@ def run_summary(run: Run) -> dict[str, object]:
         "rate_hz": run.rate_hz,
         "quality": run.quality,
     }
+
+
+def ingest_on_worker(
+    settings_json: str, path: str, topic: str | None, robot: str, stride: int
+) -> list[dict[str, object]]:
+    """One log's ingest, in whatever process runs it (a Ray task); returns run summaries."""
+    from ..settings import Settings
+
+    ws = Workspace(Settings.model_validate_json(settings_json))
+    try:
+        outcomes = ingest_path(ws, path, topic=topic, robot=robot, spec=WindowSpec(stride=stride))
+        return [
+            run_summary(o.run) | {"created": o.created, "worker_pid": os.getpid()} for o in outcomes
+        ]
+    finally:
+        ws.close()
+
+
+def ingest_many_on_ray(
+    ws: Workspace, paths: list[Path], *, topic: str | None, robot: str, stride: int
+) -> Iterator[dict[str, object]]:
+    """Bulk ingest as Ray tasks, one log each (``CONTACTLAB_RAY_ADDRESS``), in completion order.
+
+    Each task commits its own windows; table writers take the table's lock, so on one machine
+    the commits queue while the decoding runs in parallel.
+    """
+    import ray
+
+    ray.init(address=ws.settings.ray_address, ignore_reinit_error=True, log_to_driver=False)
+    task = ray.remote(num_cpus=1)(ingest_on_worker)
+    settings_json = ws.settings.model_dump_json()
+    pending = [task.remote(settings_json, str(p.resolve()), topic, robot, stride) for p in paths]
+    while pending:
+        done, pending = ray.wait(pending, num_returns=1)
+        yield from ray.get(done[0])

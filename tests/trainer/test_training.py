@@ -3,11 +3,8 @@
 from __future__ import annotations
 
 import json
-import shutil
 import subprocess
 import sys
-import tempfile
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -231,51 +228,16 @@ def test_models_over_http(trained):
         assert job["result"]["version"] == 3 and job["result"]["model"] == "contact-3class"
 
 
-def test_sweep_runs_as_ray_tasks_on_a_local_cluster(trained, tmp_path, monkeypatch):
+def test_sweep_runs_as_ray_tasks_on_a_local_cluster(trained, ray_cluster):
     import os
-    import secrets
 
     from api.services.sweep import grid, run_sweep
-    from tests.conftest import free_port
 
-    token = tmp_path / "ray-token"
-    token.write_text(secrets.token_hex(32))
-    # Loopback only (Ray otherwise binds the machine's interface address), token-authenticated.
-    for key, value in {
-        "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER": "0",
-        "RAY_USAGE_STATS_ENABLED": "0",
-        "RAY_AUTH_TOKEN_PATH": str(token),
-    }.items():
-        monkeypatch.setenv(key, value)
-    ray_bin = str(Path(sys.executable).with_name("ray"))
-    port = free_port()
-    temp = Path(tempfile.mkdtemp(prefix="ray-"))  # Ray's socket paths must stay under 108 bytes
-    subprocess.run(
-        [
-            ray_bin,
-            "start",
-            "--head",
-            f"--port={port}",
-            "--num-cpus=2",
-            "--include-dashboard=false",
-            f"--temp-dir={temp}",
-        ],
-        check=True,
-        capture_output=True,
-    )
-    try:
-        ws, _, _ = trained
-        settings = ws.settings.model_copy(update={"ray_address": f"127.0.0.1:{port}"})
-        ray_ws = Workspace(settings)
-        configs = grid(["facenet"], ["ce", "magnet"], 1, "3class", 1)
-        results, table = run_sweep(ray_ws, "source", None, configs)
-        ray_ws.close()
-    finally:
-        import ray
-
-        ray.shutdown()
-        subprocess.run([ray_bin, "stop", "--force"], capture_output=True)
-        shutil.rmtree(temp, ignore_errors=True)
+    ws, _, _ = trained
+    ray_ws = Workspace(ws.settings.model_copy(update={"ray_address": ray_cluster}))
+    configs = grid(["facenet"], ["ce", "magnet"], 1, "3class", 1)
+    results, table = run_sweep(ray_ws, "source", None, configs)
+    ray_ws.close()
     assert sorted(r["recipe"]["loss"] for r in results) == ["ce", "magnet"]
     assert all(r["worker_pid"] != os.getpid() for r in results)  # trained in Ray workers
     assert len({r["version"] for r in results}) == 2  # both registered, by the driver
