@@ -36,13 +36,16 @@ DEFAULT_POLICY: dict[str, Any] = {
 }
 
 
-def get_policy(session: Session) -> dict[str, Any]:
+def get_policy(session: Session, enabled_by_default: bool = True) -> dict[str, Any]:
+    """The stored policy over the defaults (``CONTACTLAB_RETRAIN_ENABLED`` sets ``enabled``)."""
     row = session.get(RetrainPolicy, 1)
-    return DEFAULT_POLICY | (row.policy if row else {})
+    return DEFAULT_POLICY | {"enabled": enabled_by_default} | (row.policy if row else {})
 
 
-def set_policy(session: Session, changes: dict[str, Any]) -> dict[str, Any]:
-    policy = get_policy(session) | changes
+def set_policy(
+    session: Session, changes: dict[str, Any], enabled_by_default: bool = True
+) -> dict[str, Any]:
+    policy = get_policy(session, enabled_by_default) | changes
     row = session.get(RetrainPolicy, 1)
     if row is None:
         session.add(RetrainPolicy(id=1, policy=policy))
@@ -92,7 +95,7 @@ def _baseline_revision(ws: Workspace, session: Session, target: str) -> int:
 def evaluate_trigger(ws: Workspace) -> RetrainEvent | None:
     """Start a retrain job if the policy says so; the event records why."""
     with ws.session() as session:
-        policy = get_policy(session)
+        policy = get_policy(session, ws.settings.retrain_enabled)
         if not policy["enabled"]:
             return None
         busy = session.scalar(

@@ -19,6 +19,7 @@ class Settings(BaseSettings):
     mlflow_uri: str | None = None
     ray_address: str | None = None
     upload_limit_bytes: int = 4 << 30  # 4 GiB
+    retrain_enabled: bool = True  # the retrain policy's default; the stored policy overrides
 
     @property
     def layout(self) -> DataLayout:

@@ -66,7 +66,9 @@ class Worker:
 
         try:
             with self.ws.reader() as session:  # read each time: the policy may just have changed
-                interval = float(get_policy(session)["check_every_s"])
+                interval = float(
+                    get_policy(session, self.ws.settings.retrain_enabled)["check_every_s"]
+                )
             if time.monotonic() - self._last_check < interval:
                 return
             self._last_check = time.monotonic()

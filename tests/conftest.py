@@ -17,6 +17,10 @@ from ingest.simulate.scenario import SimulatedRun
 
 SUFFIX = {"rosbag1": ".bag", "mcap": ".mcap", "rosbag2": ""}
 
+# Automatic retraining stays off unless a test turns it on (tests/api/test_retrain.py does):
+# a retrain firing in the background of an unrelated test would change what it sees.
+os.environ.setdefault("CONTACTLAB_RETRAIN_ENABLED", "false")
+
 # (format, writer options) for every log variant ingest must read.
 LOG_VARIANTS = {
     "rosbag1": ("rosbag1", {}),

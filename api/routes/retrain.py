@@ -3,20 +3,23 @@
 from fastapi import APIRouter
 
 from .. import retrain
-from ..deps import Admin, ReaderDep, SessionDep, Viewer
+from ..deps import Admin, ReaderDep, SessionDep, Viewer, WorkspaceDep
 from ..schemas import RetrainEventPublic, RetrainPolicyPublic, RetrainPolicyUpdate, errors
 
 router = APIRouter(prefix="/retrain", tags=["retrain"], responses=errors(401, 403, 422))
 
 
 @router.get("/policy", response_model=RetrainPolicyPublic)
-def policy(session: ReaderDep, _: Viewer) -> dict:
-    return retrain.get_policy(session)
+def policy(ws: WorkspaceDep, session: ReaderDep, _: Viewer) -> dict:
+    return retrain.get_policy(session, ws.settings.retrain_enabled)
 
 
 @router.put("/policy", response_model=RetrainPolicyPublic)
-def update_policy(body: RetrainPolicyUpdate, session: SessionDep, _: Admin) -> dict:
-    return retrain.set_policy(session, body.model_dump(exclude_none=True))
+def update_policy(
+    body: RetrainPolicyUpdate, ws: WorkspaceDep, session: SessionDep, _: Admin
+) -> dict:
+    changes = body.model_dump(exclude_none=True)
+    return retrain.set_policy(session, changes, ws.settings.retrain_enabled)
 
 
 @router.get("/history", response_model=list[RetrainEventPublic])
