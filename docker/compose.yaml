@@ -1,17 +1,17 @@
 # A lab deployment: API + UI, a separate worker, PostgreSQL, MinIO (S3) and an MLflow server.
+# The MLflow image needs psycopg2 and boto3 for this backend and artifact store; pin an image
+# that has them (or build one FROM it) before relying on this file.
 #   docker compose -f docker/compose.yaml up --build
 # Change the passwords below (or put them in an .env file) before exposing anything.
 name: contactlab
 
+# Raw logs and Delta tables live on the shared "data" volume: contactlab does not read
+# CONTACTLAB_STORAGE_URL=s3://... yet. MinIO holds MLflow's artifacts, which the MLflow server
+# proxies, so contactlab's containers need no S3 credentials.
 x-contactlab-env: &contactlab-env
   CONTACTLAB_DATA_DIR: /data
   CONTACTLAB_DATABASE_URL: postgresql+psycopg://contactlab:contactlab@postgres:5432/contactlab
   CONTACTLAB_MLFLOW_URI: http://mlflow:5000
-  CONTACTLAB_STORAGE_URL: s3://contactlab/data
-  AWS_ACCESS_KEY_ID: contactlab
-  AWS_SECRET_ACCESS_KEY: contactlab-secret
-  AWS_ENDPOINT_URL: http://minio:9000
-  MLFLOW_S3_ENDPOINT_URL: http://minio:9000
 
 services:
   postgres:
@@ -44,7 +44,7 @@ services:
       - minio
     entrypoint: >
       /bin/sh -c "until mc alias set lab http://minio:9000 contactlab contactlab-secret; do sleep 1; done;
-      mc mb --ignore-existing lab/contactlab lab/mlflow"
+      mc mb --ignore-existing lab/mlflow"
 
   mlflow:
     image: ghcr.io/mlflow/mlflow:latest
