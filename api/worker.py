@@ -117,6 +117,19 @@ class Worker:
 
         return factory
 
+    def _fraction_progress(self, job_id: str, start: float = 0.0) -> Callable[[float, str], None]:
+        """A trainer progress callback mapping its 0–1 onto ``start``–1 of the job, throttled."""
+        last = 0.0
+
+        def update(fraction: float, _what: str) -> None:
+            nonlocal last
+            if time.monotonic() - last >= PROGRESS_EVERY_S:
+                last = time.monotonic()
+                with self.ws.session() as session:
+                    jobs.set_progress(session, job_id, start + (1 - start) * fraction)
+
+        return update
+
     def _ingest(self, job_id: str, params: dict[str, Any]) -> dict[str, Any]:
         outcomes = ingest_path(
             self.ws,
@@ -136,15 +149,7 @@ class Worker:
         from .services.training import train_model
 
         config = TrainConfig(**{k: v for k, v in params.items() if k not in ("dataset", "version")})
-        last = 0.0
-
-        def progress(fraction: float, _what: str) -> None:
-            nonlocal last
-            if time.monotonic() - last >= PROGRESS_EVERY_S:
-                last = time.monotonic()
-                with self.ws.session() as session:
-                    jobs.set_progress(session, job_id, fraction)
-
+        progress = self._fraction_progress(job_id)
         return train_model(self.ws, params["dataset"], params["version"], config, progress)
 
     def _retrain(self, job_id: str, params: dict[str, Any]) -> dict[str, Any]:
@@ -162,15 +167,7 @@ class Worker:
             target=params["target"],
             epochs=params["epochs"],
         )
-        last = 0.0
-
-        def progress(fraction: float, _what: str) -> None:
-            nonlocal last
-            if time.monotonic() - last >= PROGRESS_EVERY_S:
-                last = time.monotonic()
-                with self.ws.session() as session:
-                    jobs.set_progress(session, job_id, 0.1 + 0.9 * fraction)
-
+        progress = self._fraction_progress(job_id, start=0.1)
         result = train_model(self.ws, params["dataset"], manifest["version"], config, progress)
         return result | {"dataset_created": created, "promoted": result["champion"]}
 
