@@ -245,3 +245,15 @@ def test_sweep_runs_as_ray_tasks_on_a_local_cluster(trained, ray_cluster):
         ("facenet", "ce", 1),
         ("facenet", "magnet", 1),
     ]
+
+
+def test_five_class_target_registers_its_own_model(trained):
+    from dataset.schema import LABELS
+
+    ws, _, _ = trained
+    result = train_model(
+        ws, "source", None, TrainConfig(arch="facenet", loss="ce", target="5class", epochs=2)
+    )
+    assert result["model"] == "contact-5class" and result["version"] == 1 and result["champion"]
+    assert result["metrics"]["classes"] == list(LABELS)
+    assert np.array(result["metrics"]["confusion_matrix"]).shape == (5, 5)
