@@ -83,9 +83,7 @@ def _baseline_revision(ws: Workspace, session: Session, target: str) -> int:
         name = model_name(target)
         if registry.champion(name) is not None:
             _, mv = registry.version(ModelRef(name, None, "champion"))
-            manifest = get_manifest(
-                ws.settings.layout.tables_dir, mv.tags["dataset"], int(mv.tags["dataset_version"])
-            )
+            manifest = get_manifest(ws.tables, mv.tags["dataset"], int(mv.tags["dataset_version"]))
             revisions.append(manifest["inputs"]["label_revision"])
     except ImportError:  # no trainer installed: nothing to compare with
         pass

@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+import os
 from functools import cache
 from pathlib import Path
 
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 from dataset import DataLayout
+from dataset.storage import TableStore, s3_options_from_env
 
 
 class Settings(BaseSettings):
@@ -24,6 +26,17 @@ class Settings(BaseSettings):
     @property
     def layout(self) -> DataLayout:
         return DataLayout(self.data_dir)
+
+    def table_store(self) -> TableStore:
+        """The data dir's tables folder, or ``<storage_url>/tables`` on S3."""
+        if not self.storage_url:
+            return TableStore.local(self.layout.tables_dir)
+        if not self.storage_url.startswith("s3://"):
+            raise ValueError(
+                f"unsupported storage URL {self.storage_url!r}: use s3://bucket/prefix"
+            )
+        root = self.storage_url.rstrip("/") + "/tables"
+        return TableStore(root, self.layout.tables_dir, s3_options_from_env(dict(os.environ)))
 
     @property
     def resolved_database_url(self) -> str:

@@ -131,6 +131,12 @@ class Worker:
         return update
 
     def _ingest(self, job_id: str, params: dict[str, Any]) -> dict[str, Any]:
+        if params.get("log_uri") and not Path(params["log_entry"]).exists():
+            from dataset.storage import fetch_from_store
+
+            fetch_from_store(
+                params["log_uri"], Path(params["log_entry"]), self.ws.tables.storage_options or {}
+            )
         outcomes = ingest_path(
             self.ws,
             Path(params["path"]),

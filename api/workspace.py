@@ -29,7 +29,8 @@ class Workspace:
         # handler's sleep-and-retry (which gave p99 latencies of a second under 20 clients).
         sqlite = self.engine.dialect.name == "sqlite"
         self._write_lock = threading.Lock() if sqlite else None
-        self.windows = WindowsTable(settings.layout.windows_table)
+        self.tables = settings.table_store()
+        self.windows = WindowsTable(self.tables)
 
     @contextmanager
     def session(self) -> Iterator[Session]:

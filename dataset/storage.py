@@ -14,6 +14,7 @@ import json
 import os
 from collections.abc import Iterable, Iterator
 from contextlib import contextmanager
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import pyarrow as pa
@@ -52,6 +53,109 @@ class DataLayout:
             path.mkdir(parents=True, exist_ok=True)
 
 
+@dataclass(frozen=True)
+class TableStore:
+    """Where the Delta tables live: a local folder or ``s3://bucket/prefix``.
+
+    Writers lock a file in ``lock_dir`` (always local): on S3, delta-rs is told that renames
+    are safe, which holds because writers on this machine take turns.
+    """
+
+    root: str
+    lock_dir: Path
+    storage_options: dict[str, str] | None = field(default=None, hash=False, compare=False)
+
+    @classmethod
+    def local(cls, path: Path) -> TableStore:
+        return cls(str(path), path)
+
+    @property
+    def is_local(self) -> bool:
+        return "://" not in self.root
+
+    def uri(self, *parts: str) -> str:
+        return "/".join([self.root.rstrip("/"), *parts])
+
+    def table(self, *parts: str, version: int | None = None) -> DeltaTable:
+        return DeltaTable(self.uri(*parts), version=version, storage_options=self.storage_options)
+
+    def lock_path(self, *parts: str) -> Path:
+        return self.lock_dir / f".{'.'.join(parts)}.lock"
+
+    def list_tables(self, *parts: str) -> list[str]:
+        """Names of the Delta tables directly under ``parts``."""
+        if self.is_local:
+            folder = Path(self.uri(*parts))
+            if not folder.is_dir():
+                return []
+            return sorted(p.name for p in folder.iterdir() if (p / "_delta_log").is_dir())
+        fs, base = _s3_filesystem(self.uri(*parts), self.storage_options or {})
+        from pyarrow import fs as pafs
+
+        entries = fs.get_file_info(pafs.FileSelector(base, recursive=False, allow_not_found=True))
+        names = []
+        for entry in entries:
+            if entry.type == pafs.FileType.Directory:
+                log = fs.get_file_info(f"{entry.path}/_delta_log")
+                if log.type == pafs.FileType.Directory:
+                    names.append(entry.base_name)
+        return sorted(names)
+
+
+def _s3_filesystem(uri: str, options: dict[str, str]):  # type: ignore[no-untyped-def]
+    from pyarrow import fs
+
+    endpoint = options.get("AWS_ENDPOINT_URL", "")
+    s3 = fs.S3FileSystem(
+        access_key=options.get("AWS_ACCESS_KEY_ID"),
+        secret_key=options.get("AWS_SECRET_ACCESS_KEY"),
+        session_token=options.get("AWS_SESSION_TOKEN"),
+        region=options.get("AWS_REGION", "us-east-1"),
+        endpoint_override=endpoint.split("://", 1)[-1] or None,
+        scheme="http" if endpoint.startswith("http://") else "https",
+    )
+    return s3, uri.removeprefix("s3://")
+
+
+def s3_options_from_env(environ: dict[str, str]) -> dict[str, str]:
+    """delta-rs storage options for S3 from the usual AWS_* variables."""
+    keys = ("AWS_ENDPOINT_URL", "AWS_ACCESS_KEY_ID", "AWS_SECRET_ACCESS_KEY", "AWS_SESSION_TOKEN")
+    options = {k: environ[k] for k in keys if environ.get(k)}
+    options["AWS_REGION"] = (
+        environ.get("AWS_REGION") or environ.get("AWS_DEFAULT_REGION") or "us-east-1"
+    )
+    if options.get("AWS_ENDPOINT_URL", "").startswith("http://"):
+        options["AWS_ALLOW_HTTP"] = "true"
+    options["AWS_S3_ALLOW_UNSAFE_RENAME"] = "true"  # see TableStore: writers take a lock
+    return options
+
+
+def copy_to_store(local: Path, uri: str, options: dict[str, str]) -> None:
+    """Copy a file or a folder to an s3:// location (raw logs beside the tables)."""
+    from pyarrow import fs as pafs
+
+    s3, base = _s3_filesystem(uri, options)
+    if local.is_dir():
+        pafs.copy_files(
+            str(local), base, source_filesystem=pafs.LocalFileSystem(), destination_filesystem=s3
+        )
+    else:
+        pafs.copy_files(
+            str(local), base, source_filesystem=pafs.LocalFileSystem(), destination_filesystem=s3
+        )
+
+
+def fetch_from_store(uri: str, local: Path, options: dict[str, str]) -> None:
+    """Copy an s3:// file or folder to ``local`` (a worker that lacks the uploaded log)."""
+    from pyarrow import fs as pafs
+
+    s3, base = _s3_filesystem(uri, options)
+    local.parent.mkdir(parents=True, exist_ok=True)
+    pafs.copy_files(
+        base, str(local), source_filesystem=s3, destination_filesystem=pafs.LocalFileSystem()
+    )
+
+
 class WindowsTable:
     """The Delta table holding every ingested window.
 
@@ -59,13 +163,14 @@ class WindowsTable:
     data files it wrote before they were committed without touching another writer's files.
     """
 
-    def __init__(self, path: str | Path, spec: WindowSpec = WindowSpec()) -> None:
-        self.path = Path(path)
+    def __init__(self, store: TableStore, spec: WindowSpec = WindowSpec()) -> None:
+        self.store = store
+        self.uri = store.uri("windows")
         self.spec = spec
 
     def _table(self) -> DeltaTable | None:
         try:
-            return DeltaTable(str(self.path))
+            return self.store.table("windows")
         except TableNotFoundError:
             return None
 
@@ -81,7 +186,8 @@ class WindowsTable:
         raises, nothing is committed and the files written so far are removed.
         """
         return atomic_write(
-            self.path,
+            self.store,
+            ("windows",),
             batches,
             window_schema(self.spec, fixed_size=False),
             mode="append",
@@ -92,7 +198,7 @@ class WindowsTable:
         """Remove a run's windows (a compensating commit after a failed run record)."""
         table = self._table()
         if table is not None:
-            with write_lock(self.path):
+            with write_lock(self.store.lock_path("windows")):
                 table.delete(f"run_id = '{_quote(run_id)}'")
 
     def run_window_count(self, run_id: str) -> int:
@@ -130,10 +236,10 @@ class WindowsTable:
 
 
 @contextmanager
-def write_lock(path: Path) -> Iterator[None]:
+def write_lock(lock_path: Path) -> Iterator[None]:
     """One writer per table at a time (across processes on this machine)."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with (path.parent / f".{path.name}.lock").open("w") as lock:
+    lock_path.parent.mkdir(parents=True, exist_ok=True)
+    with lock_path.open("w") as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)
         try:
             yield
@@ -142,7 +248,8 @@ def write_lock(path: Path) -> Iterator[None]:
 
 
 def atomic_write(
-    path: Path,
+    store: TableStore,
+    parts: tuple[str, ...],
     batches: Iterable[pa.RecordBatch],
     schema: pa.Schema,
     *,
@@ -166,22 +273,26 @@ def atomic_write(
             raise
 
     reader = pa.RecordBatchReader.from_batches(schema, guarded())
-    with write_lock(path):
-        before = _data_files(path)
+    uri = store.uri(*parts)
+    local = Path(uri) if store.is_local else None
+    with write_lock(store.lock_path(*parts)):
+        before = _data_files(local) if local else set()
         try:
             write_deltalake(
-                str(path),
+                uri,
                 reader,
                 mode=mode,  # type: ignore[arg-type]
                 description=description,
                 commit_properties=CommitProperties(custom_metadata=metadata) if metadata else None,
+                storage_options=store.storage_options,
             )
         except BaseException:
-            _remove_uncommitted(path, before)
+            if local:  # on S3 the unreferenced files stay until a vacuum; the log never names them
+                _remove_uncommitted(local, before)
             if source_errors:
                 raise source_errors[0] from None
             raise
-        return DeltaTable(str(path)).version()
+        return store.table(*parts).version()
 
 
 def _remove_uncommitted(path: Path, before: set[str]) -> None:

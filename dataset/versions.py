@@ -16,17 +16,15 @@ import re
 from collections.abc import Sequence
 from dataclasses import dataclass
 from datetime import UTC, datetime
-from pathlib import Path
 
 import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
-from deltalake import DeltaTable
 from deltalake.exceptions import TableNotFoundError
 
 from .errors import DatasetError, UnknownDatasetError
 from .schema import LABELS, WindowSpec, window_schema
-from .storage import WindowsTable, atomic_write, in_order
+from .storage import TableStore, WindowsTable, atomic_write, in_order
 
 MANIFEST_KEY = "contactlab.manifest"
 ORDER = ["run_id", "segment", "t_start_ns"]  # the row order of every dataset version
@@ -69,8 +67,8 @@ class BuildRequest:
             raise DatasetError(f"test fraction must lie in (0, 1), got {self.test_fraction}")
 
 
-def dataset_path(tables_dir: Path, name: str) -> Path:
-    return tables_dir / "datasets" / name
+def dataset_path(tables_dir: TableStore, name: str) -> str:
+    return tables_dir.uri("datasets", name)
 
 
 def dataset_schema(spec: WindowSpec = WindowSpec(), *, fixed_size: bool = True) -> pa.Schema:
@@ -80,26 +78,21 @@ def dataset_schema(spec: WindowSpec = WindowSpec(), *, fixed_size: bool = True) 
     )
 
 
-def list_versions(tables_dir: Path, name: str) -> list[dict]:
+def list_versions(tables_dir: TableStore, name: str) -> list[dict]:
     """Manifests of every version of dataset ``name``, oldest first."""
     try:
-        table = DeltaTable(str(dataset_path(tables_dir, name)))
+        table = tables_dir.table("datasets", name)
     except TableNotFoundError:
         return []
     manifests = [json.loads(h[MANIFEST_KEY]) for h in table.history() if MANIFEST_KEY in h]
     return sorted(manifests, key=lambda m: m["version"])
 
 
-def list_datasets(tables_dir: Path) -> list[str]:
-    root = tables_dir / "datasets"
-    return (
-        sorted(p.name for p in root.iterdir() if (p / "_delta_log").is_dir())
-        if root.exists()
-        else []
-    )
+def list_datasets(tables_dir: TableStore) -> list[str]:
+    return tables_dir.list_tables("datasets")
 
 
-def get_manifest(tables_dir: Path, name: str, version: int | None = None) -> dict:
+def get_manifest(tables_dir: TableStore, name: str, version: int | None = None) -> dict:
     versions = list_versions(tables_dir, name)
     if not versions:
         raise UnknownDatasetError(f"no dataset {name}")
@@ -114,7 +107,7 @@ def get_manifest(tables_dir: Path, name: str, version: int | None = None) -> dic
 
 
 def read_version(
-    tables_dir: Path,
+    tables_dir: TableStore,
     name: str,
     version: int,
     *,
@@ -124,7 +117,7 @@ def read_version(
 ) -> pa.Table:
     """The labelled windows of one version, in a stable order, with fixed-size features."""
     get_manifest(tables_dir, name, version)
-    table = DeltaTable(str(dataset_path(tables_dir, name)), version=version - 1)
+    table = tables_dir.table("datasets", name, version=version - 1)
     data = table.to_pyarrow_dataset()
     data = data.to_table(filter=pc.field("split") == split) if split else data.to_table()
     data = in_order(data, ORDER)
@@ -136,7 +129,7 @@ def read_version(
 
 def build_version(
     windows: WindowsTable,
-    tables_dir: Path,
+    tables_dir: TableStore,
     request: BuildRequest,
     labels: Sequence[LabelInterval],
     label_revision: int,
@@ -162,7 +155,7 @@ def build_version(
         if manifest["inputs"] == inputs:
             return manifest, False
 
-    source = DeltaTable(str(windows.path), version=windows_version).to_pyarrow_dataset()
+    source = windows.store.table("windows", version=windows_version).to_pyarrow_dataset()
     run_filter = pc.field("run_id").isin(list(request.runs)) if request.runs is not None else None
     data = source.to_table(filter=run_filter)
     present = set(pc.unique(data.column("run_id")).to_pylist())
@@ -206,7 +199,8 @@ def build_version(
     }
     schema = dataset_schema(windows.spec, fixed_size=False)
     atomic_write(
-        dataset_path(tables_dir, request.name),
+        tables_dir,
+        ("datasets", request.name),
         data.select(schema.names).cast(schema).to_batches(),
         schema,
         mode="overwrite",

@@ -5,13 +5,19 @@
 # Change the passwords below (or put them in an .env file) before exposing anything.
 name: contactlab
 
-# Raw logs and Delta tables live on the shared "data" volume: contactlab does not read
-# CONTACTLAB_STORAGE_URL=s3://... yet. MinIO holds MLflow's artifacts, which the MLflow server
-# proxies, so contactlab's containers need no S3 credentials.
+# Raw logs and Delta tables live in MinIO (s3://contactlab/data); the "data" volume keeps the
+# local writer locks and the cache of logs a worker ingests. Table writers take turns through
+# those locks, so api and worker share the volume. MLflow's artifacts go to s3://mlflow through
+# the MLflow server.
 x-contactlab-env: &contactlab-env
   CONTACTLAB_DATA_DIR: /data
   CONTACTLAB_DATABASE_URL: postgresql+psycopg://contactlab:contactlab@postgres:5432/contactlab
   CONTACTLAB_MLFLOW_URI: http://mlflow:5000
+  CONTACTLAB_STORAGE_URL: s3://contactlab/data
+  AWS_ENDPOINT_URL: http://minio:9000
+  AWS_ACCESS_KEY_ID: contactlab
+  AWS_SECRET_ACCESS_KEY: contactlab-secret
+  AWS_REGION: us-east-1
 
 services:
   postgres:
@@ -44,7 +50,7 @@ services:
       - minio
     entrypoint: >
       /bin/sh -c "until mc alias set lab http://minio:9000 contactlab contactlab-secret; do sleep 1; done;
-      mc mb --ignore-existing lab/mlflow"
+      mc mb --ignore-existing lab/contactlab lab/mlflow"
 
   mlflow:
     image: ghcr.io/mlflow/mlflow:latest
@@ -75,6 +81,8 @@ services:
     depends_on:
       postgres:
         condition: service_healthy
+      buckets:
+        condition: service_completed_successfully
       mlflow:
         condition: service_started
 

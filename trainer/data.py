@@ -4,11 +4,11 @@ from __future__ import annotations
 
 import hashlib
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 
 from dataset.schema import CLASSES_3, LABEL_TO_CLASS_3, LABELS, N_CHANNELS, WINDOW_SAMPLES
+from dataset.storage import TableStore
 from dataset.versions import get_manifest, read_version
 
 from .errors import TrainerError
@@ -36,7 +36,7 @@ def classes_for(target: str) -> tuple[str, ...]:
 
 
 def load_windows(
-    tables_dir: Path, name: str, version: int, split: str | None, target: str
+    tables_dir: TableStore, name: str, version: int, split: str | None, target: str
 ) -> Windows:
     classes = classes_for(target)
     table = read_version(tables_dir, name, version, split=split)
@@ -49,7 +49,7 @@ def load_windows(
     return Windows(x, y, np.array(table.column("run_id").to_pylist(), dtype=object))
 
 
-def resolve_version(tables_dir: Path, name: str, version: int | None) -> dict:
+def resolve_version(tables_dir: TableStore, name: str, version: int | None) -> dict:
     """The manifest of ``name@version`` (latest when None)."""
     return get_manifest(tables_dir, name, version)
 

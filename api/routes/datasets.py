@@ -35,7 +35,7 @@ def build(
 
 @router.get("", response_model=list[DatasetPublic])
 def datasets(ws: WorkspaceDep, _: Viewer) -> list[DatasetPublic]:
-    tables = ws.settings.layout.tables_dir
+    tables = ws.tables
     return [
         DatasetPublic(name=n, latest=Manifest(**get_manifest(tables, n)))
         for n in list_datasets(tables)
@@ -44,13 +44,13 @@ def datasets(ws: WorkspaceDep, _: Viewer) -> list[DatasetPublic]:
 
 @router.get("/{name}/versions", response_model=list[Manifest])
 def versions(name: str, ws: WorkspaceDep, _: Viewer) -> list[dict]:
-    get_manifest(ws.settings.layout.tables_dir, name)  # 404 for an unknown dataset
-    return list_versions(ws.settings.layout.tables_dir, name)
+    get_manifest(ws.tables, name)  # 404 for an unknown dataset
+    return list_versions(ws.tables, name)
 
 
 @router.get("/{name}/versions/{version}", response_model=Manifest)
 def manifest(name: str, version: int, ws: WorkspaceDep, _: Viewer) -> dict:
-    return get_manifest(ws.settings.layout.tables_dir, name, version)
+    return get_manifest(ws.tables, name, version)
 
 
 @router.get(
@@ -68,7 +68,5 @@ def version_windows(
     offset: Annotated[int, Query(ge=0)] = 0,
     limit: Annotated[int | None, Query(ge=1)] = None,
 ) -> Response:
-    table = read_version(
-        ws.settings.layout.tables_dir, name, version, split=split, offset=offset, limit=limit
-    )
+    table = read_version(ws.tables, name, version, split=split, offset=offset, limit=limit)
     return windows_response(table, format)

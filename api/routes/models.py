@@ -38,7 +38,7 @@ def start_training(
     from trainer.train import TrainConfig
 
     TrainConfig(**body.model_dump(exclude={"dataset", "version"})).validate()
-    manifest = get_manifest(ws.settings.layout.tables_dir, body.dataset, body.version)
+    manifest = get_manifest(ws.tables, body.dataset, body.version)
     params = body.model_dump() | {"version": manifest["version"]}
     job = jobs.submit(session, "train", f"train:{sorted(params.items())!r}", params)
     return JobAccepted(job_id=job.id)

@@ -8,6 +8,7 @@ from typing import Annotated
 from fastapi import APIRouter, File, Form, HTTPException, Query, Request, UploadFile
 from fastapi.responses import Response
 
+from dataset.storage import copy_to_store
 from ingest import IngestError, open_log
 from ingest.pipeline import panda_topics
 from labeling import (
@@ -87,6 +88,14 @@ def upload(
             shutil.rmtree(target) if target.is_dir() else target.unlink(missing_ok=True)
         raise
     params = {"path": str(stored.path), "robot": robot, "topic": topic, "digest": stored.digest}
+    if not ws.tables.is_local:  # raw logs go beside the tables, for workers elsewhere
+        entry = (
+            stored.path.parent if stored.path.parent != ws.settings.layout.logs_dir else stored.path
+        )
+        uri = f"{ws.settings.storage_url.rstrip('/')}/logs/{entry.name}"  # type: ignore[union-attr]
+        if stored.created:
+            copy_to_store(entry, uri, ws.tables.storage_options or {})
+        params |= {"log_uri": uri, "log_entry": str(entry)}
     with ws.session() as session:  # only now: the copy above must not hold the write lock
         job = jobs.submit(session, "ingest", f"{stored.digest}:{robot}:{topic}", params)
         return JobAccepted(job_id=job.id)

@@ -17,7 +17,7 @@ def build_dataset(ws: Workspace, request: BuildRequest) -> tuple[dict, bool]:
             LabelInterval(i.run_id, i.start_ns, i.end_ns, i.label)
             for i in current_labels(session, at_revision=revision)
         ]
-    return build_version(ws.windows, ws.settings.layout.tables_dir, request, labels, revision)
+    return build_version(ws.windows, ws.tables, request, labels, revision)
 
 
 def manifest_summary(manifest: dict) -> dict:

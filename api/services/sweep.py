@@ -37,7 +37,7 @@ def run_sweep(
     """Train every config; returns (registered results, summary table rows)."""
     for config in configs:
         config.validate()
-    tables = ws.settings.layout.tables_dir
+    tables = ws.tables
     v = get_manifest(tables, dataset, version)["version"]
     results = []
     for fitted in _fitted(ws, tables, dataset, v, configs):

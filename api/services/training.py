@@ -102,7 +102,7 @@ def register(ws: Workspace, dataset: str, version: int, fitted: dict) -> dict:
     from trainer.train import TrainConfig
 
     config = TrainConfig(**fitted["config"])
-    tables = ws.settings.layout.tables_dir
+    tables = ws.tables
     manifest = get_manifest(tables, dataset, version)
     scores = fitted["metrics"]
     registry = registry_for(ws.settings)
@@ -168,7 +168,7 @@ def train_model(
     """Train on ``dataset@version``'s train split, score its test split, register the model,
     and move ``champion`` to it if it beats the champion on that same test split."""
     config.validate()
-    tables = ws.settings.layout.tables_dir
+    tables = ws.tables
     v = get_manifest(tables, dataset, version)["version"]
     return register(ws, dataset, v, fit_and_score(tables, dataset, v, config, progress))
 
@@ -189,7 +189,7 @@ def evaluate_model(
     registry = registry_for(ws.settings)
     number, _ = registry.version(ref)
     module, meta = load(registry.artifact(ref.name, number))
-    tables = ws.settings.layout.tables_dir
+    tables = ws.tables
     manifest = get_manifest(tables, dataset, version)
     windows = load_windows(
         tables, dataset, manifest["version"], None if split == "all" else split, meta["target"]

@@ -96,7 +96,7 @@ def test_champion_moves_only_to_a_better_model(trained):
 def test_artifact_runs_in_a_fresh_process_without_contactlab(trained, tmp_path):
     ws, first, _ = trained
     path = registry_for(ws.settings).artifact("contact-3class", first["version"])
-    windows = load_windows(ws.settings.layout.tables_dir, "source", 1, "test", "3class")
+    windows = load_windows(ws.tables, "source", 1, "test", "3class")
     np.save(tmp_path / "x.npy", windows.x[:64])
     script = f"""
 import importlib.util, os, sys
@@ -130,7 +130,7 @@ print(json.dumps({{"sums": probs.sum(dim=1).tolist(), "predicted": probs.argmax(
 def test_saved_normalisation_is_the_training_splits(trained):
     ws, first, _ = trained
     module, _ = load(registry_for(ws.settings).artifact("contact-3class", first["version"]))
-    train = load_windows(ws.settings.layout.tables_dir, "source", 1, "train", "3class")
+    train = load_windows(ws.tables, "source", 1, "train", "3class")
     # The validation runs are carved out of the training split before fitting.
     from trainer.data import carve_validation
 
@@ -180,7 +180,7 @@ def test_models_over_http(trained):
         assert champion["tags"]["dataset"] == "source"
         blob = client.get("/api/v1/models/contact-3class/versions/1/artifact", headers=viewer)
         assert blob.status_code == 200 and blob.content[:2] == b"PK"  # TorchScript is a zip
-        windows = load_windows(ws.settings.layout.tables_dir, "source", 1, "test", "3class")
+        windows = load_windows(ws.tables, "source", 1, "test", "3class")
         body = {"windows": windows.x[:5].reshape(5, -1).tolist()}
         out = client.post("/api/v1/models/contact-3class/predict", headers=viewer, json=body).json()
         module, _ = load(registry_for(ws.settings).artifact("contact-3class", 1))
