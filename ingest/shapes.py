@@ -6,7 +6,7 @@ windows need. Types are matched by name in either spelling (``pkg/Name`` or ``pk
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import cache
 from pathlib import Path
 
@@ -62,16 +62,8 @@ FRANKA_ROBOT_STATE = PandaShape(  # franka_ros2: joint vectors nested in sensor_
     dq="measured_joint_state.velocity",
     dq_d="desired_joint_state.velocity",
 )
-FRANKAPY_ROBOT_STATE = PandaShape(  # frankapy's franka-interface (ROS1)
-    "franka_interface_msgs/msg/RobotState",
-    1,
-    tau_J="tau_J",
-    tau_ext="tau_ext_hat_filtered",
-    q="q",
-    q_d="q_d",
-    dq="dq",
-    dq_d="dq_d",
-)
+# frankapy's franka-interface (ROS1) names the vectors as franka_ros does.
+FRANKAPY_ROBOT_STATE = replace(FRANKA_STATE, msgtype="franka_interface_msgs/msg/RobotState")
 SHAPES = {s.msgtype: s for s in (FRANKA_STATE, FRANKA_ROBOT_STATE, FRANKAPY_ROBOT_STATE)}
 
 
