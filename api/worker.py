@@ -99,21 +99,17 @@ class Worker:
             jobs.finish(session, job_id, **kwargs)
 
     def _progress(self, job_id: str) -> Callable[[RunIngest], Callable[[int], None]]:
+        """Ingest progress: messages decoded out of those the log's index announced."""
+
         def factory(run: RunIngest) -> Callable[[int], None]:
-            done, last = 0, 0.0
+            update, done = self._fraction_progress(job_id), 0
 
-            def update(n: int) -> None:
-                nonlocal done, last
+            def count(n: int) -> None:
+                nonlocal done
                 done += n
-                now = time.monotonic()
-                if now - last >= PROGRESS_EVERY_S:
-                    last = now
-                    with self.ws.session() as session:
-                        jobs.set_progress(
-                            session, job_id, done / max(run.info.messages_expected, 1)
-                        )
+                update(done / max(run.info.messages_expected, 1), "decoding")
 
-            return update
+            return count
 
         return factory
 

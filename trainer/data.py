@@ -9,7 +9,7 @@ import numpy as np
 
 from dataset.schema import CLASSES_3, LABEL_TO_CLASS_3, LABELS, N_CHANNELS, WINDOW_SAMPLES
 from dataset.storage import TableStore
-from dataset.versions import get_manifest, read_version
+from dataset.versions import read_version
 
 from .errors import TrainerError
 
@@ -47,11 +47,6 @@ def load_windows(
     names = [LABEL_TO_CLASS_3[label] for label in labels] if target == "3class" else labels
     y = np.array([classes.index(c) for c in names], dtype=np.int64)
     return Windows(x, y, np.array(table.column("run_id").to_pylist(), dtype=object))
-
-
-def resolve_version(tables_dir: TableStore, name: str, version: int | None) -> dict:
-    """The manifest of ``name@version`` (latest when None)."""
-    return get_manifest(tables_dir, name, version)
 
 
 @dataclass

@@ -96,9 +96,6 @@ def fit_and_score(
 
 def register(ws: Workspace, dataset: str, version: int, fitted: dict) -> dict:
     """Log a fitted model to the registry and apply the champion rule on the same test split."""
-    from trainer.data import load_windows
-    from trainer.evaluate import metrics, predict
-    from trainer.export import load
     from trainer.train import TrainConfig
 
     config = TrainConfig(**fitted["config"])
@@ -131,13 +128,10 @@ def register(ws: Workspace, dataset: str, version: int, fitted: dict) -> dict:
     champion = registry.champion(name)
     if champion is None:
         promoted, reason = True, "first version"
-    else:
-        test_windows = load_windows(tables, dataset, version, "test", config.target)
-        module, meta = load(registry.artifact(name, champion))
-        champion_probs, _ = predict(module, test_windows.x)
-        champion_accuracy = metrics(
-            test_windows.y, champion_probs.argmax(axis=1), tuple(meta["classes"])
-        )["accuracy"]
+    else:  # the champion re-scored on this version's test split, as `evaluate` would
+        champion_accuracy = evaluate_model(ws, f"{name}@{champion}", dataset, version)["metrics"][
+            "accuracy"
+        ]
         promoted = scores["accuracy"] > champion_accuracy
         reason = (
             f"test accuracy {scores['accuracy']:.4f} vs champion v{champion} "
