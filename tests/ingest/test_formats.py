@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
@@ -36,7 +37,12 @@ def test_export_carries_schema_metadata(log_file: Path, tmp_path: Path, cli) -> 
     cli.json("windows", run["run_id"], "--out", str(out))
     schema = pq.read_schema(out)
     assert schema.field("features").type.list_size == 28 * 28
-    assert schema.metadata[b"contactlab.channels"].decode().count('"') == 2 * len(CHANNELS)
+    assert json.loads(schema.metadata[b"contactlab.channels"]) == list(CHANNELS)
+    assert json.loads(schema.metadata[b"contactlab.window"]) == {
+        "rate_hz": 200,
+        "samples": 28,
+        "stride": 14,
+    }
     spacing = (
         pq.read_table(out).column("t_end_ns").to_numpy()
         - pq.read_table(out).column("t_start_ns").to_numpy()
