@@ -14,8 +14,8 @@ from dataclasses import dataclass
 import numpy as np
 from rosbags.typesys.store import Typestore
 
-from .errors import InvalidLogError
-from .layout import LayoutError, MessageLayout, derive_layout
+from .errors import InvalidLogError, LayoutError
+from .layout import MessageLayout, derive_layout
 from .readers.base import RawBatch
 from .shapes import PandaShape
 
@@ -86,9 +86,8 @@ class BulkDecoder:
         if stamp[0] == ref_stamp and np.array_equal(vectors[0], ref_vectors, equal_nan=True):
             self.layout = layout
 
-    def _matches(self, matrix: np.ndarray) -> bool:
-        layout = self.layout
-        assert layout is not None
+    @staticmethod
+    def _matches(layout: MessageLayout, matrix: np.ndarray) -> bool:
         if matrix.shape[1] != layout.size:
             return False
         if layout.encoding == "cdr" and not np.all(matrix[:, 1] == 1):  # little-endian CDR
@@ -127,7 +126,7 @@ class BulkDecoder:
             if all(len(p) == self.layout.size for p in payloads):
                 matrix = np.frombuffer(b"".join(payloads), dtype=np.uint8)
                 matrix = matrix.reshape(len(payloads), self.layout.size)
-        if self.layout is not None and matrix is not None and self._matches(matrix):
+        if self.layout is not None and matrix is not None and self._matches(self.layout, matrix):
             stamp, vectors = self._extract(self.layout, matrix)
             return DecodedBatch(stamp, vectors)
         return self.decode_reference(batch.payloads())

@@ -19,3 +19,15 @@ class NoPandaTopicError(IngestError):
 
 class InvalidLogError(IngestError):
     """The log decodes but its content is unusable: NaN values, a clock jumping backwards."""
+
+
+class ReaderNotOpenError(Exception):
+    """A reader was used before ``open()`` or after ``close()``: a bug in the caller."""
+
+
+class BagFormatError(Exception):
+    """ROS1 bag bytes that break the format; the reader re-raises it as UnsupportedLogError."""
+
+
+class LayoutError(Exception):
+    """The sample message does not match its definition (truncated or wrong type)."""

@@ -19,6 +19,8 @@ from dataclasses import dataclass, field
 from rosbags.typesys.base import Nodetype
 from rosbags.typesys.store import Typestore
 
+from .errors import LayoutError
+
 PRIMITIVE_SIZE = {
     "bool": 1,
     "byte": 1,
@@ -50,10 +52,6 @@ PRIMITIVE_DTYPE = {
     "float64": "<f8",
 }
 CDR_HEADER_SIZE = 4
-
-
-class LayoutError(Exception):
-    """The sample message does not match its definition (truncated or wrong type)."""
 
 
 @dataclass(frozen=True)

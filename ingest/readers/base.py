@@ -6,9 +6,13 @@ from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
-from typing import Protocol, Self
+from typing import Protocol, Self, TypeVar
 
 import numpy as np
+
+from ..errors import ReaderNotOpenError
+
+T = TypeVar("T")
 
 
 @dataclass(frozen=True)
@@ -34,7 +38,8 @@ class RawBatch:
     def payloads(self) -> Sequence[bytes]:
         if self.payload_list is not None:
             return self.payload_list
-        assert self.matrix is not None
+        if self.matrix is None:
+            raise ValueError("a RawBatch needs a payload list or a byte matrix")
         return [row.tobytes() for row in self.matrix]
 
 
@@ -73,6 +78,15 @@ class ReaderBase:
     """Context-manager plumbing and per-message batching shared by the readers."""
 
     BATCH = 4096
+    path: Path
+
+    def _opened(self, handle: T | None) -> T:
+        """``handle`` of an open reader; a readable error, not an assert, when it is closed."""
+        if handle is None:
+            raise ReaderNotOpenError(
+                f"{self.path.name}: reader is not open; call open() or use it in a with block"
+            )
+        return handle
 
     def messages(self, topic: Topic) -> Iterator[tuple[int, bytes]]:
         raise NotImplementedError

@@ -80,23 +80,23 @@ class McapReader(ReaderBase):
         if not self._chunk_indexes:
             yield from super().batches(topic)
             return
-        assert self._file is not None
+        file = self._opened(self._file)
         wanted = set(self._channel_ids.get(topic.name, []))
         try:
             for index in self._chunk_indexes:
                 if index.message_index_offsets and wanted.isdisjoint(index.message_index_offsets):
                     continue
-                self._file.seek(index.chunk_start_offset + 1 + 8, io.SEEK_SET)
-                chunk = Chunk.read(ReadDataStream(self._file))
+                file.seek(index.chunk_start_offset + 1 + 8, io.SEEK_SET)
+                chunk = Chunk.read(ReadDataStream(file))
                 stream, length = get_chunk_data_stream(chunk, validate_crc=True)
                 yield _parse_chunk(memoryview(stream.read(length)), wanted)
         except (McapError, OSError, ValueError, EOFError, struct.error) as err:
             raise UnsupportedLogError(f"{self.path.name}: corrupt MCAP file: {err}") from err
 
     def messages(self, topic: Topic) -> Iterator[tuple[int, bytes]]:
-        assert self._file is not None
-        self._file.seek(0)
-        reader = make_reader(self._file)
+        file = self._opened(self._file)
+        file.seek(0)
+        reader = make_reader(file)
         try:
             for _schema, _channel, message in reader.iter_messages(
                 topics=[topic.name], log_time_order=False

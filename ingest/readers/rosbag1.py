@@ -23,15 +23,11 @@ from typing import BinaryIO
 import lz4.frame
 import numpy as np
 
-from ..errors import UnsupportedLogError
+from ..errors import BagFormatError, UnsupportedLogError
 from .base import RawBatch, ReaderBase, Topic
 
 MAGIC = b"#ROSBAG V2.0\n"
 OP_MSG_DATA, OP_BAG_HEADER, OP_CHUNK, OP_CONNECTION, OP_CHUNK_INFO = 0x02, 0x03, 0x05, 0x07, 0x06
-
-
-class BagFormatError(Exception):
-    pass
 
 
 def parse_header(buf: bytes | memoryview) -> dict[str, bytes]:
@@ -147,9 +143,9 @@ class Rosbag1Reader(ReaderBase):
         return list(topics.values())
 
     def _chunk_data(self, position: int) -> bytes:
-        assert self._file is not None
-        self._file.seek(position)
-        fields, data = self._read_record(self._file)
+        file = self._opened(self._file)
+        file.seek(position)
+        fields, data = self._read_record(file)
         compression = fields.get("compression", b"none").decode()
         if compression == "none":
             return data
@@ -161,6 +157,7 @@ class Rosbag1Reader(ReaderBase):
 
     def batches(self, topic: Topic) -> Iterator[RawBatch]:
         """Each chunk's messages of ``topic``, as a matrix where the chunk has a fixed stride."""
+        self._opened(self._file)
         wanted = {c.conn_id for c in self._connections.values() if c.topic == topic.name}
         try:
             for position, counts in self._chunks:

@@ -36,9 +36,8 @@ class Rosbag2Reader(ReaderBase):
             self._reader = None
 
     def topics(self) -> list[Topic]:
-        assert self._reader is not None
         topics: dict[str, Topic] = {}
-        for conn in self._reader.connections:
+        for conn in self._opened(self._reader).connections:
             encoding = "ros1" if conn.ext.serialization_format == "ros1" else "cdr"
             old = topics.get(conn.topic)
             count = conn.msgcount + (old.count if old else 0)
@@ -46,10 +45,10 @@ class Rosbag2Reader(ReaderBase):
         return list(topics.values())
 
     def messages(self, topic: Topic) -> Iterator[tuple[int, bytes]]:
-        assert self._reader is not None
-        conns = [c for c in self._reader.connections if c.topic == topic.name]
+        reader = self._opened(self._reader)
+        conns = [c for c in reader.connections if c.topic == topic.name]
         try:
-            for _conn, timestamp, raw in self._reader.messages(connections=conns):
+            for _conn, timestamp, raw in reader.messages(connections=conns):
                 yield timestamp, raw
         except (ReaderError, OSError, ValueError, sqlite3.Error) as err:
             raise UnsupportedLogError(f"{self.path.name}: corrupt rosbag2: {err}") from err

@@ -9,9 +9,11 @@ from rosbags.rosbag1 import Reader as RosbagsReader
 from rosbags.rosbag1 import Writer
 from rosbags.typesys import Stores, get_typestore
 
+from ingest.errors import ReaderNotOpenError
 from ingest.readers import Rosbag1Reader, open_log
 from ingest.shapes import bundled_typestore
 from ingest.simulate.writers import FRANKA_STATE, serialized_messages
+from tests.conftest import write_variant
 
 
 def reference(path: Path, topic: str) -> list[tuple[int, bytes]]:
@@ -105,3 +107,13 @@ def test_mcap_chunk_reader_matches_the_mcap_library(interleaved, tmp_path: Path,
         ours = [m for b in batches for m in zip(b.log_ns.tolist(), b.payloads(), strict=True)]
     assert ours == expected
     assert all(b.matrix is not None for b in batches) != interleaved
+
+
+@pytest.mark.parametrize("variant", ["rosbag1", "rosbag2-sqlite3", "mcap-cdr-zstd"])
+def test_a_closed_reader_says_so(variant, tmp_path: Path, short_run) -> None:
+    path = write_variant(short_run, tmp_path, variant)
+    reader = open_log(path)
+    with reader:
+        (topic,) = [t for t in reader.topics() if "state" in t.name]
+    with pytest.raises(ReaderNotOpenError, match=r"reader is not open; call open\(\)"):
+        next(iter(reader.batches(topic)))
