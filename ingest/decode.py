@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from rosbags.typesys.store import Typestore
@@ -29,6 +30,14 @@ class DecodedBatch:
     vectors: np.ndarray  # (n, 6, 7) float64 in VECTOR_NAMES order
 
 
+def message_field(msg: object, path: str) -> Any:
+    """The field at dotted ``path`` of a rosbags message, whose classes are made at run time."""
+    value = msg
+    for part in path.split("."):
+        value = getattr(value, part)
+    return value
+
+
 def reference_decode(
     typestore: Typestore, shape: PandaShape, msgtype: str, raw: bytes, encoding: str
 ) -> tuple[int, np.ndarray]:
@@ -39,14 +48,11 @@ def reference_decode(
         msg = typestore.deserialize_cdr(raw, msgtype)
     vectors = np.empty((len(VECTOR_NAMES), N_JOINTS))
     for i, path in enumerate(shape.fields.values()):
-        value = msg
-        for part in path.split("."):
-            value = getattr(value, part)
-        array = np.asarray(value, dtype=np.float64)
+        array = np.asarray(message_field(msg, path), dtype=np.float64)
         if array.shape != (N_JOINTS,):
             raise InvalidLogError(f"field {path} has {array.size} values, expected {N_JOINTS}")
         vectors[i] = array
-    stamp = msg.header.stamp
+    stamp = message_field(msg, "header.stamp")
     return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec), vectors
 
 

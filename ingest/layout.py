@@ -16,7 +16,8 @@ from __future__ import annotations
 import struct
 from dataclasses import dataclass, field
 
-from rosbags.typesys.base import Nodetype
+from rosbags.interfaces import Nodetype
+from rosbags.interfaces.typing import BaseDesc, NameDesc
 from rosbags.typesys.store import Typestore
 
 from .errors import LayoutError
@@ -102,7 +103,7 @@ class _Walker:
         self.align(4)
         if self.pos + 4 > len(self.raw):
             raise LayoutError("message ends inside a length prefix")
-        (value,) = struct.unpack_from("<I", self.raw, self.pos)
+        value: int = struct.unpack_from("<I", self.raw, self.pos)[0]
         self.prefixes.append((self.pos, value))
         self.pos += 4
         return value
@@ -120,34 +121,34 @@ class _Walker:
         if self.pos > len(self.raw):
             raise LayoutError(f"message ends inside field {path}")
 
-    def elements(self, path: str, sub: tuple, count: int) -> None:
-        kind, desc = sub
-        if kind == Nodetype.BASE and desc[0] != "string":
-            self.primitives(path, desc[0], count)
-        elif kind == Nodetype.BASE:
+    def elements(self, path: str, sub: BaseDesc | NameDesc, count: int) -> None:
+        # Field descriptors are (kind, detail) tuples; comparing the kind narrows the detail.
+        if sub[0] == Nodetype.BASE and sub[1][0] != "string":
+            self.primitives(path, sub[1][0], count)
+        elif sub[0] == Nodetype.BASE:
             for _ in range(count):
                 self.skip_string()
         else:
             for i in range(count):
-                self.walk(desc, f"{path}.{i}.")
+                self.walk(sub[1], f"{path}.{i}.")
 
     def walk(self, msgtype: str, prefix: str) -> None:
         if msgtype not in self.types:
             raise LayoutError(f"no definition for {msgtype}")
-        for name, (kind, desc) in self.types[msgtype][1]:
+        for name, desc in self.types[msgtype][1]:
             path = prefix + name
-            if kind == Nodetype.NAME:
-                self.walk(desc, path + ".")
-            elif kind == Nodetype.BASE:
-                if desc[0] == "string":
+            if desc[0] == Nodetype.NAME:
+                self.walk(desc[1], path + ".")
+            elif desc[0] == Nodetype.BASE:
+                if desc[1][0] == "string":
                     self.skip_string()
                 else:
-                    self.primitives(path, desc[0], 1)
-            elif kind == Nodetype.ARRAY:
-                sub, count = desc
+                    self.primitives(path, desc[1][0], 1)
+            elif desc[0] == Nodetype.ARRAY:
+                sub, count = desc[1]
                 self.elements(path, sub, count)
-            elif kind == Nodetype.SEQUENCE:
-                sub, _bound = desc
+            elif desc[0] == Nodetype.SEQUENCE:
+                sub, _bound = desc[1]
                 self.elements(path, sub, self.read_length())
             else:  # pragma: no cover - rosbags has no other node types
-                raise LayoutError(f"unsupported field kind {kind} for {path}")
+                raise LayoutError(f"unsupported field kind {desc[0]} for {path}")

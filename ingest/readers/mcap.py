@@ -16,9 +16,11 @@ from pathlib import Path
 from typing import BinaryIO
 
 import numpy as np
+from mcap.data_stream import ReadDataStream
 from mcap.exceptions import McapError
+from mcap.opcode import Opcode
 from mcap.reader import make_reader
-from mcap.records import Chunk, Opcode, ReadDataStream
+from mcap.records import Chunk, ChunkIndex
 from mcap.stream_reader import get_chunk_data_stream
 
 from ..errors import UnsupportedLogError
@@ -40,7 +42,7 @@ class McapReader(ReaderBase):
         self._file: BinaryIO | None = None
         self._topics: list[Topic] = []
         self._channel_ids: dict[str, list[int]] = {}
-        self._chunk_indexes: list = []
+        self._chunk_indexes: list[ChunkIndex] = []
 
     def open(self) -> None:
         self._file = self.path.open("rb")

@@ -46,14 +46,18 @@ def parse_header(buf: bytes | memoryview) -> dict[str, bytes]:
 
 
 def _u32(fields: dict[str, bytes], name: str) -> int:
-    return struct.unpack("<I", fields[name])[0]
+    value: int = struct.unpack("<I", fields[name])[0]
+    return value
 
 
 def _u64(fields: dict[str, bytes], name: str) -> int:
-    return struct.unpack("<Q", fields[name])[0]
+    value: int = struct.unpack("<Q", fields[name])[0]
+    return value
 
 
 def _time(value: bytes) -> int:
+    sec: int
+    nsec: int
     sec, nsec = struct.unpack("<II", value)
     return sec * 1_000_000_000 + nsec
 
@@ -150,7 +154,8 @@ class Rosbag1Reader(ReaderBase):
         if compression == "none":
             return data
         if compression == "lz4":
-            return lz4.frame.decompress(data)
+            plain: bytes = lz4.frame.decompress(data)  # lz4 ships no type hints
+            return plain
         if compression == "bz2":
             return bz2.decompress(data)
         raise BagFormatError(f"unknown chunk compression {compression}")

@@ -6,6 +6,7 @@ import sqlite3
 from collections.abc import Iterator
 from pathlib import Path
 
+from rosbags.interfaces import ConnectionExtRosbag2
 from rosbags.rosbag2 import Reader, ReaderError
 
 from ..errors import UnsupportedLogError
@@ -38,7 +39,10 @@ class Rosbag2Reader(ReaderBase):
     def topics(self) -> list[Topic]:
         topics: dict[str, Topic] = {}
         for conn in self._opened(self._reader).connections:
-            encoding = "ros1" if conn.ext.serialization_format == "ros1" else "cdr"
+            # The rosbag2 reader gives every connection the rosbag2 extension; the type allows both.
+            ext = conn.ext
+            ros1 = isinstance(ext, ConnectionExtRosbag2) and ext.serialization_format == "ros1"
+            encoding = "ros1" if ros1 else "cdr"
             old = topics.get(conn.topic)
             count = conn.msgcount + (old.count if old else 0)
             topics[conn.topic] = Topic(conn.topic, conn.msgtype, conn.msgdef.data, encoding, count)

@@ -9,6 +9,7 @@ measured torque τ_J (quantised, noisy) and Franka's filtered external-torque es
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -219,7 +220,7 @@ def simulate_run(
     robot: str = "source",
     rate_hz: float = 1000.0,
     start_ns: int | None = None,
-    pauses: list[tuple[float, float]] = (),  # type: ignore[assignment]
+    pauses: Sequence[tuple[float, float]] = (),
 ) -> SimulatedRun:
     """Simulate ``duration_s`` seconds; ``pauses`` are (start, length) s of recording gaps."""
     if robot not in PROFILES:

@@ -12,11 +12,13 @@ import json
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
-from rosbags.typesys.base import Nodetype
+from rosbags.interfaces import Nodetype
 from rosbags.typesys.store import Typestore
 
+from ..decode import message_field
 from ..layout import derive_layout
 from ..shapes import bundled_typestore
 from .scenario import SimulatedRun
@@ -49,25 +51,26 @@ def default_message(store: Typestore, msgtype: str, sizes: dict[str, int] | None
     sizes = sizes or {}
 
     def build(typename: str, prefix: str) -> object:
-        values = {}
-        for name, (kind, desc) in store.fielddefs[typename][1]:
+        values: dict[str, Any] = {}
+        # Field descriptors are (kind, detail) tuples; comparing the kind narrows the detail.
+        for name, desc in store.fielddefs[typename][1]:
             path = prefix + name
-            if kind == Nodetype.NAME:
-                values[name] = build(desc, path + ".")
-            elif kind == Nodetype.BASE:
-                values[name] = "" if desc[0] == "string" else (False if desc[0] == "bool" else 0)
+            if desc[0] == Nodetype.NAME:
+                values[name] = build(desc[1], path + ".")
+            elif desc[0] == Nodetype.BASE:
+                base = desc[1][0]
+                values[name] = "" if base == "string" else (False if base == "bool" else 0)
             else:
-                (sub_kind, sub_desc), count = desc
-                if kind == Nodetype.SEQUENCE:
+                sub, count = desc[1]
+                if desc[0] == Nodetype.SEQUENCE:
                     count = sizes.get(path, 0)
-                if sub_kind == Nodetype.NAME:
-                    values[name] = [build(sub_desc, f"{path}.{i}.") for i in range(count)]
-                elif sub_desc[0] == "string":
+                if sub[0] == Nodetype.NAME:
+                    values[name] = [build(sub[1], f"{path}.{i}.") for i in range(count)]
+                elif sub[1][0] == "string":
                     values[name] = [""] * count
                 else:
-                    dtype = {"bool": np.bool_, "float32": np.float32, "float64": np.float64}.get(
-                        sub_desc[0], np.dtype(sub_desc[0]) if sub_desc[0] != "char" else np.uint8
-                    )
+                    # numpy reads "char" as a byte string; ROS means an unsigned byte.
+                    dtype = np.dtype("uint8" if sub[1][0] == "char" else sub[1][0])
                     values[name] = np.zeros(count, dtype=dtype)
         return store.types[typename](**values)
 
@@ -129,7 +132,7 @@ def _fields(kind: MessageKind, run: SimulatedRun, rows: slice) -> dict[str, np.n
 def _template(kind: MessageKind, store: Typestore) -> object:
     if kind.ros_version == 1:
         msg = default_message(store, kind.msgtype)
-        msg.header.frame_id = "panda_link0"  # type: ignore[attr-defined]
+        message_field(msg, "header").frame_id = "panda_link0"
         return msg
     sizes = {}
     for js in ("measured_joint_state", "desired_joint_state", "measured_joint_motor_state"):
@@ -138,15 +141,15 @@ def _template(kind: MessageKind, store: Typestore) -> object:
     sizes["tau_ext_hat_filtered.name"] = 7
     sizes["tau_ext_hat_filtered.effort"] = 7  # franka_ros2 fills only the effort of this one
     msg = default_message(store, kind.msgtype, sizes)
-    msg.header.frame_id = "base"  # type: ignore[attr-defined]
+    message_field(msg, "header").frame_id = "base"
     for js in (
         "measured_joint_state",
         "desired_joint_state",
         "measured_joint_motor_state",
         "tau_ext_hat_filtered",
     ):
-        getattr(msg, js).name = list(JOINT_NAMES)
-    msg.o_t_ee.pose.orientation.w = 1.0  # type: ignore[attr-defined]
+        message_field(msg, js).name = list(JOINT_NAMES)
+    message_field(msg, "o_t_ee.pose.orientation").w = 1.0
     return msg
 
 
@@ -250,7 +253,7 @@ def _write_mcap(
         channel_id = writer.register_channel(kind.topic, "ros1" if ros1 else "cdr", schema_id)
         for seq, (log_ns, raw) in enumerate(serialized_messages(kind, run, encoding)):
             writer.add_message(channel_id, log_ns, raw, log_ns, sequence=seq)
-        writer.finish()
+        writer.finish()  # type: ignore[no-untyped-call]  # mcap 1.6 leaves finish() unannotated
 
 
 def write_truth(run: SimulatedRun, path: Path) -> None:
