@@ -1,0 +1,89 @@
+"""The champion gate: does a new model beat the champion on the same test windows?
+
+Two accuracies on one test split differ by seed noise alone (±0.05 on the project's data), so
+comparing them promotes at random. The gate pairs the two models' predictions window by window
+and runs an exact McNemar test: of the windows where exactly one model is right, the new one
+must be right on significantly more (two-sided binomial test at ``ALPHA``). It must also raise
+no more false alarms on non-contact windows (class 0) than the champion: a contact alarm where
+there is none stops the robot, so trading those for accuracy elsewhere is not an improvement.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+ALPHA = 0.05
+NON_CONTACT = 0  # the class index of non_contact in every target
+
+
+@dataclass(frozen=True)
+class Comparison:
+    """The new version against the champion on the same test windows, and the decision."""
+
+    champion_version: int
+    windows: int
+    accuracy: float
+    champion_accuracy: float
+    new_only_correct: int  # b: windows the new version gets right and the champion wrong
+    champion_only_correct: int  # c: the reverse
+    p_value: float
+    false_alarms: int  # non-contact windows the new version calls a contact
+    champion_false_alarms: int
+    promote: bool
+    reason: str
+
+    def as_dict(self) -> dict:
+        return asdict(self)
+
+
+def compare(
+    y_true: np.ndarray,
+    new_pred: np.ndarray,
+    champion_pred: np.ndarray,
+    champion_version: int,
+    alpha: float = ALPHA,
+) -> Comparison:
+    """Promote only if the new version is significantly better and raises no more false alarms."""
+    from scipy.stats import binomtest
+
+    y_true, new_pred, champion_pred = (np.asarray(a) for a in (y_true, new_pred, champion_pred))
+    if not (len(y_true) == len(new_pred) == len(champion_pred)) or len(y_true) == 0:
+        raise ValueError("the gate needs both models' predictions on the same, non-empty windows")
+    new_right, champion_right = new_pred == y_true, champion_pred == y_true
+    b = int((new_right & ~champion_right).sum())
+    c = int((~new_right & champion_right).sum())
+    p = float(binomtest(b, b + c, 0.5).pvalue) if b + c else 1.0
+    negatives = y_true == NON_CONTACT
+    alarms = int((negatives & (new_pred != NON_CONTACT)).sum())
+    champion_alarms = int((negatives & (champion_pred != NON_CONTACT)).sum())
+    test = f"McNemar b={b} c={c} p={p:.4g}"
+    if alarms > champion_alarms:
+        promote, reason = (
+            False,
+            (
+                f"kept v{champion_version}: {alarms} non-contact false alarms vs the champion's "
+                f"{champion_alarms} ({test})"
+            ),
+        )
+    elif b > c and p < alpha:
+        promote, reason = True, f"better than v{champion_version}: {test} < {alpha}"
+    elif b > c:
+        promote, reason = False, f"kept v{champion_version}: not significantly better ({test})"
+    else:
+        promote, reason = False, f"kept v{champion_version}: not better ({test})"
+    n = len(y_true)
+    return Comparison(
+        champion_version=champion_version,
+        windows=n,
+        accuracy=float(new_right.sum() / n),
+        champion_accuracy=float(champion_right.sum() / n),
+        new_only_correct=b,
+        champion_only_correct=c,
+        p_value=p,
+        false_alarms=alarms,
+        champion_false_alarms=champion_alarms,
+        promote=promote,
+        reason=reason,
+    )
