@@ -171,6 +171,9 @@ class ModelVersionPublic(BaseModel):
     champion: bool
     tags: dict[str, str]
     metrics: dict[str, Any]
+    comparison: dict[str, Any] | None = Field(
+        None, description="the champion gate's verdict against the champion of its time"
+    )
 
 
 class PredictRequest(BaseModel):

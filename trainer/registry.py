@@ -5,9 +5,11 @@ logged input (name, Delta version, content digest), a model signature, and a reg
 version (``contact-3class`` or ``contact-5class``). The deployable TorchScript file is stored
 with the run under ``deploy/model.pt``.
 
-Champion rule: a new version takes the ``champion`` alias if there is none yet, or if its test
-accuracy beats the champion's accuracy on the same test split (the champion is re-scored on
-the new version's dataset, not compared by old numbers). Ties keep the champion.
+Champion rule (``trainer.gate``): a new version takes the ``champion`` alias if there is none
+yet, or if, on the new version's test windows, it is significantly better than the champion by
+an exact McNemar test (α = 0.05) and raises no more non-contact false alarms. The comparison
+(accuracies, discordant counts, p-value, false alarms, decision) is stored on the version as
+the ``comparison`` tag (JSON) and shown with it.
 """
 
 from __future__ import annotations
@@ -21,6 +23,7 @@ from pathlib import Path
 from .errors import TrainerError, UnknownModelError
 
 CHAMPION = "champion"
+COMPARISON = "comparison"  # model-version tag: the champion gate's verdict, as JSON
 EXPERIMENT = "contactlab"
 
 
@@ -87,8 +90,13 @@ class Registry:
         plots: list[Path],
         history: dict,
         target: str,
+        comparison: dict | None = None,
     ) -> tuple[str, int, str]:
-        """Log one trained model; returns (registered name, version, run id)."""
+        """Log one trained model; returns (registered name, version, run id).
+
+        ``comparison`` (the champion gate's verdict) is written with the version, in the same
+        call that creates it, so no version is ever seen without it.
+        """
         import numpy as np
         import torch
         from mlflow.data.delta_dataset_source import DeltaDatasetSource
@@ -143,7 +151,8 @@ class Registry:
                     "dataset_version": str(manifest["version"]),
                     "dataset_digest": manifest["digest"],
                     "accuracy": str(metrics["accuracy"]),
-                },
+                }
+                | ({COMPARISON: json.dumps(comparison)} if comparison else {}),
             )
         return name, int(version.version), run.info.run_id
 
@@ -220,6 +229,9 @@ class Registry:
                     "champion": int(mv.version) == champion,
                     "tags": dict(mv.tags),
                     "metrics": metrics,
+                    "comparison": json.loads(mv.tags[COMPARISON])
+                    if COMPARISON in mv.tags
+                    else None,
                 }
             )
         return out

@@ -34,11 +34,14 @@ def fit_and_score(
     version: int,
     config,
     progress: Callable[[float, str], None] | None = None,
+    champion: tuple[int, Path] | None = None,
 ) -> dict:
     """Train one recipe and score it on the test split: pure computation, no registry, so it
-    can run anywhere the dataset is readable (a local process or a Ray task).
+    can run anywhere the dataset is readable (a local process, the worker's child, a Ray task).
 
-    Returns the metrics, the training history, the TorchScript file and the plots as bytes.
+    Returns the metrics, the training history, the TorchScript file and the plots as bytes, and
+    the test predictions; with ``champion`` (its version and TorchScript file), the champion's
+    predictions on the same test windows too, for the gate.
     """
     from trainer.data import classes_for, load_windows
     from trainer.errors import TrainerError
@@ -60,7 +63,11 @@ def fit_and_score(
     trained = train(config, train_windows, classes, progress)
     seconds = time.perf_counter() - started
     probs, embeddings = predict(trained.model, test_windows.x)
-    scores = metrics(test_windows.y, probs.argmax(axis=1), classes)
+    predicted = probs.argmax(axis=1)
+    scores = metrics(test_windows.y, predicted, classes)
+    champion_predicted = None
+    if champion is not None:
+        champion_predicted = _predictions(champion[1], test_windows.x, classes)
     recipe = f"{config.arch} + {config.loss}, {config.target}"
     with tempfile.TemporaryDirectory(prefix="contactlab-train-") as tmp:
         work = Path(tmp)
@@ -91,11 +98,46 @@ def fit_and_score(
             "artifact": artifact.read_bytes(),
             "plots": {p.name: p.read_bytes() for p in plots},
             "pid": os.getpid(),
+            "test_labels": test_windows.y,
+            "test_predictions": predicted,
+            "champion_version": None if champion is None else champion[0],
+            "champion_predictions": champion_predicted,
         }
 
 
+def _predictions(artifact: Path, x, classes: tuple[str, ...]):  # type: ignore[no-untyped-def]
+    """A registered model's classes for windows ``x``; it must have the same classes."""
+    from trainer.errors import TrainerError
+    from trainer.evaluate import predict
+    from trainer.export import load
+
+    module, meta = load(artifact)
+    if tuple(meta["classes"]) != tuple(classes):
+        raise TrainerError(f"the champion's classes {meta['classes']} are not {list(classes)}")
+    return predict(module, x)[0].argmax(axis=1)
+
+
+def champion_for(ws: Workspace, target: str) -> tuple[int, Path] | None:
+    """The current champion of ``target``'s model: (version, local TorchScript file)."""
+    from trainer.registry import model_name
+
+    registry = registry_for(ws.settings)
+    name = model_name(target)
+    version = registry.champion(name)
+    return None if version is None else (version, registry.artifact(name, version))
+
+
 def register(ws: Workspace, dataset: str, version: int, fitted: dict) -> dict:
-    """Log a fitted model to the registry and apply the champion rule on the same test split."""
+    """Log a fitted model to the registry, with the champion gate's verdict on the same test
+    windows stored on the version; move ``champion`` to it if the gate says so.
+
+    ``fitted`` holds the champion's test predictions when the champion was known at fitting
+    time (the worker's child computes them, so no evaluation runs in the worker itself); if
+    the champion has changed since (another job promoted one), it is re-scored here.
+    """
+    from trainer.data import load_windows
+    from trainer.gate import compare
+    from trainer.registry import model_name
     from trainer.train import TrainConfig
 
     config = TrainConfig(**fitted["config"])
@@ -103,14 +145,30 @@ def register(ws: Workspace, dataset: str, version: int, fitted: dict) -> dict:
     manifest = get_manifest(tables, dataset, version)
     scores = fitted["metrics"]
     registry = registry_for(ws.settings)
+    name = model_name(config.target)
+    champion = registry.champion(name)
+    if champion is None:
+        promoted, reason, comparison = True, "first version", None
+    else:
+        champion_predicted = fitted.get("champion_predictions")
+        if fitted.get("champion_version") != champion or champion_predicted is None:
+            test = load_windows(tables, dataset, version, "test", config.target)
+            champion_predicted = _predictions(
+                registry.artifact(name, champion), test.x, tuple(scores["classes"])
+            )
+        verdict = compare(
+            fitted["test_labels"], fitted["test_predictions"], champion_predicted, champion
+        )
+        promoted, reason = verdict.promote, f"{verdict.reason} on {dataset}@{version}"
+        comparison = verdict.as_dict() | {"reason": reason}
     with tempfile.TemporaryDirectory(prefix="contactlab-register-") as tmp:
         work = Path(tmp)
         artifact = work / "model.pt"
         artifact.write_bytes(fitted["artifact"])
         plots = []
-        for name, data in fitted["plots"].items():
-            (work / name).write_bytes(data)
-            plots.append(work / name)
+        for plot_name, data in fitted["plots"].items():
+            (work / plot_name).write_bytes(data)
+            plots.append(work / plot_name)
         params = config.params() | {
             "window": str(manifest["window"]),
             "train_seconds": round(fitted["train_seconds"], 2),
@@ -124,18 +182,7 @@ def register(ws: Workspace, dataset: str, version: int, fitted: dict) -> dict:
             plots=plots,
             history=fitted["history"],
             target=config.target,
-        )
-    champion = registry.champion(name)
-    if champion is None:
-        promoted, reason = True, "first version"
-    else:  # the champion re-scored on this version's test split, as `evaluate` would
-        champion_accuracy = evaluate_model(ws, f"{name}@{champion}", dataset, version)["metrics"][
-            "accuracy"
-        ]
-        promoted = scores["accuracy"] > champion_accuracy
-        reason = (
-            f"test accuracy {scores['accuracy']:.4f} vs champion v{champion} "
-            f"{champion_accuracy:.4f} on {dataset}@{version}"
+            comparison=comparison,
         )
     if promoted:
         registry.promote(name, model_version, reason)
@@ -147,6 +194,7 @@ def register(ws: Workspace, dataset: str, version: int, fitted: dict) -> dict:
         "dataset_version": version,
         "champion": promoted,
         "champion_reason": reason,
+        "comparison": comparison,
         "train_seconds": round(fitted["train_seconds"], 2),
         "recipe": fitted["config"],
     }
@@ -160,11 +208,12 @@ def train_model(
     progress: Callable[[float, str], None] | None = None,
 ) -> dict:
     """Train on ``dataset@version``'s train split, score its test split, register the model,
-    and move ``champion`` to it if it beats the champion on that same test split."""
+    and move ``champion`` to it if the gate finds it better on that same test split."""
     config.validate()
     tables = ws.tables
     v = get_manifest(tables, dataset, version)["version"]
-    return register(ws, dataset, v, fit_and_score(tables, dataset, v, config, progress))
+    fitted = fit_and_score(tables, dataset, v, config, progress, champion_for(ws, config.target))
+    return register(ws, dataset, v, fitted)
 
 
 def evaluate_model(
