@@ -489,6 +489,71 @@ def dataset_build(
     )
 
 
+@main.group("jobs")
+def jobs_group() -> None:
+    """The job queue (ingest, dataset builds, trainings, retrains)."""
+
+
+def _job_summary(job) -> dict[str, Any]:  # type: ignore[no-untyped-def]
+    return {
+        "id": job.id,
+        "kind": job.kind,
+        "state": job.state,
+        "progress": round(job.progress, 3),
+        "error": job.error,
+        "created_at": job.created_at,
+        "updated_at": job.updated_at,
+    }
+
+
+def _job_line(job) -> str:  # type: ignore[no-untyped-def]
+    when = f"{job.created_at:%F %T}"
+    tail = f"  {job.error}" if job.error else ""
+    return f"{job.id}  {job.kind:13s} {job.state:9s} {job.progress:4.0%}  {when}{tail}"
+
+
+@jobs_group.command("list")
+@click.option("--state", type=click.Choice(["queued", "running", "succeeded", "failed"]))
+@click.option("--kind", default=None, help="ingest, dataset_build, train or retrain.")
+@common
+def jobs_list(settings: Settings, output: Output, state: str | None, kind: str | None) -> None:
+    """List jobs, newest first."""
+    from . import jobs
+
+    ws = Workspace(settings)
+    try:
+        with ws.reader() as session:
+            for job in jobs.list_jobs(session, state, kind):
+                output.emit(_job_summary(job), _job_line(job))
+    finally:
+        ws.close()
+
+
+@jobs_group.command("cancel")
+@click.argument("job_id")
+@common
+def jobs_cancel(settings: Settings, output: Output, job_id: str) -> None:
+    """Cancel a queued job, or stop a running training (the worker kills its process)."""
+    from labeling import Job
+
+    from . import jobs
+
+    ws = Workspace(settings)
+    try:
+        with ws.session() as session:
+            job = session.get(Job, job_id)
+            if job is None:
+                raise click.BadParameter(f"no job {job_id}")
+            try:
+                job = jobs.cancel(session, job, "the command line")
+            except jobs.NotCancellableError as err:
+                raise click.BadParameter(str(err)) from err
+            summary, line = _job_summary(job), _job_line(job)
+    finally:
+        ws.close()
+    output.emit(summary, line)
+
+
 @main.group()
 def token() -> None:
     """API tokens."""

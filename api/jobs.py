@@ -12,6 +12,14 @@ from sqlalchemy.orm import Session
 from labeling import Job
 
 INTERRUPTED = "interrupted: the server stopped while the job ran"
+STATES = ("queued", "running", "succeeded", "failed")
+# Kinds whose running work happens in a child process the worker can stop: the others (ingest,
+# dataset build) run in the worker's thread and can only be cancelled while queued.
+STOPPABLE = ("train", "retrain")
+
+
+class NotCancellableError(Exception):
+    """The job has finished, or runs work that cannot be stopped half-way."""
 
 
 def submit(session: Session, kind: str, key: str, params: dict[str, Any]) -> Job:
@@ -81,3 +89,53 @@ def fail_interrupted(session: Session) -> int:
         .values(state="failed", error=INTERRUPTED, updated_at=datetime.now(UTC))
     )
     return result.rowcount
+
+
+def list_jobs(
+    session: Session, state: str | None = None, kind: str | None = None, limit: int = 100
+) -> list[Job]:
+    """The newest jobs first, optionally of one state and kind."""
+    query = select(Job).order_by(Job.created_at.desc()).limit(limit)
+    if state:
+        query = query.where(Job.state == state)
+    if kind:
+        query = query.where(Job.kind == kind)
+    return list(session.scalars(query))
+
+
+def cancel(session: Session, job: Job, by: str) -> Job:
+    """Cancel a job: a queued one fails at once; a running training is marked, and the worker
+    stops its training process and fails it. Either way the error says who cancelled it.
+
+    The request is recorded in ``error`` while the job still runs (no new column: a running
+    job has no error otherwise), so ``GET /jobs/{id}`` shows it before the worker acts.
+    """
+    reason = f"cancelled by {by}"
+    now = datetime.now(UTC)
+    queued = session.execute(
+        update(Job)
+        .where(Job.id == job.id, Job.state == "queued")
+        .values(state="failed", error=reason, updated_at=now)
+    )
+    if queued.rowcount != 1:  # not (or no longer) queued
+        session.refresh(job)
+        if job.state != "running":
+            raise NotCancellableError(f"job {job.id} has already {job.state}")
+        if job.kind not in STOPPABLE:
+            raise NotCancellableError(
+                f"a running {job.kind} job cannot be stopped; only queued jobs and running "
+                "trainings can be cancelled"
+            )
+        session.execute(
+            update(Job)
+            .where(Job.id == job.id, Job.state == "running", Job.error.is_(None))
+            .values(error=reason, updated_at=now)
+        )
+    session.flush()
+    session.refresh(job)
+    return job
+
+
+def cancel_requested(session: Session, job_id: str) -> str | None:
+    """The cancel reason recorded on a running job, if someone cancelled it."""
+    return session.scalar(select(Job.error).where(Job.id == job_id, Job.state == "running"))

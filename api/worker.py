@@ -1,8 +1,19 @@
-"""The background worker: a thread that runs queued jobs one at a time."""
+"""The background worker: a thread that runs queued jobs one at a time.
+
+Training (``train``, ``retrain``, and the champion's re-scoring for the gate) runs in a child
+process started with ``spawn``: the child gets the job's parameters and the settings, never
+live objects, and sends back progress and then its result through a pipe. If the child dies
+(the kernel's OOM killer, a signal, a crash) only the job fails, with the cause. The model is
+registered by the worker, after the child has returned a complete result: the registry's
+several writes (run, artifacts, version, alias) then never start for a child that did not
+finish, and a child killed at any point, by a cancel or otherwise, leaves nothing registered.
+"""
 
 from __future__ import annotations
 
 import logging
+import multiprocessing
+import signal
 import threading
 import time
 import traceback
@@ -30,6 +41,47 @@ try:  # the trainer needs torch, an optional extra
 except ImportError:
     pass
 PROGRESS_EVERY_S = 0.5
+
+
+class JobStoppedError(Exception):
+    """The job's training process did not return a result; the message says why."""
+
+
+def _child_failure(err: BaseException) -> str:
+    """The job error for an exception in the child, worded as the worker words its own."""
+    if isinstance(err, BAD_INPUT):
+        return " ".join(str(err).split())
+    return f"internal error: {type(err).__name__}: {err}"
+
+
+def _death(exitcode: int | None) -> str:
+    if exitcode is not None and exitcode < 0:
+        sig = -exitcode
+        name = signal.Signals(sig).name if sig in signal.valid_signals() else "?"
+        hint = " — out of memory?" if sig == signal.SIGKILL else ""
+        return f"training process killed by signal {sig} ({name}){hint}"
+    return f"training process exited with code {exitcode} before returning a result"
+
+
+def _train_child(conn, settings, dataset: str, version: int, params: dict, champion) -> None:  # type: ignore[no-untyped-def]
+    """The child process: fit and score one recipe (and the champion), send the result."""
+    try:
+        from trainer.train import TrainConfig
+
+        from .services.training import fit_and_score
+
+        def progress(fraction: float, what: str) -> None:
+            conn.send(("progress", fraction, what))
+
+        config = TrainConfig(**params)
+        fitted = fit_and_score(settings.table_store(), dataset, version, config, progress, champion)
+        conn.send(("done", fitted))
+    except Exception as err:
+        if not isinstance(err, BAD_INPUT):
+            log.error("training process failed:\n%s", traceback.format_exc())
+        conn.send(("failed", _child_failure(err)))
+    finally:
+        conn.close()
 
 
 class Worker:
@@ -85,6 +137,8 @@ class Worker:
             job_id, kind, params = job.id, job.kind, dict(job.params)
         try:
             result = self.handlers[kind](job_id, params)
+        except JobStoppedError as err:
+            self._finish(job_id, error=str(err))
         except BAD_INPUT as err:
             self._finish(job_id, error=" ".join(str(err).split()))
         except Exception as err:
@@ -148,17 +202,12 @@ class Worker:
     def _train(self, job_id: str, params: dict[str, Any]) -> dict[str, Any]:
         from trainer.train import TrainConfig
 
-        from .services.training import train_model
-
         config = TrainConfig(**{k: v for k, v in params.items() if k not in ("dataset", "version")})
-        progress = self._fraction_progress(job_id)
-        return train_model(self.ws, params["dataset"], params["version"], config, progress)
+        return self._train_isolated(job_id, params["dataset"], params["version"], config)
 
     def _retrain(self, job_id: str, params: dict[str, Any]) -> dict[str, Any]:
         """Build the next version of the policy's dataset, train, register, maybe promote."""
         from trainer.train import TrainConfig
-
-        from .services.training import train_model
 
         manifest, created = build_dataset(self.ws, BuildRequest(params["dataset"]))
         with self.ws.session() as session:
@@ -169,9 +218,63 @@ class Worker:
             target=params["target"],
             epochs=params["epochs"],
         )
-        progress = self._fraction_progress(job_id, start=0.1)
-        result = train_model(self.ws, params["dataset"], manifest["version"], config, progress)
+        result = self._train_isolated(
+            job_id, params["dataset"], manifest["version"], config, start=0.1
+        )
         return result | {"dataset_created": created, "promoted": result["champion"]}
+
+    def _train_isolated(
+        self, job_id: str, dataset: str, version: int, config: Any, start: float = 0.0
+    ) -> dict[str, Any]:
+        """Fit and score in a child process, then register here; JobStoppedError if the child died
+        or the job was cancelled (the child is killed: at most one epoch's work is lost)."""
+        from .services.training import champion_for, register
+
+        config.validate()
+        champion = champion_for(self.ws, config.target)
+        ctx = multiprocessing.get_context("spawn")
+        receive, send = ctx.Pipe(duplex=False)
+        child = ctx.Process(
+            target=_train_child,
+            args=(send, self.ws.settings, dataset, version, config.params(), champion),
+            name=f"contactlab-train-{job_id[:8]}",
+            daemon=True,  # killed with the worker's process rather than outliving it
+        )
+        child.start()
+        send.close()  # the child holds the only writing end: EOF once it is gone
+        update = self._fraction_progress(job_id, start)
+        message: tuple = ("running",)
+        try:
+            while message[0] in ("running", "progress"):
+                self._stop_if_cancelled(job_id)
+                if receive.poll(self.poll_s):
+                    try:
+                        message = receive.recv()
+                    except EOFError:  # the child is gone without a result
+                        break
+                    if message[0] == "progress":
+                        update(message[1], message[2])
+                elif not child.is_alive() and not receive.poll():
+                    break
+        finally:
+            if child.is_alive() and message[0] != "done":
+                child.kill()
+            child.join()
+            receive.close()
+        if message[0] == "failed":
+            raise JobStoppedError(message[1])
+        if message[0] != "done":
+            raise JobStoppedError(_death(child.exitcode))
+        self._stop_if_cancelled(job_id)  # a cancel that came while the child finished
+        return register(self.ws, dataset, version, message[1])
+
+    def _stop_if_cancelled(self, job_id: str) -> None:
+        if self._stop.is_set():  # the server is stopping: end the child now, not at exit
+            raise JobStoppedError(jobs.INTERRUPTED)
+        with self.ws.reader() as session:
+            reason = jobs.cancel_requested(session, job_id)
+        if reason:
+            raise JobStoppedError(reason)
 
     def _dataset_build(self, job_id: str, params: dict[str, Any]) -> dict[str, Any]:
         runs = params.get("runs")
