@@ -5,6 +5,11 @@ The policy (stored in the database, visible and editable over HTTP) fires when a
 (or of the last retrain, so an unpromoted retrain does not repeat itself on the same labels),
 and no retrain was started in the last ``debounce_minutes``. The retrain itself is a job: build
 the next dataset version, train the recipe, register, and promote only under the champion rule.
+
+A retrain that fails is not re-fired at once on the same labels (a recipe that runs out of
+memory would do so again): after the n-th consecutive failure on one label revision the next
+try waits ``BACKOFF_S`` · 2ⁿ⁻¹ (at most ``BACKOFF_MAX_S``) from that failure; new labels, a new
+revision, start afresh. The history says when the next try may come.
 """
 
 from __future__ import annotations
@@ -34,6 +39,8 @@ DEFAULT_POLICY: dict[str, Any] = {
     "target": "3class",
     "epochs": 30,
 }
+BACKOFF_S = 60.0
+BACKOFF_MAX_S = 6 * 3600.0
 
 
 def get_policy(session: Session, enabled_by_default: bool = True) -> dict[str, Any]:
@@ -90,8 +97,36 @@ def _baseline_revision(ws: Workspace, session: Session, target: str) -> int:
     return max(revisions)
 
 
-def evaluate_trigger(ws: Workspace) -> RetrainEvent | None:
+def _aware(t: datetime) -> datetime:
+    return t if t.tzinfo else t.replace(tzinfo=UTC)  # SQLite returns naive UTC times
+
+
+def _backoffs(session: Session) -> dict[int, dict[str, Any]]:
+    """Per event id of a failed retrain: its place in its revision's run of failures and the
+    earliest time the next retry on that revision may start."""
+    out: dict[int, dict[str, Any]] = {}
+    streak: dict[int, int] = {}
+    for event in session.scalars(select(RetrainEvent).order_by(RetrainEvent.id)):
+        job = session.get(Job, event.job_id)
+        if job is None or job.state != "failed":
+            streak[event.label_revision] = 0
+            continue
+        n = streak[event.label_revision] = streak.get(event.label_revision, 0) + 1
+        wait = min(BACKOFF_S * 2 ** (n - 1), BACKOFF_MAX_S)
+        out[event.id] = {
+            "failures": n,
+            "retry_after": _aware(job.updated_at) + timedelta(seconds=wait),
+            "backoff": (
+                f"failure {n} in a row on label revision {event.label_revision}: "
+                f"the next retry on it waits {wait:.0f} s"
+            ),
+        }
+    return out
+
+
+def evaluate_trigger(ws: Workspace, now: datetime | None = None) -> RetrainEvent | None:
     """Start a retrain job if the policy says so; the event records why."""
+    now = now or datetime.now(UTC)
     with ws.session() as session:
         policy = get_policy(session, ws.settings.retrain_enabled)
         if not policy["enabled"]:
@@ -102,13 +137,14 @@ def evaluate_trigger(ws: Workspace) -> RetrainEvent | None:
         if busy is not None:
             return None
         last = session.scalar(select(RetrainEvent).order_by(RetrainEvent.id.desc()).limit(1))
-        if last is not None:
-            started = (
-                last.created_at if last.created_at.tzinfo else last.created_at.replace(tzinfo=UTC)
-            )
-            if datetime.now(UTC) - started < timedelta(minutes=policy["debounce_minutes"]):
-                return None
+        debounce = timedelta(minutes=policy["debounce_minutes"])
+        if last is not None and now - _aware(last.created_at) < debounce:
+            return None
         revision = latest_revision(session)
+        if last is not None and last.label_revision == revision:
+            backoff = _backoffs(session).get(last.id)
+            if backoff is not None and now < backoff["retry_after"]:
+                return None
         baseline = _baseline_revision(ws, session, policy["target"])
         new = labelled_windows(current_labels(session)) - (
             labelled_windows(current_labels(session, at_revision=baseline)) if baseline else 0
@@ -135,8 +171,11 @@ def evaluate_trigger(ws: Workspace) -> RetrainEvent | None:
 
 def history(session: Session) -> list[dict[str, Any]]:
     rows = []
+    backoffs = _backoffs(session)
     for event in session.scalars(select(RetrainEvent).order_by(RetrainEvent.id)).all():
         job = session.get(Job, event.job_id)
+        backoff = backoffs.get(event.id, {})
+        result = job.result if job else None
         rows.append(
             {
                 "id": event.id,
@@ -147,7 +186,10 @@ def history(session: Session) -> list[dict[str, Any]]:
                 "job_id": event.job_id,
                 "state": job.state if job else "unknown",
                 "error": job.error if job else None,
-                "result": job.result if job else None,
+                "result": result,
+                "comparison": (result or {}).get("comparison"),
+                "backoff": backoff.get("backoff"),
+                "retry_after": backoff.get("retry_after"),
             }
         )
     return rows

@@ -230,3 +230,10 @@ class RetrainEventPublic(BaseModel):
     state: str
     error: str | None
     result: dict[str, Any] | None
+    comparison: dict[str, Any] | None = Field(
+        None, description="the champion gate's verdict on the retrained version"
+    )
+    backoff: str | None = Field(None, description="after a failure: how long the retry waits")
+    retry_after: datetime | None = Field(
+        None, description="after a failure: the earliest time a retry on these labels starts"
+    )

@@ -3,11 +3,16 @@
 from __future__ import annotations
 
 import time
+from datetime import datetime, timedelta
 from pathlib import Path
 
 import httpx
 
+from api.retrain import evaluate_trigger
+from api.services.ingest import ingest_path
+from api.workspace import Workspace
 from ingest.simulate import simulate_run, write_log
+from labeling import import_labels
 
 
 def wait_for(check, timeout: float = 180.0):
@@ -81,5 +86,55 @@ def test_labels_arriving_retrain_and_promote_only_better_models(live_server, tmp
     now = api.get("/models/contact-3class/champion").json()
     # The champion moved only if the new model beat it on the new test split.
     assert now["version"] == (2 if second["promoted"] else 1)
-    assert "vs champion v1" in second["champion_reason"]
+    # The gate's comparison is on the version and in the history, with the test it ran.
+    comparison = second["comparison"]
+    assert comparison["champion_version"] == 1 and comparison["promote"] == second["promoted"]
+    assert comparison["reason"] == second["champion_reason"]
+    assert f"McNemar b={comparison['new_only_correct']}" in second["champion_reason"]
+    assert events[1]["comparison"] == comparison
+    v2 = api.get("/models/contact-3class/versions").json()[1]
+    assert v2["version"] == 2 and v2["comparison"] == comparison
     api.put("/retrain/policy", json={"enabled": False})
+
+
+def test_a_failing_retrain_backs_off_and_says_so(live_server, api_settings, tmp_path: Path):
+    base, tokens = live_server
+    api = httpx.Client(
+        base_url=f"{base}/api/v1",
+        timeout=60,
+        headers={"Authorization": f"Bearer {tokens['admin']}"},
+    )
+    # One labelled run: the policy's dataset has no test split, so every retrain fails.
+    ws = Workspace(api_settings)
+    sim = simulate_run(12.0, seed=1)
+    write_log(sim, tmp_path / "run.bag", "rosbag1")
+    (outcome,) = ingest_path(ws, tmp_path / "run.bag")
+    with ws.session() as session:
+        import_labels(session, outcome.run.run_id, sim.truth, "truth")
+    policy = {"enabled": True, "min_new_windows": 50, "debounce_minutes": 0, "check_every_s": 0.3}
+    api.put("/retrain/policy", json=policy | {"epochs": 2})
+
+    def failed() -> list[dict]:
+        return [e for e in api.get("/retrain/history").json() if e["state"] == "failed"]
+
+    (first,) = wait_for(failed)
+    assert first["error"] == (
+        "auto@1 has no test windows: build it from more runs (or with the random split)"
+    )
+    revision = first["label_revision"]
+    assert first["backoff"] == (
+        f"failure 1 in a row on label revision {revision}: the next retry on it waits 60 s"
+    )
+    # The server checks the policy every 0.3 s, yet fires no retry before that time...
+    retry_after = datetime.fromisoformat(first["retry_after"])
+    assert evaluate_trigger(ws, now=retry_after - timedelta(seconds=1)) is None
+    assert len(api.get("/retrain/history").json()) == 1
+    # ...and once it has come, it retries; a second failure doubles the wait.
+    assert evaluate_trigger(ws, now=retry_after + timedelta(seconds=1)) is not None
+    second = wait_for(lambda: len(rows := failed()) == 2 and rows[1])
+    assert second["label_revision"] == revision
+    assert second["backoff"] == (
+        f"failure 2 in a row on label revision {revision}: the next retry on it waits 120 s"
+    )
+    api.put("/retrain/policy", json={"enabled": False})
+    ws.close()
