@@ -6,7 +6,7 @@ import uuid
 from datetime import UTC, datetime
 from typing import Any
 
-from sqlalchemy import select, update
+from sqlalchemy import func, select, update
 from sqlalchemy.orm import Session
 
 from labeling import Job
@@ -82,11 +82,16 @@ def finish(
 
 
 def fail_interrupted(session: Session) -> int:
-    """On start-up: jobs left running by a process that died are failed, with the reason."""
+    """On start-up: jobs left running by a process that died are failed, with the reason (a
+    job cancelled while it ran keeps "cancelled by ...")."""
     result = session.execute(
         update(Job)
         .where(Job.state == "running")
-        .values(state="failed", error=INTERRUPTED, updated_at=datetime.now(UTC))
+        .values(
+            state="failed",
+            error=func.coalesce(Job.error, INTERRUPTED),
+            updated_at=datetime.now(UTC),
+        )
     )
     return result.rowcount
 

@@ -17,7 +17,7 @@ from api.settings import Settings
 from api.workspace import Workspace
 from dataset.versions import BuildRequest
 from ingest.simulate import simulate_run, write_log
-from labeling import import_labels
+from labeling import Job, import_labels
 
 pytest.importorskip("torch")
 
@@ -166,3 +166,25 @@ def test_cli_cancels_a_queued_job(cli, data_dir):
     ws.close()
     (row,) = cli.json("jobs", "cancel", job_id)
     assert (row["state"], row["error"]) == ("failed", "cancelled by the command line")
+
+
+def test_a_restart_fails_running_jobs_and_keeps_a_cancel_reason(data_dir):
+    ws = Workspace(Settings(data_dir=data_dir))
+    with ws.session() as session:
+        cancelled = jobs.submit(session, "train", "train:a", {"dataset": "x"})
+        jobs.submit(session, "retrain", "retrain:1", {"dataset": "auto"})
+    for _ in range(2):
+        with ws.session() as session:
+            jobs.claim_next(session, "dead-worker")
+    with ws.session() as session:
+        job = jobs.cancel(session, session.get(Job, cancelled.id), "admin-user")
+        assert (job.state, job.error) == ("running", "cancelled by admin-user")
+    with ws.session() as session:
+        assert jobs.fail_interrupted(session) == 2
+    with ws.reader() as session:
+        errors = {j.kind: (j.state, j.error) for j in jobs.list_jobs(session)}
+    assert errors == {
+        "train": ("failed", "cancelled by admin-user"),
+        "retrain": ("failed", jobs.INTERRUPTED),
+    }
+    ws.close()
