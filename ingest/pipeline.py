@@ -33,6 +33,12 @@ from .shapes import (
 BATCH_MESSAGES = 16_384
 # A gap longer than this many grid periods (or source periods, whichever is longer) ends a segment.
 GAP_PERIODS = 3
+# ... and so does any gap longer than this, whatever the source rate: interpolating across
+# more than a contact's duration invents a signal (a log sampled hourly has no "gaps" otherwise).
+MAX_GAP_NS = 50_000_000
+# Windows a log may yield per KiB of its bytes. A real Panda log at 1 kHz gives about one per
+# 30 KiB; a sparse or tiny log that would expand beyond this is refused, not stored.
+MAX_WINDOWS_PER_KIB = 16
 
 Progress = Callable[[int], None]  # called with the number of messages just processed
 
@@ -82,6 +88,13 @@ def log_digest(path: Path) -> str:
     return digest.hexdigest()
 
 
+def log_size(path: Path) -> int:
+    """Bytes of a log file, or of a rosbag2 folder's files."""
+    if path.is_dir():
+        return sum(p.stat().st_size for p in path.rglob("*") if p.is_file())
+    return path.stat().st_size
+
+
 def run_id_for(digest: str, topic: str) -> str:
     return hashlib.sha256(f"{digest}:{topic}".encode()).hexdigest()[:16]
 
@@ -117,6 +130,7 @@ class RunIngest:
         self.info = info
         self.spec = spec
         self.shape: PandaShape = shape_for(topic.msgtype)  # type: ignore[assignment]
+        self.source_bytes = log_size(reader.path)
 
     def decoder(self) -> BulkDecoder:
         msgtype = normalize_msgtype(self.topic.msgtype)
@@ -186,12 +200,13 @@ class RunIngest:
         if info.windows == 0:
             raise InvalidLogError(
                 f"{self.reader.path.name}: topic {self.topic.name} is too short: "
-                f"{info.samples} samples at {self.spec.rate_hz} Hz, no segment holds a "
+                f"{info.samples} samples at {self.spec.rate_hz} Hz in {windower.segments} "
+                f"segment(s) (a gap over {MAX_GAP_NS // 1_000_000} ms ends one), none holds a "
                 f"{self.spec.samples}-sample window"
             )
 
     def _gap_ns(self, nominal_ns: float) -> int:
-        return int(GAP_PERIODS * max(self.spec.period_ns, nominal_ns))
+        return min(int(GAP_PERIODS * max(self.spec.period_ns, nominal_ns)), MAX_GAP_NS)
 
     def _record(
         self, windower: Windower, t: np.ndarray, x: np.ndarray, schema: pa.Schema
@@ -206,6 +221,13 @@ class RunIngest:
         if len(windows.t_start_ns) == 0:
             return
         info.windows += len(windows.t_start_ns)
+        limit = int(self.source_bytes * MAX_WINDOWS_PER_KIB / 1024)
+        if info.windows > limit:
+            raise InvalidLogError(
+                f"{self.reader.path.name}: topic {self.topic.name} expands to more than {limit} "
+                f"windows from {self.source_bytes} bytes (at most {MAX_WINDOWS_PER_KIB} per KiB): "
+                "too sparse to interpolate"
+            )
         features = pa.FixedSizeListArray.from_arrays(
             pa.array(windows.features.reshape(-1), pa.float32()),
             schema.field("features").type.list_size,

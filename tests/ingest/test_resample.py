@@ -2,12 +2,20 @@
 
 from __future__ import annotations
 
+import dataclasses
+import re
+import tracemalloc
+
 import numpy as np
 import pytest
 
 from dataset.schema import WindowSpec
+from ingest import pipeline
 from ingest.errors import InvalidLogError
+from ingest.pipeline import plan_log
 from ingest.resample import Timeline, Windower
+from ingest.simulate import write_log
+from ingest.simulate.scenario import SimulatedRun
 
 SPEC = WindowSpec()
 P = SPEC.period_ns
@@ -98,3 +106,68 @@ def test_quality_reports_rate_jitter_and_dropouts():
     assert q.dropouts == 4
     assert abs(q.source_rate_hz - 1000) < 1
     assert 20 < q.jitter_us < 40  # two stamps' jitter per interval: sqrt(2) × 20 µs
+
+
+def sparse_run(run: SimulatedRun, stamps_ns: np.ndarray) -> SimulatedRun:
+    """The first len(stamps_ns) messages of ``run``, re-stamped (header and log time)."""
+    n = len(stamps_ns)
+    cut = {
+        f.name: getattr(run, f.name)[:n]
+        for f in dataclasses.fields(run)
+        if isinstance(getattr(run, f.name), np.ndarray)
+    }
+    return dataclasses.replace(run, **cut | {"stamp_ns": stamps_ns, "log_ns": stamps_ns})
+
+
+def ingest_all(path):
+    plan = plan_log(path)
+    try:
+        return sum(batch.num_rows for batch in plan.runs[0].batches())
+    finally:
+        plan.close()
+
+
+def test_messages_an_hour_apart_give_no_windows_in_bounded_memory(tmp_path, short_run):
+    hour = 3_600_000_000_000
+    path = tmp_path / "sparse.bag"
+    write_log(sparse_run(short_run, T0 + np.arange(5) * hour), path, "rosbag1")
+    tracemalloc.start()
+    try:
+        with pytest.raises(
+            InvalidLogError,
+            match=r"too short: 5 samples at 200 Hz in 5 segment\(s\) \(a gap over 50 ms ends one\)",
+        ):
+            ingest_all(path)
+        _, peak = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    assert peak < 32 << 20  # interpolating the 4 hours would take gigabytes
+
+
+def test_no_interpolation_across_more_than_50_ms_at_any_source_rate(tmp_path, short_run):
+    # 10 Hz: every interval is 100 ms, so the 3-periods rule alone would bridge them all.
+    path = tmp_path / "10hz.bag"
+    write_log(sparse_run(short_run, T0 + np.arange(200) * 100_000_000), path, "rosbag1")
+    with pytest.raises(InvalidLogError, match=r"200 samples at 200 Hz in 200 segment\(s\)"):
+        ingest_all(path)
+    # 25 Hz (40 ms) stays one segment, upsampled onto the 200 Hz grid.
+    path = tmp_path / "25hz.bag"
+    write_log(sparse_run(short_run, T0 + np.arange(100) * 40_000_000), path, "rosbag1")
+    expected = (99 * 8 + 1 - SPEC.samples) // SPEC.stride + 1  # grid points over 3.96 s
+    assert ingest_all(path) == expected
+
+
+def test_a_log_expanding_past_the_windows_per_byte_cap_is_refused(
+    tmp_path, short_run, monkeypatch, cli
+):
+    path = tmp_path / "dense.bag"
+    write_log(short_run, path, "rosbag1")
+    # Real logs sit far under the cap; lower it so this one (84 windows, 15 MB) crosses it.
+    monkeypatch.setattr(pipeline, "MAX_WINDOWS_PER_KIB", 0.001)
+    result = cli("ingest", str(path))
+    assert result.exit_code == 2
+    assert re.search(
+        r"dense\.bag: topic \S+ expands to more than \d+ windows from \d+ bytes", result.stderr
+    ), result.stderr
+    assert cli.json("runs") == []
+    assert not list((cli.data_dir / "tables" / "windows").rglob("*.parquet"))
