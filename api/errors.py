@@ -2,12 +2,16 @@
 
 from __future__ import annotations
 
+import re
 from functools import cache
 
 from fastapi import FastAPI, Request
-from fastapi.responses import JSONResponse
+from fastapi.exception_handlers import http_exception_handler
+from fastapi.exceptions import RequestValidationError
+from fastapi.responses import JSONResponse, Response
+from starlette.exceptions import HTTPException
 
-from dataset import DatasetError, UnknownDatasetError
+from dataset import CorruptTableError, DatasetError, UnknownDatasetError
 from ingest import IngestError
 from labeling import (
     AuthError,
@@ -24,6 +28,7 @@ BASE_STATUS: list[tuple[type[Exception], int]] = [  # first match wins: subclass
     (UnknownRunError, 404),
     (UnknownLabelError, 404),
     (UnknownDatasetError, 404),
+    (CorruptTableError, 503),
     (LabelConflictError, 409),
     (InvalidLabelError, 422),
     (AuthError, 401),
@@ -46,8 +51,44 @@ def status_table() -> tuple[tuple[type[Exception], int], ...]:
 def install(app: FastAPI) -> None:
     for kind, _ in status_table():
         app.add_exception_handler(kind, _handle)
+    app.add_exception_handler(RequestValidationError, _invalid)  # type: ignore[arg-type]
+    app.add_exception_handler(HTTPException, _http)  # type: ignore[arg-type]
 
 
 async def _handle(request: Request, exc: Exception) -> JSONResponse:
     status = next(code for kind, code in status_table() if isinstance(exc, kind))
     return JSONResponse({"detail": " ".join(str(exc).split())}, status_code=status)
+
+
+async def _invalid(request: Request, exc: RequestValidationError) -> JSONResponse:
+    """FastAPI's 422 without echoing the input: NaN or a lone surrogate there would make the
+    error body itself unserialisable (a 500)."""
+    detail = [
+        {"loc": [_printable(p) for p in e["loc"]], "msg": _printable(e["msg"]), "type": e["type"]}
+        for e in exc.errors()
+    ]
+    return JSONResponse({"detail": detail}, status_code=422)
+
+
+def _printable(part: object) -> object:
+    return part.encode("utf-8", "backslashreplace").decode() if isinstance(part, str) else part
+
+
+async def _http(request: Request, exc: HTTPException) -> Response:
+    if exc.status_code == 400 and exc.__cause__ is not None:
+        # FastAPI's "error parsing the body" (not UTF-8, a broken multipart): invalid input.
+        return JSONResponse({"detail": "the request body cannot be parsed"}, status_code=422)
+    if exc.status_code == 405:
+        # Starlette lists one route's methods, but a path has a route per method: list the
+        # methods the spec documents for the path instead.
+        exc.headers = {**(exc.headers or {}), "Allow": _allowed(request)}
+    return await http_exception_handler(request, exc)
+
+
+def _allowed(request: Request) -> str:
+    path = request.url.path
+    methods: set[str] = set()
+    for template, operations in request.app.openapi()["paths"].items():
+        if re.fullmatch(re.sub(r"\{[^}]+\}", "[^/]+", template), path):
+            methods |= {m.upper() for m in operations if m != "parameters"}
+    return ", ".join(sorted(methods))

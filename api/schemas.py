@@ -2,14 +2,43 @@
 
 from __future__ import annotations
 
-from datetime import datetime
-from typing import Any, Literal
+from datetime import UTC, datetime
+from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field, field_validator
 
 from dataset.schema import LABELS
 
 LabelName = Literal[LABELS]  # type: ignore[valid-type]
+
+INT64_MIN, INT64_MAX = -(2**63), 2**63 - 1
+# Nanosecond times are stored as 64-bit integers (Arrow, SQLite, PostgreSQL BIGINT).
+Nanoseconds = Annotated[int, Field(ge=INT64_MIN, le=INT64_MAX)]
+
+
+def _utc(value: datetime) -> datetime:
+    return value if value.tzinfo else value.replace(tzinfo=UTC)  # SQLite drops the zone
+
+
+# Every stored time is UTC; SQLite hands it back naive, and RFC 3339 needs the offset.
+Timestamp = Annotated[datetime, AfterValidator(_utc)]
+
+
+class Body(BaseModel):
+    """Base of every request body: finite numbers only, and text any database can store.
+
+    (Lone surrogates are refused by pydantic itself; PostgreSQL text cannot hold NUL.)
+    """
+
+    model_config = ConfigDict(allow_inf_nan=False)
+
+    @field_validator("*", mode="after")
+    @classmethod
+    def _no_nul(cls, value: Any) -> Any:
+        for text in value if isinstance(value, list) else [value]:
+            if isinstance(text, str) and "\x00" in text:
+                raise ValueError("text must not contain NUL characters")
+        return value
 
 
 class ErrorBody(BaseModel):
@@ -62,23 +91,23 @@ class JobPublic(BaseModel):
     progress: float
     error: str | None
     result: dict[str, Any] | None
-    created_at: datetime
-    updated_at: datetime
+    created_at: Timestamp
+    updated_at: Timestamp
 
 
 class JobAccepted(BaseModel):
     job_id: str
 
 
-class LabelCreate(BaseModel):
-    start_ns: int = Field(description="inclusive, nanoseconds of the log's clock")
-    end_ns: int = Field(description="exclusive")
+class LabelCreate(Body):
+    start_ns: Nanoseconds = Field(description="inclusive, nanoseconds of the log's clock")
+    end_ns: Nanoseconds = Field(description="exclusive")
     label: LabelName
 
 
-class LabelUpdate(BaseModel):
-    start_ns: int | None = None
-    end_ns: int | None = None
+class LabelUpdate(Body):
+    start_ns: Nanoseconds | None = None
+    end_ns: Nanoseconds | None = None
     label: LabelName | None = None
 
 
@@ -92,7 +121,7 @@ class LabelPublic(BaseModel):
     label: str
     annotator: str
     revision: int
-    created_at: datetime
+    created_at: Timestamp
 
 
 class LabelRevisionPublic(BaseModel):
@@ -105,7 +134,7 @@ class LabelRevisionPublic(BaseModel):
     end_ns: int
     label: str
     annotator: str
-    created_at: datetime
+    created_at: Timestamp
 
 
 class Signals(BaseModel):
@@ -118,12 +147,12 @@ class Signals(BaseModel):
     channels: dict[str, list[float]]
 
 
-class DatasetBuild(BaseModel):
-    runs: list[str] | None = None
+class DatasetBuild(Body):
+    runs: list[str] | None = Field(None, min_length=1, description="default: every run")
     policy: Literal["majority", "causal"] = "majority"
     split: Literal["run", "random"] = "run"
     test_fraction: float = Field(0.2, gt=0.0, lt=1.0)
-    seed: int = 0
+    seed: int = Field(0, ge=0, le=2**32 - 1)
 
 
 class Manifest(BaseModel):
@@ -144,7 +173,7 @@ class DatasetPublic(BaseModel):
     latest: Manifest
 
 
-class TokenCreate(BaseModel):
+class TokenCreate(Body):
     role: Literal["admin", "labeler", "viewer"]
     name: str = Field("", max_length=128)
 
@@ -154,14 +183,14 @@ class TokenCreated(BaseModel):
     role: str
 
 
-class TrainingRequest(BaseModel):
+class TrainingRequest(Body):
     dataset: str
     version: int | None = None
     arch: Literal["conv1d", "conv2d", "facenet"] = "conv1d"
     loss: Literal["triplet", "pairwise", "magnet", "ce"] = "triplet"
     target: Literal["3class", "5class"] = "3class"
     epochs: int = Field(30, ge=1, le=500)
-    seed: int = 0
+    seed: int = Field(0, ge=0, le=2**32 - 1)
 
 
 class ModelVersionPublic(BaseModel):
@@ -173,7 +202,7 @@ class ModelVersionPublic(BaseModel):
     metrics: dict[str, Any]
 
 
-class PredictRequest(BaseModel):
+class PredictRequest(Body):
     windows: list[list[float]] = Field(min_length=1, max_length=4096)
     version: int | None = Field(None, description="default: the champion")
 
@@ -205,11 +234,12 @@ class RetrainPolicyPublic(BaseModel):
     epochs: int
 
 
-class RetrainPolicyUpdate(BaseModel):
+class RetrainPolicyUpdate(Body):
     enabled: bool | None = None
-    min_new_windows: int | None = Field(None, ge=1)
-    debounce_minutes: float | None = Field(None, ge=0)
-    check_every_s: float | None = Field(None, ge=0.1)
+    min_new_windows: int | None = Field(None, ge=1, le=10**9)
+    debounce_minutes: float | None = Field(None, ge=0, le=7 * 24 * 60)  # at most a week
+    # At most an hour between checks: a huge interval would silently turn retraining off.
+    check_every_s: float | None = Field(None, ge=0.1, le=3600)
     dataset: str | None = Field(None, pattern=r"^[a-z0-9][a-z0-9._-]{0,63}$")
     arch: Literal["conv1d", "conv2d", "facenet"] | None = None
     loss: Literal["triplet", "pairwise", "magnet", "ce"] | None = None
@@ -219,7 +249,7 @@ class RetrainPolicyUpdate(BaseModel):
 
 class RetrainEventPublic(BaseModel):
     id: int
-    created_at: datetime
+    created_at: Timestamp
     reason: str
     new_windows: int
     label_revision: int

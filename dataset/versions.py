@@ -24,7 +24,7 @@ from deltalake.exceptions import TableNotFoundError
 
 from .errors import DatasetError, UnknownDatasetError
 from .schema import LABELS, WindowSpec, window_schema
-from .storage import TableStore, WindowsTable, atomic_write, in_order
+from .storage import TableStore, WindowsTable, atomic_write, in_order, reading
 
 MANIFEST_KEY = "contactlab.manifest"
 ORDER = ["run_id", "segment", "t_start_ns"]  # the row order of every dataset version
@@ -63,6 +63,8 @@ class BuildRequest:
             )
         if self.split not in SPLITS:
             raise DatasetError(f"unknown split {self.split!r}; choose {', '.join(SPLITS)}")
+        if self.runs is not None and not self.runs:
+            raise DatasetError("no runs named: name at least one, or leave runs out for all")
         if not 0.0 < self.test_fraction < 1.0:
             raise DatasetError(f"test fraction must lie in (0, 1), got {self.test_fraction}")
 
@@ -84,7 +86,9 @@ def list_versions(tables_dir: TableStore, name: str) -> list[dict]:
         table = tables_dir.table("datasets", name)
     except TableNotFoundError:
         return []
-    manifests = [json.loads(h[MANIFEST_KEY]) for h in table.history() if MANIFEST_KEY in h]
+    with reading(f"datasets/{name}"):
+        history = table.history()
+    manifests = [json.loads(h[MANIFEST_KEY]) for h in history if MANIFEST_KEY in h]
     return sorted(manifests, key=lambda m: m["version"])
 
 
@@ -118,8 +122,9 @@ def read_version(
     """The labelled windows of one version, in a stable order, with fixed-size features."""
     get_manifest(tables_dir, name, version)
     table = tables_dir.table("datasets", name, version=version - 1)
-    data = table.to_pyarrow_dataset()
-    data = data.to_table(filter=pc.field("split") == split) if split else data.to_table()
+    with reading(f"datasets/{name}"):
+        data = table.to_pyarrow_dataset()
+        data = data.to_table(filter=pc.field("split") == split) if split else data.to_table()
     data = in_order(data, ORDER)
     end = None if limit is None else offset + limit
     data = data.slice(offset, None if end is None else max(end - offset, 0))
@@ -157,7 +162,8 @@ def build_version(
 
     source = windows.store.table("windows", version=windows_version).to_pyarrow_dataset()
     run_filter = pc.field("run_id").isin(list(request.runs)) if request.runs is not None else None
-    data = source.to_table(filter=run_filter)
+    with reading("windows"):
+        data = source.to_table(filter=run_filter)
     present = set(pc.unique(data.column("run_id")).to_pylist())
     if request.runs is not None and (missing := sorted(set(request.runs) - present)):
         raise DatasetError(f"no windows for run(s) {', '.join(missing)}")
@@ -168,6 +174,11 @@ def build_version(
     unlabelled = int((~keep).sum()) - ambiguous
     data = data.filter(pa.array(keep))
     window_labels = window_labels[keep]
+    if data.num_rows == 0:
+        raise DatasetError(
+            f"no window is labelled under the {request.policy} policy ({ambiguous} ambiguous, "
+            f"{unlabelled} unlabelled): label some intervals first"
+        )
     splits = assign_splits(data.column("run_id").to_numpy(zero_copy_only=False), request)
     data = data.append_column("label", pa.array(window_labels, pa.string()))
     data = data.append_column("split", pa.array(splits, pa.string()))

@@ -11,7 +11,7 @@ from labeling import latest_revision
 from .. import jobs
 from ..deps import Admin, SessionDep, Viewer, WorkspaceDep
 from ..payloads import WINDOW_RESPONSES, WindowFormat, windows_response
-from ..schemas import DatasetBuild, DatasetPublic, JobAccepted, Manifest, errors
+from ..schemas import INT64_MAX, DatasetBuild, DatasetPublic, JobAccepted, Manifest, errors
 
 router = APIRouter(prefix="/datasets", tags=["datasets"], responses=errors(401, 403, 422, 404))
 
@@ -65,8 +65,8 @@ def version_windows(
     _: Viewer,
     split: Literal["train", "test"] | None = None,
     format: WindowFormat = "arrow",
-    offset: Annotated[int, Query(ge=0)] = 0,
-    limit: Annotated[int | None, Query(ge=1)] = None,
+    offset: Annotated[int, Query(ge=0, le=INT64_MAX)] = 0,
+    limit: Annotated[int | None, Query(ge=1, le=INT64_MAX, description="default: all")] = None,
 ) -> Response:
     table = read_version(ws.tables, name, version, split=split, offset=offset, limit=limit)
     return windows_response(table, format)

@@ -26,6 +26,8 @@ from .. import jobs
 from ..deps import Labeler, ReaderDep, SessionDep, Viewer, WorkspaceDep
 from ..payloads import WINDOW_RESPONSES, WindowFormat, windows_response
 from ..schemas import (
+    INT64_MAX,
+    INT64_MIN,
     JobAccepted,
     LabelCreate,
     LabelPublic,
@@ -107,8 +109,8 @@ def signals(
     ws: WorkspaceDep,
     session: ReaderDep,
     _: Viewer,
-    start_ns: int | None = None,
-    end_ns: int | None = None,
+    start_ns: Annotated[int | None, Query(ge=INT64_MIN, le=INT64_MAX)] = None,
+    end_ns: Annotated[int | None, Query(ge=INT64_MIN, le=INT64_MAX)] = None,
     max_points: Annotated[int, Query(ge=2, le=100_000)] = 2000,
 ) -> dict:
     """The 28 channels between two times, min/max-downsampled to at most max_points each."""
