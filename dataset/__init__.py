@@ -3,7 +3,7 @@
 Every other package speaks in these names; this one imports none of them.
 """
 
-from .errors import DatasetError, StorageError, UnknownDatasetError
+from .errors import CorruptTableError, DatasetError, StorageError, UnknownDatasetError
 from .schema import (
     CHANNELS,
     LABELS,
@@ -23,6 +23,7 @@ __all__ = [
     "SAMPLE_RATE_HZ",
     "WINDOW_FEATURES",
     "WINDOW_SAMPLES",
+    "CorruptTableError",
     "DataLayout",
     "DatasetError",
     "StorageError",

@@ -11,3 +11,7 @@ class StorageError(DatasetError):
 
 class UnknownDatasetError(DatasetError):
     """No dataset, or no version, by that name."""
+
+
+class CorruptTableError(StorageError):
+    """A stored table is damaged (a data file missing, its log unreadable): not the user's fault."""

@@ -12,18 +12,42 @@ from __future__ import annotations
 import fcntl
 import json
 import os
+import re
 from collections.abc import Iterable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
+from urllib.parse import unquote
 
 import pyarrow as pa
 import pyarrow.compute as pc
 from deltalake import CommitProperties, DeltaTable, write_deltalake
-from deltalake.exceptions import TableNotFoundError
+from deltalake.exceptions import DeltaError, TableNotFoundError
 
-from .errors import StorageError
+from .errors import CorruptTableError, StorageError
 from .schema import WindowSpec, window_schema
+
+
+@contextmanager
+def reading(name: str) -> Iterator[None]:
+    """Report a damaged table as such: a missing data file or an unreadable log is not a
+    bad request, and the message names neither the server's paths nor a Rust trace."""
+    try:
+        yield
+    except TableNotFoundError:
+        raise
+    except (OSError, DeltaError, pa.ArrowException) as err:
+        first = (str(err).strip().splitlines() or [type(err).__name__])[0]
+        first = re.sub(r"(?:file://)?/\S*/", "", first)
+        if isinstance(err, FileNotFoundError):
+            reason = "a data file it lists is missing"
+        elif isinstance(err, DeltaError):
+            reason = "its transaction log cannot be read"
+        else:
+            reason = "it cannot be read"
+        raise CorruptTableError(
+            f"the {name} table is damaged: {reason} ({first.strip()}); restore it from a backup"
+        ) from err
 
 
 class DataLayout:
@@ -77,7 +101,10 @@ class TableStore:
         return "/".join([self.root.rstrip("/"), *parts])
 
     def table(self, *parts: str, version: int | None = None) -> DeltaTable:
-        return DeltaTable(self.uri(*parts), version=version, storage_options=self.storage_options)
+        with reading("/".join(parts)):
+            return DeltaTable(
+                self.uri(*parts), version=version, storage_options=self.storage_options
+            )
 
     def lock_path(self, *parts: str) -> Path:
         return self.lock_dir / f".{'.'.join(parts)}.lock"
@@ -205,8 +232,8 @@ class WindowsTable:
         table = self._table()
         if table is None:
             return 0
-        dataset = table.to_pyarrow_dataset()
-        return dataset.count_rows(filter=pc.field("run_id") == run_id)
+        with reading("windows"):
+            return table.to_pyarrow_dataset().count_rows(filter=pc.field("run_id") == run_id)
 
     def read_range(self, run_id: str, start_ns: int, end_ns: int) -> pa.Table:
         """Windows of a run with any sample in [start_ns, end_ns), by time."""
@@ -219,7 +246,8 @@ class WindowsTable:
             & (pc.field("t_end_ns") > start_ns)
             & (pc.field("t_start_ns") < end_ns)
         )
-        data = table.to_pyarrow_dataset().to_table(filter=where)
+        with reading("windows"):
+            data = table.to_pyarrow_dataset().to_table(filter=where)
         return in_order(data, ["t_start_ns"]).select(schema.names).cast(schema)
 
     def read_run(self, run_id: str, *, version: int | None = None) -> pa.Table:
@@ -228,9 +256,10 @@ class WindowsTable:
         schema = window_schema(self.spec)
         if table is None:
             return schema.empty_table()
-        if version is not None:
-            table.load_as_version(version)
-        data = table.to_pyarrow_dataset().to_table(filter=pc.field("run_id") == run_id)
+        with reading("windows"):
+            if version is not None:
+                table.load_as_version(version)
+            data = table.to_pyarrow_dataset().to_table(filter=pc.field("run_id") == run_id)
         data = in_order(data, ["segment", "t_start_ns"])
         return data.select(schema.names).cast(schema)
 
@@ -276,6 +305,8 @@ def atomic_write(
     uri = store.uri(*parts)
     local = Path(uri) if store.is_local else None
     with write_lock(store.lock_path(*parts)):
+        if local:
+            remove_orphans(local)
         before = _data_files(local) if local else set()
         try:
             write_deltalake(
@@ -307,6 +338,31 @@ def _remove_uncommitted(path: Path, before: set[str]) -> None:
             Path(file).unlink(missing_ok=True)
 
 
+def remove_orphans(path: Path) -> list[Path]:
+    """Delete data files a killed writer left: named by no commit and newer than the last one.
+
+    Only a writer holding the table's lock may call this. Files of old versions stay (every
+    commit still in the log names its files), so time travel is untouched.
+    """
+    log = path / "_delta_log"
+    commits = sorted(log.glob("*.json")) if log.is_dir() else []
+    named: set[str] = set()
+    for commit in commits:
+        for line in commit.read_text().splitlines():
+            action = json.loads(line) if line.strip() else {}
+            if "add" in action:
+                named.add(os.path.normpath(path / unquote(action["add"]["path"])))
+    last_commit = commits[-1].stat().st_mtime if commits else 0.0
+    orphans = [
+        Path(f)
+        for f in _data_files(path)
+        if os.path.normpath(f) not in named and Path(f).stat().st_mtime >= last_commit
+    ]
+    for orphan in orphans:
+        orphan.unlink(missing_ok=True)
+    return orphans
+
+
 def in_order(table: pa.Table, keys: list[str]) -> pa.Table:
     """``table`` sorted by ``keys``; free when it already is (tables are written in order).
 
@@ -331,7 +387,8 @@ def _to_table_batch(batch: pa.RecordBatch, schema: pa.Schema) -> pa.RecordBatch:
 def _data_files(path: Path) -> set[str]:
     if not path.exists():
         return set()
-    return {str(p) for p in path.rglob("*.parquet")}
+    log = path / "_delta_log"  # checkpoints are Parquet too, and never data
+    return {str(p) for p in path.rglob("*.parquet") if log not in p.parents}
 
 
 def _quote(value: str) -> str:
