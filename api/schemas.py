@@ -25,12 +25,13 @@ Timestamp = Annotated[datetime, AfterValidator(_utc)]
 
 
 class Body(BaseModel):
-    """Base of every request body: finite numbers only, and text any database can store.
+    """Base of every request body: values of the documented JSON type (no `false` for a
+    number), finite numbers only, and text any database can store.
 
     (Lone surrogates are refused by pydantic itself; PostgreSQL text cannot hold NUL.)
     """
 
-    model_config = ConfigDict(allow_inf_nan=False)
+    model_config = ConfigDict(allow_inf_nan=False, strict=True)
 
     @field_validator("*", mode="after")
     @classmethod

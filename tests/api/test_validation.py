@@ -38,7 +38,7 @@ def test_non_finite_numbers_in_a_label_are_refused(api, run, number):
     body = f'{{"start_ns": {number}, "end_ns": 1, "label": "intentional_link5"}}'
     error = first_error(post_raw(api, f"/runs/{run['run_id']}/labels", body, role="labeler"))
     assert error["loc"] == ["body", "start_ns"]
-    assert error["msg"] == "Input should be a finite number"
+    assert error["msg"] == "Input should be a valid integer"  # strict: no float for an integer
 
 
 def test_a_lone_surrogate_is_refused(api, run):
@@ -111,6 +111,8 @@ def test_dataset_build_options_are_validated(api, run):
     assert error["msg"] == "List should have at least 1 item after validation, not 0"
     error = first_error(api("POST", "/datasets/panda/versions", json={"seed": -1}))
     assert error["msg"] == "Input should be greater than or equal to 0"
+    error = first_error(api("POST", "/datasets/panda/versions", json={"seed": False}))
+    assert error["msg"] == "Input should be a valid integer"
 
 
 def test_a_build_where_no_window_is_labelled_fails_with_the_reason(api, run):
@@ -127,6 +129,7 @@ def test_retrain_policy_numbers_are_finite_and_bounded(api):
         ('{"debounce_minutes": Infinity}', "debounce_minutes", "Input should be a finite number"),
         ('{"check_every_s": 1e308}', "check_every_s", "less than or equal to 3600"),
         ('{"check_every_s": NaN}', "check_every_s", "Input should be a finite number"),
+        ('{"debounce_minutes": false}', "debounce_minutes", "Input should be a valid number"),
     ]:
         error = first_error(post_raw(api, "/retrain/policy", text, method="PUT"))
         assert error["loc"] == ["body", field] and message in error["msg"], error
