@@ -78,10 +78,10 @@ async def _http(request: Request, exc: HTTPException) -> Response:
     if exc.status_code == 400 and exc.__cause__ is not None:
         # FastAPI's "error parsing the body" (not UTF-8, a broken multipart): invalid input.
         return JSONResponse({"detail": "the request body cannot be parsed"}, status_code=422)
-    if exc.status_code == 405:
-        # Starlette lists one route's methods, but a path has a route per method: list the
-        # methods the spec documents for the path instead.
-        exc.headers = {**(exc.headers or {}), "Allow": _allowed(request)}
+    # Starlette's 405 lists one route's methods, but a path has a route per method: list the
+    # methods the spec documents for the path instead.
+    if exc.status_code == 405 and (allowed := _allowed(request)):
+        exc.headers = {**(exc.headers or {}), "Allow": allowed}
     return await http_exception_handler(request, exc)
 
 
