@@ -1,43 +1,80 @@
-"""Fuzz the API from its own OpenAPI spec (schemathesis): no 5xx, responses match the spec.
+"""Fuzz the API from its own OpenAPI spec: ``schemathesis run --checks all``, 0 failures.
 
-Driven through hypothesis directly: schemathesis' pytest plugin does not load under pytest 9.
+The real CLI against the real server (uvicorn on 127.0.0.1), every phase and every check:
+no 5xx, every status, header and body as documented, invalid data refused, OPTIONS and other
+unsupported methods answered 405 with ``Allow``. Run on SQLite and PostgreSQL.
 """
 
 from __future__ import annotations
 
-import httpx
-import schemathesis
-from hypothesis import HealthCheck, given, settings
-from schemathesis.config._checks import PositiveDataAcceptanceConfig
+import re
+import subprocess
+import sys
+import time
+from pathlib import Path
 
-EXAMPLES = 12  # per operation; bounded so the suite stays quick
+import httpx
+
+EXAMPLES = 8  # per operation and phase; bounded so the test runs in about a minute
 # A schema cannot say "a ROS bag" or "inside the run": besides the usual statuses, a
 # schema-valid request may meet the domain's documented refusals (413, 415, 422).
-ACCEPTABLE = ["2xx", "3xx", "401", "403", "404", "409", "413", "415", "422", "429"]
+CONFIG = """
+[checks.positive_data_acceptance]
+expected-statuses = ["2xx", "3xx", "401", "403", "404", "409", "413", "415", "422", "429"]
+"""
 
 
-def test_every_operation_conforms_to_the_spec(live_server, log_file):
+def test_every_operation_conforms_to_the_spec(live_server, log_file, tmp_path):
     base, tokens = live_server
     headers = {"Authorization": f"Bearer {tokens['admin']}"}
-    with log_file.open("rb") as f:  # one real run, so generated ids can hit something
-        httpx.post(f"{base}/api/v1/runs", headers=headers, files={"file": ("a.bag", f)}, timeout=60)
-    spec = schemathesis.openapi.from_url(f"{base}/openapi.json")
-    spec.config.checks.positive_data_acceptance = PositiveDataAcceptanceConfig(
-        expected_statuses=ACCEPTABLE
+    with log_file.open("rb") as f:  # one real run, which every run_id parameter names
+        job = httpx.post(
+            f"{base}/api/v1/runs", headers=headers, files={"file": ("a.bag", f)}, timeout=60
+        ).json()
+    while (done := httpx.get(f"{base}/api/v1/jobs/{job['job_id']}", headers=headers).json())[
+        "state"
+    ] in ("queued", "running"):
+        time.sleep(0.05)
+    (run_id,) = done["result"]["run_ids"]
+    spec = httpx.get(f"{base}/openapi.json").json()
+    assert "put" in spec["paths"]["/api/v1/retrain/policy"]
+    config = tmp_path / "schemathesis.toml"
+    config.write_text(CONFIG + f'\n[parameters]\n"path.run_id" = "{run_id}"\n')
+    st = Path(sys.executable).with_name("schemathesis")
+    result = subprocess.run(
+        [
+            str(st),
+            "--config-file",
+            str(config),
+            "--no-color",
+            "run",
+            f"{base}/openapi.json",
+            "--checks",
+            "all",
+            "--header",
+            f"Authorization: Bearer {tokens['admin']}",
+            "--max-examples",
+            str(EXAMPLES),
+            "--workers",
+            "1",
+            "--seed",
+            "1",
+            # Generous time limits: on a shared machine a first MLflow access, or a retrain the
+            # fuzzer's own policy PUT switched on, makes a request wait seconds.
+            "--request-timeout",
+            "120",
+            "--max-response-time",
+            "60",
+            "--generation-database",
+            "none",
+            "--report-dir",
+            str(tmp_path / "report"),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=600,
+        cwd=tmp_path,  # it keeps replay data in .schemathesis/
     )
-    operations = [result.ok() for result in spec.get_all_operations()]
-    assert len(operations) >= 15
-
-    for operation in operations:
-
-        @given(case=operation.as_strategy())
-        @settings(
-            max_examples=EXAMPLES,
-            deadline=None,
-            database=None,
-            suppress_health_check=list(HealthCheck),
-        )
-        def check(case) -> None:
-            case.call_and_validate(headers=headers)
-
-        check()
+    assert result.returncode == 0, result.stdout[-20_000:] + result.stderr[-2_000:]
+    passed = re.search(r"(\d+) generated, (\d+) passed", result.stdout)
+    assert passed and passed[1] == passed[2] and "Failures:" not in result.stdout, result.stdout
