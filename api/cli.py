@@ -20,7 +20,17 @@ from tqdm import tqdm
 
 from dataset import DatasetError, WindowSpec
 from ingest import IngestError, RunIngest
-from labeling import LabelingError, create_token, import_labels, list_runs, require_run
+from labeling import (
+    LabelingError,
+    Token,
+    create_token,
+    import_labels,
+    issue_token,
+    list_runs,
+    list_tokens,
+    require_run,
+    revoke_token,
+)
 
 from .services.ingest import ingest_path, run_summary
 from .settings import Settings
@@ -497,16 +507,58 @@ def token() -> None:
 @token.command("create")
 @click.option("--role", type=click.Choice(["admin", "labeler", "viewer"]), required=True)
 @click.option("--name", default="", help="Who or what the token is for.")
+@click.option("--expires", default=None, help="Lifetime: 30d, 12h, 45m or 2w (default: never).")
 @common
-def token_create(settings: Settings, output: Output, role: str, name: str) -> None:
+def token_create(
+    settings: Settings, output: Output, role: str, name: str, expires: str | None
+) -> None:
     """Create an API token (shown once; only its hash is stored)."""
     ws = Workspace(settings)
     try:
         with ws.session() as session:
-            secret = create_token(session, role, name)
+            secret, row = issue_token(session, role, name, expires)
+            info = _token_info(row)
     finally:
         ws.close()
-    output.emit({"token": secret, "role": role}, secret)
+    output.emit({"token": secret} | info, secret)
+
+
+@token.command("list")
+@common
+def token_list(settings: Settings, output: Output) -> None:
+    """List tokens (never their secrets), revoked and expired ones included."""
+    ws = Workspace(settings)
+    try:
+        with ws.reader() as session:
+            rows = [_token_info(row) for row in list_tokens(session)]
+    finally:
+        ws.close()
+    for info in rows:
+        until = info["revoked_at"] and f"revoked {info['revoked_at']}"
+        until = until or (info["expires_at"] and f"expires {info['expires_at']}") or "no expiry"
+        output.emit(info, f"{info['id']}  {info['role']:7s} {info['name']:24s} {until}")
+
+
+@token.command("revoke")
+@click.argument("token_id")
+@common
+def token_revoke(settings: Settings, output: Output, token_id: str) -> None:
+    """Revoke a token by id: its next request is refused."""
+    ws = Workspace(settings)
+    try:
+        with ws.session() as session:
+            info = _token_info(revoke_token(session, token_id))
+    finally:
+        ws.close()
+    output.emit(info, f"revoked {info['id']} ({info['name']}, {info['role']})")
+
+
+def _token_info(row: Token) -> dict[str, Any]:
+    """What may be shown of a token: everything but its secret."""
+    moments = {key: getattr(row, key) for key in ("created_at", "expires_at", "revoked_at")}
+    return {"id": row.id, "name": row.name, "role": row.role} | {
+        key: value and value.isoformat() for key, value in moments.items()
+    }
 
 
 @main.command()

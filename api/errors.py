@@ -16,6 +16,7 @@ from labeling import (
     LabelingError,
     UnknownLabelError,
     UnknownRunError,
+    UnknownTokenError,
 )
 
 from .uploads import UploadTooLargeError
@@ -23,6 +24,7 @@ from .uploads import UploadTooLargeError
 BASE_STATUS: list[tuple[type[Exception], int]] = [  # first match wins: subclasses first
     (UnknownRunError, 404),
     (UnknownLabelError, 404),
+    (UnknownTokenError, 404),
     (UnknownDatasetError, 404),
     (LabelConflictError, 409),
     (InvalidLabelError, 422),

@@ -147,11 +147,26 @@ class DatasetPublic(BaseModel):
 class TokenCreate(BaseModel):
     role: Literal["admin", "labeler", "viewer"]
     name: str = Field("", max_length=128)
+    expires: str | None = Field(
+        None, max_length=16, description="lifetime, like 30d, 12h, 45m or 2w; none: never"
+    )
 
 
-class TokenCreated(BaseModel):
-    token: str
+class TokenPublic(BaseModel):
+    """A token as listed: never its secret."""
+
+    model_config = ConfigDict(from_attributes=True)
+
+    id: str
+    name: str
     role: str
+    created_at: datetime
+    expires_at: datetime | None
+    revoked_at: datetime | None
+
+
+class TokenCreated(TokenPublic):
+    token: str  # the secret, shown this once
 
 
 class TrainingRequest(BaseModel):

@@ -8,6 +8,7 @@ from .errors import (
     LabelingError,
     UnknownLabelError,
     UnknownRunError,
+    UnknownTokenError,
 )
 from .labels import (
     Interval,
@@ -21,7 +22,17 @@ from .labels import (
 )
 from .models import Base, Job, LabelRevision, Run, Token
 from .runs import add_run, get_run, list_runs, lock_run, require_run
-from .tokens import ROLES, authenticate, create_token, has_role, token_count
+from .tokens import (
+    ROLES,
+    authenticate,
+    create_token,
+    has_role,
+    issue_token,
+    list_tokens,
+    parse_lifetime,
+    revoke_token,
+    token_count,
+)
 
 __all__ = [
     "ROLES",
@@ -37,6 +48,7 @@ __all__ = [
     "Token",
     "UnknownLabelError",
     "UnknownRunError",
+    "UnknownTokenError",
     "add_label",
     "add_run",
     "authenticate",
@@ -46,13 +58,17 @@ __all__ = [
     "get_run",
     "has_role",
     "import_labels",
+    "issue_token",
     "label_history",
     "latest_revision",
     "list_runs",
+    "list_tokens",
     "lock_run",
     "make_engine",
     "migrate",
+    "parse_lifetime",
     "require_run",
+    "revoke_token",
     "session_factory",
     "token_count",
     "update_label",

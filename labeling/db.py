@@ -10,7 +10,7 @@ from sqlalchemy.orm import Session, sessionmaker
 MIGRATIONS = Path(__file__).with_name("migrations")
 READONLY = "contactlab_readonly"
 # The newest migration; a test keeps it equal to Alembic's head.
-SCHEMA_REVISION = "0004"
+SCHEMA_REVISION = "0005"
 
 
 def make_engine(url: str) -> Engine:

@@ -21,5 +21,9 @@ class LabelConflictError(LabelingError):
     """The interval overlaps another one on the same run."""
 
 
+class UnknownTokenError(LabelingError):
+    """No token with that id."""
+
+
 class AuthError(LabelingError):
     """Missing, unknown or insufficient token."""

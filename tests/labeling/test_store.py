@@ -58,3 +58,40 @@ def test_ingest_records_runs_in_postgresql(postgres_url, tmp_path, log_file):
         with admin.begin() as conn:
             conn.execute(sa.text(f"DROP SCHEMA {schema} CASCADE"))
         admin.dispose()
+
+
+def upgrade(engine: sa.Engine, revision: str) -> None:
+    from alembic import command
+    from alembic.config import Config
+
+    config = Config()
+    config.set_main_option("script_location", str(MIGRATIONS))
+    with engine.begin() as connection:
+        config.attributes["connection"] = connection
+        command.upgrade(config, revision)
+
+
+def test_tokens_made_before_expiry_existed_keep_working(database_url, tmp_path):
+    """0005 names existing tokens by a hash prefix; they authenticate and never expire."""
+    import hashlib
+
+    from labeling import authenticate, list_tokens, revoke_token, session_factory
+
+    engine = make_engine(database_url or f"sqlite:///{tmp_path / 'db.sqlite'}")
+    upgrade(engine, "0004")
+    digest = hashlib.sha256(b"cl_old").hexdigest()
+    with engine.begin() as conn:
+        conn.execute(
+            sa.text(
+                "INSERT INTO tokens (token_hash, name, role, created_at)"
+                " VALUES (:h, 'old', 'admin', CURRENT_TIMESTAMP)"
+            ),
+            {"h": digest},
+        )
+    migrate(engine)
+    with session_factory(engine)() as session, session.begin():
+        (row,) = list_tokens(session)
+        assert row.id == digest[:16] and row.expires_at is None and row.revoked_at is None
+        assert authenticate(session, "cl_old").id == row.id
+        revoke_token(session, row.id)
+    engine.dispose()
