@@ -10,6 +10,7 @@ from fastapi import FastAPI
 from . import errors, jobs
 from .routes import api_router
 from .settings import Settings
+from .ui import SecurityHeaders
 from .ui import router as ui_router
 from .uploads import remove_partial_uploads
 from .worker import Worker
@@ -42,7 +43,10 @@ def create_app(settings: Settings, *, run_worker: bool = True) -> FastAPI:
         summary="Panda contact logs: upload, label, build datasets, download windows.",
         version="0.1.0",
         lifespan=lifespan,
+        docs_url=None,  # served by the UI from local files (see api.ui)
+        redoc_url=None,
     )
+    app.add_middleware(SecurityHeaders)
     errors.install(app)
     app.include_router(api_router)
     app.include_router(ui_router)

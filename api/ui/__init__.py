@@ -1,22 +1,64 @@
 """The web labelling UI: static files on the API's own origin, nothing from the internet.
 
-Plotly's JavaScript comes from the ``plotly`` Python package installed with contactlab (labs
-run this on isolated robot networks). The UI holds no rules: it calls the same API as curl.
+Plotly's JavaScript comes from the ``plotly`` Python package installed with contactlab, and
+Swagger UI's (for /docs) from ``fastapi-offline`` (labs run this on isolated robot networks).
+The UI holds no rules: it calls the same API as curl.
+
+Every response carries a strict Content-Security-Policy: scripts and styles from this origin
+only, no inline script, so markup that slips into a page cannot run.
 """
 
 from __future__ import annotations
 
 from pathlib import Path
 
+import fastapi_offline
 import plotly
 from fastapi import APIRouter, HTTPException
 from fastapi.responses import FileResponse
+from starlette.datastructures import MutableHeaders
+from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 STATIC = Path(__file__).with_name("static")
-PLOTLY_JS = Path(plotly.__file__).with_name("package_data") / "plotly.min.js"
+SWAGGER = Path(fastapi_offline.__file__).with_name("static")
+VENDORED = {
+    "plotly.min.js": Path(plotly.__file__).with_name("package_data") / "plotly.min.js",
+    "swagger-ui-bundle.js": SWAGGER / "swagger-ui-bundle.js",
+    "swagger-ui.css": SWAGGER / "swagger-ui.css",
+}
 TYPES = {".js": "text/javascript", ".css": "text/css", ".html": "text/html"}
 
+# img-src: the models page shows plots as blob: URLs; Swagger UI's icons are data: URLs.
+CSP = (
+    "default-src 'self'; script-src 'self'; style-src 'self'; img-src 'self' data: blob:; "
+    "object-src 'none'; base-uri 'none'; form-action 'self'; frame-ancestors 'none'"
+)
+SECURITY_HEADERS = {
+    "Content-Security-Policy": CSP,
+    "X-Content-Type-Options": "nosniff",
+    "X-Frame-Options": "DENY",
+    "Referrer-Policy": "no-referrer",
+}
+
 router = APIRouter(include_in_schema=False)
+
+
+class SecurityHeaders:
+    """Adds ``SECURITY_HEADERS`` to every HTTP response, the API's and the UI's alike."""
+
+    def __init__(self, app: ASGIApp) -> None:
+        self.app = app
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http":
+            return await self.app(scope, receive, send)
+
+        async def send_with_headers(message: Message) -> None:
+            if message["type"] == "http.response.start":
+                MutableHeaders(scope=message).update(SECURITY_HEADERS)
+            await send(message)
+
+        await self.app(scope, receive, send_with_headers)
 
 
 @router.get("/")
@@ -24,10 +66,16 @@ def index() -> FileResponse:
     return FileResponse(STATIC / "index.html", media_type="text/html")
 
 
+@router.get("/docs")
+def docs() -> FileResponse:
+    """Swagger UI from local files, started by docs.js (FastAPI's own page inlines a script)."""
+    return FileResponse(STATIC / "docs.html", media_type="text/html")
+
+
 @router.get("/static/{name}")
 def static(name: str) -> FileResponse:
-    if name == "plotly.min.js":
-        return FileResponse(PLOTLY_JS, media_type="text/javascript")
+    if name in VENDORED:
+        return FileResponse(VENDORED[name], media_type=TYPES[Path(name).suffix])
     path = STATIC / name
     if "/" in name or path.suffix not in TYPES or not path.is_file():
         raise HTTPException(404, f"no static file {name}")

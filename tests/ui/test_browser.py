@@ -30,11 +30,15 @@ pytestmark = pytest.mark.skipif(
 )
 
 
-def upload(base: str, token: str, path: Path) -> str:
+def upload(base: str, token: str, path: Path, **form: str) -> str:
     headers = {"Authorization": f"Bearer {token}"}
     with path.open("rb") as f:
         job_id = httpx.post(
-            f"{base}/api/v1/runs", headers=headers, files={"file": (path.name, f)}, timeout=60
+            f"{base}/api/v1/runs",
+            headers=headers,
+            files={"file": (path.name, f)},
+            data=form,
+            timeout=60,
         ).json()["job_id"]
     for _ in range(600):
         job = httpx.get(f"{base}/api/v1/jobs/{job_id}", headers=headers).json()
@@ -78,14 +82,13 @@ def test_label_a_run_in_the_browser(live_server, tmp_path):
     t0 = httpx.get(f"{base}/api/v1/runs/{run_id}", headers=headers).json()["t_start_ns"]
 
     with sync_playwright() as pw:
-        browser = pw.chromium.launch(executable_path=CHROMIUM, headless=True, args=FLAGS)
-        page = browser.new_page(viewport={"width": 1400, "height": 1000})
+        browser, page = open_browser(pw, base, [])
         page.goto(f"{base}/")
         page.fill("#token", tokens["labeler"])
         page.click("#login button")
         page.click(f"tr[data-run='{run_id}']")
-        page.wait_for_function(
-            "document.getElementById('plot') && document.getElementById('plot').data"
+        page.wait_for_function(  # functions, not strings: the CSP forbids eval
+            "() => document.getElementById('plot') && document.getElementById('plot').data"
             " && document.getElementById('plot').data.length === 28"
         )
         ax = axis(page)
@@ -109,7 +112,7 @@ def test_label_a_run_in_the_browser(live_server, tmp_path):
 
         page.reload()
         page.wait_for_function(
-            "document.getElementById('plot') && document.getElementById('plot').layout"
+            "() => document.getElementById('plot') && document.getElementById('plot').layout"
             " && (document.getElementById('plot').layout.shapes || []).length > 0"
         )
         shapes = page.evaluate("() => document.getElementById('plot').layout.shapes")
@@ -137,4 +140,92 @@ def test_label_a_run_in_the_browser(live_server, tmp_path):
         screenshot = tmp_path / "run-view.png"
         page.screenshot(path=str(screenshot), full_page=True)
         assert screenshot.stat().st_size > 20_000
+        assert page.evaluate("() => window.violations") == []  # Plotly works under the CSP
+        browser.close()
+
+
+# Each would run script if it reached innerHTML: it sets a flag and asks the server for /pwned.
+PAYLOAD = "<img src=x onerror=\"window.pwned=1;fetch('/pwned')\">"
+# Playwright's init script runs before the page's own and is exempt from its CSP.
+WATCH = """window.violations = [];
+document.addEventListener('securitypolicyviolation',
+    (e) => window.violations.push(e.violatedDirective + ' ' + e.blockedURI));"""
+
+
+def open_browser(pw, base: str, seen: list[str]):
+    browser = pw.chromium.launch(executable_path=CHROMIUM, headless=True, args=FLAGS)
+    page = browser.new_page(viewport={"width": 1400, "height": 1000})
+    page.add_init_script(WATCH)
+    page.on("request", lambda request: seen.append(request.url))
+    return browser, page
+
+
+def test_stored_markup_is_shown_as_text_and_never_run(live_server, tmp_path):
+    """A labeler's upload names its robot with markup; an admin's browser shows it, runs nothing."""
+    from playwright.sync_api import expect, sync_playwright
+
+    base, tokens = live_server
+    log = tmp_path / "run.bag"
+    write_log(simulate_run(3.0, seed=6), log, "rosbag1")
+    run_id = upload(base, tokens["labeler"], log, robot=PAYLOAD)
+    seen: list[str] = []
+    with sync_playwright() as pw:
+        browser, page = open_browser(pw, base, seen)
+        page.goto(f"{base}/")
+        page.fill("#token", tokens["admin"])
+        page.click("#login button")
+        row = page.locator(f"tr[data-run='{run_id}']")
+        expect(row).to_contain_text(PAYLOAD)  # the literal text, as typed
+        assert row.locator("img").count() == 0
+        row.click()
+        heading = page.locator("h2")
+        # The first champion look-up loads the trainer, which takes a while.
+        expect(heading).to_contain_text(PAYLOAD, timeout=60_000)
+        assert heading.locator("img").count() == 0
+        page.wait_for_function("() => document.getElementById('plot')?.data")
+        assert page.evaluate("() => window.pwned") is None
+        assert not [url for url in seen if url.endswith("/pwned")]
+        assert page.evaluate("() => localStorage.length") == 0  # the token is not kept there
+        assert page.evaluate("() => window.violations") == []  # the UI itself needs no exception
+        browser.close()
+
+
+def test_csp_blocks_inline_script(live_server):
+    from playwright.sync_api import sync_playwright
+
+    base, _ = live_server
+    for path in ("/", "/api/v1/health", "/docs", "/static/app.js"):
+        headers = httpx.get(f"{base}{path}").headers
+        assert "default-src 'self'" in headers["content-security-policy"], path
+        assert "script-src 'self'" in headers["content-security-policy"], path
+        assert headers["x-content-type-options"] == "nosniff"
+        assert headers["x-frame-options"] == "DENY"
+        assert headers["referrer-policy"] == "no-referrer"
+    seen: list[str] = []
+    with sync_playwright() as pw:
+        browser, page = open_browser(pw, base, seen)
+        page.goto(f"{base}/")
+        page.wait_for_selector("#token")
+        page.evaluate("""() => { const s = document.createElement('script');
+            s.textContent = 'window.inlineRan = 1'; document.body.append(s); }""")
+        page.wait_for_function("() => window.violations.length > 0")
+        assert page.evaluate("() => window.inlineRan") is None
+        assert page.evaluate("() => window.violations")[0].startswith("script-src-elem")
+        browser.close()
+
+
+def test_docs_work_offline_under_the_csp(live_server):
+    from playwright.sync_api import expect, sync_playwright
+
+    base, _ = live_server
+    seen: list[str] = []
+    with sync_playwright() as pw:
+        browser, page = open_browser(pw, base, seen)
+        page.goto(f"{base}/docs")
+        expect(page.locator(".opblock").first).to_be_visible()  # Swagger UI drew the operations
+        expect(
+            page.locator(".opblock-summary-path", has_text="/api/v1/tokens").first
+        ).to_be_visible()
+        assert all(url.startswith(base) for url in seen), seen  # nothing from a CDN
+        assert page.evaluate("() => window.violations") == []
         browser.close()

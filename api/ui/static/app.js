@@ -1,5 +1,9 @@
 // contactlab web UI: plain ES module, no build step. Every rule lives on the server;
 // this file only calls the API (/api/v1) and draws what it returns.
+//
+// Markup is written only through the `html` template tag below, which escapes every value put
+// into it: robot names, topics, dataset and model names come from other users and must never
+// become markup in an admin's browser. The server's Content-Security-Policy is the second wall.
 
 const API = "/api/v1";
 const LABELS = ["non_contact", "intentional_link5", "intentional_link6", "incidental_link5", "incidental_link6"];
@@ -9,8 +13,31 @@ const GROUPS = ["tau_J", "tau_ext", "e", "e_dot"];
 const GROUP_TITLES = ["τ_J (Nm)", "τ_ext (Nm)", "e = q_d − q (rad)", "ė (rad/s)"];
 const view = document.getElementById("view");
 
+// ---- markup ---------------------------------------------------------------------------
+class Html { constructor(text) { this.text = text; } }
+const ENTITIES = { "&": "&amp;", "<": "&lt;", ">": "&gt;", '"': "&quot;", "'": "&#39;" };
+const escape = (value) => String(value ?? "").replace(/[&<>"']/g, (c) => ENTITIES[c]);
+const markup = (value) =>
+  value instanceof Html ? value.text : Array.isArray(value) ? value.map(markup).join("") : escape(value);
+
+// html`<td>${x}</td>`: the literal parts are markup, every ${value} is text (escaped), unless
+// it is itself an html`` result (or an array of them).
+function html(literals, ...values) {
+  return new Html(literals.reduce((out, literal, i) => out + markup(values[i - 1]) + literal));
+}
+
+function show(element, content) {
+  if (!(content instanceof Html)) throw new TypeError("show() takes html`` markup only");
+  element.innerHTML = content.text;
+}
+
+const path = encodeURIComponent;  // for names put into API paths
+
 // ---- API access -----------------------------------------------------------------------
-const token = () => localStorage.getItem("contactlab-token");
+// The token lives in this tab's sessionStorage: gone when the tab closes, and not shared
+// with other tabs (localStorage would keep it on disk for any script on the origin to find).
+const TOKEN_KEY = "contactlab-token";
+const token = () => sessionStorage.getItem(TOKEN_KEY);
 
 async function api(path, options = {}) {
   const headers = { Authorization: `Bearer ${token()}`, ...(options.headers || {}) };
@@ -36,7 +63,7 @@ function say(text, kind = "ok") {
 }
 
 function logout() {
-  localStorage.removeItem("contactlab-token");
+  sessionStorage.removeItem(TOKEN_KEY);
   location.hash = "#/login";
 }
 document.getElementById("logout").onclick = logout;
@@ -59,31 +86,31 @@ window.addEventListener("load", route);
 
 // ---- login ----------------------------------------------------------------------------
 function renderLogin() {
-  view.innerHTML = `<h2>Log in</h2>
+  show(view, html`<h2>Log in</h2>
     <p>Paste an API token (<code>contactlab token create --role labeler</code>).</p>
-    <form id="login"><input id="token" size="60" placeholder="cl_…" autofocus> <button>Log in</button></form>`;
+    <form id="login"><input id="token" size="60" placeholder="cl_…" autofocus> <button>Log in</button></form>`);
   document.getElementById("login").onsubmit = async (event) => {
     event.preventDefault();
-    localStorage.setItem("contactlab-token", document.getElementById("token").value.trim());
+    sessionStorage.setItem(TOKEN_KEY, document.getElementById("token").value.trim());
     try { await getJson("/runs"); location.hash = "#/runs"; route(); }
-    catch (err) { localStorage.removeItem("contactlab-token"); say(err.message, "error"); }
+    catch (err) { sessionStorage.removeItem(TOKEN_KEY); say(err.message, "error"); }
   };
 }
 
 // ---- runs -----------------------------------------------------------------------------
 async function renderRuns() {
   const runs = await getJson("/runs");
-  const rows = runs.map((r) => `<tr class="clickable" data-run="${r.run_id}">
+  const rows = runs.map((r) => html`<tr class="clickable" data-run="${r.run_id}">
       <td>${r.run_id}</td><td>${r.robot}</td><td>${((r.t_end_ns - r.t_start_ns) / 1e9).toFixed(1)} s</td>
       <td>${r.quality.source_rate_hz.toFixed(0)} Hz, jitter ${r.quality.jitter_us.toFixed(0)} µs,
           ${r.quality.dropouts} dropped, ${r.quality.segments} segment(s)</td>
-      <td>${(100 * r.labelled_fraction).toFixed(0)} %</td><td>${r.windows}</td><td>${r.topic}</td></tr>`).join("");
-  view.innerHTML = `<h2>Runs</h2>
+      <td>${(100 * r.labelled_fraction).toFixed(0)} %</td><td>${r.windows}</td><td>${r.topic}</td></tr>`);
+  show(view, html`<h2>Runs</h2>
     <form id="upload"><input type="file" id="file" accept=".bag,.mcap,.zip,.tar">
       <button>Upload</button> <progress id="upload-progress" value="0" max="1" hidden></progress>
       <span id="upload-state"></span></form>
     <table><thead><tr><th>run</th><th>robot</th><th>duration</th><th>quality</th><th>labelled</th>
-      <th>windows</th><th>topic</th></tr></thead><tbody>${rows}</tbody></table>`;
+      <th>windows</th><th>topic</th></tr></thead><tbody>${rows}</tbody></table>`);
   view.querySelectorAll("tr[data-run]").forEach((tr) => {
     tr.onclick = () => { location.hash = `#/run/${tr.dataset.run}`; };
   });
@@ -124,19 +151,21 @@ const toX = (ns) => (ns - run.info.t_start_ns) / 1e9;  // seconds since the run'
 const toNs = (x) => Math.round(run.info.t_start_ns + x * 1e9);
 
 async function renderRun(runId) {
-  run.info = await getJson(`/runs/${runId}`);
+  run.info = await getJson(`/runs/${path(runId)}`);
   run.start = run.info.t_start_ns;
   run.end = run.info.t_end_ns;
   run.selection = run.selected = null;
   run.undo = [];
   run.champion = await getJson("/models/contact-3class/champion").catch(() => null);
-  const legend = LABELS.map((l, i) => `<span><i style="background:${COLORS[i]}"></i>${i + 1} ${l}</span>`).join("");
-  view.innerHTML = `<h2>Run ${runId} <small>${run.info.robot}, ${run.info.topic}</small></h2>
+  const legend = LABELS.map((l, i) => html`<span><i></i>${i + 1} ${l}</span>`);
+  show(view, html`<h2>Run ${runId} <small>${run.info.robot}, ${run.info.topic}</small></h2>
     <div class="legend">${legend}</div>
     <div class="keys">Drag across the plot to select a time range, then press 1–5 to label it. Click a
       label to select it: 1–5 relabels, Delete removes. u: undo · ←/→: pan · +/−: zoom · n: next unlabelled stretch.
-      ${run.champion ? `Strip on top: predictions of contact-3class v${run.champion.version}.` : ""}</div>
-    <div id="plot" style="height:760px"></div>`;
+      ${run.champion ? html`Strip on top: predictions of contact-3class v${run.champion.version}.` : ""}</div>
+    <div id="plot"></div>`);
+  // Colours through the CSSOM: the CSP forbids inline style attributes.
+  view.querySelectorAll(".legend i").forEach((swatch, i) => { swatch.style.background = COLORS[i]; });
   run.plot = document.getElementById("plot");
   await refreshLabels();
   await drawSignals();
@@ -314,19 +343,17 @@ document.addEventListener("keydown", (event) => {
 // ---- datasets and models ----------------------------------------------------------------
 async function renderDatasets() {
   const datasets = await getJson("/datasets");
-  let html = "<h2>Datasets</h2>";
+  const tables = [];
   for (const d of datasets) {
-    const versions = await getJson(`/datasets/${d.name}/versions`);
-    html += `<h3>${d.name}</h3><table><tr><th>version</th><th>windows</th><th>train</th><th>test</th>
-      ${LABELS.map((l) => `<th>${l}</th>`).join("")}<th>ambiguous</th><th>label revision</th></tr>`;
-    for (const v of versions) {
-      html += `<tr><td>${v.version}</td><td>${v.windows}</td><td>${v.splits.train}</td><td>${v.splits.test}</td>
-        ${LABELS.map((l) => `<td>${v.counts[l]} <small>(${v.counts_by_split.train[l]}/${v.counts_by_split.test[l]})</small></td>`).join("")}
-        <td>${v.excluded_ambiguous}</td><td>${v.inputs.label_revision}</td></tr>`;
-    }
-    html += "</table>";
+    const versions = await getJson(`/datasets/${path(d.name)}/versions`);
+    const rows = versions.map((v) => html`<tr><td>${v.version}</td><td>${v.windows}</td>
+        <td>${v.splits.train}</td><td>${v.splits.test}</td>
+        ${LABELS.map((l) => html`<td>${v.counts[l]} <small>(${v.counts_by_split.train[l]}/${v.counts_by_split.test[l]})</small></td>`)}
+        <td>${v.excluded_ambiguous}</td><td>${v.inputs.label_revision}</td></tr>`);
+    tables.push(html`<h3>${d.name}</h3><table><tr><th>version</th><th>windows</th><th>train</th><th>test</th>
+      ${LABELS.map((l) => html`<th>${l}</th>`)}<th>ambiguous</th><th>label revision</th></tr>${rows}</table>`);
   }
-  view.innerHTML = datasets.length ? html : "<h2>Datasets</h2><p>No dataset versions yet.</p>";
+  show(view, html`<h2>Datasets</h2>${datasets.length ? tables : html`<p>No dataset versions yet.</p>`}`);
 }
 
 async function image(path) {
@@ -336,28 +363,26 @@ async function image(path) {
 
 async function renderModels() {
   const names = await getJson("/models");
-  let html = "<h2>Models</h2>";
+  const tables = [];
   const pictures = [];
   for (const name of names) {
-    const versions = await getJson(`/models/${name}/versions`);
-    html += `<h3>${name}</h3><table><tr><th>version</th><th>champion</th><th>recipe</th><th>dataset</th>
-      <th>accuracy</th><th>contact accuracy</th><th>confusion (rows: true)</th></tr>`;
-    for (const v of versions) {
-      html += `<tr><td>${v.version}</td><td>${v.champion ? "★ champion" : ""}</td>
+    const versions = await getJson(`/models/${path(name)}/versions`);
+    const rows = versions.map((v) => html`<tr><td>${v.version}</td><td>${v.champion ? "★ champion" : ""}</td>
         <td>${v.tags.recipe || ""}</td><td>${v.tags.dataset}@${v.tags.dataset_version}</td>
         <td>${v.metrics.accuracy.toFixed(4)}</td><td>${v.metrics.contact_accuracy.toFixed(4)}</td>
-        <td><code>${JSON.stringify(v.metrics.confusion_matrix)}</code></td></tr>`;
-      if (v.champion) pictures.push([name, v.version]);
-    }
-    html += "</table>";
+        <td><code>${JSON.stringify(v.metrics.confusion_matrix)}</code></td></tr>`);
+    pictures.push(...versions.filter((v) => v.champion).map((v) => [name, v.version]));
+    tables.push(html`<h3>${name}</h3><table><tr><th>version</th><th>champion</th><th>recipe</th><th>dataset</th>
+      <th>accuracy</th><th>contact accuracy</th><th>confusion (rows: true)</th></tr>${rows}</table>`);
   }
-  view.innerHTML = names.length ? html + '<div id="pictures"></div>' : "<h2>Models</h2><p>No models yet.</p>";
+  show(view, names.length ? html`<h2>Models</h2>${tables}<div id="pictures"></div>`
+    : html`<h2>Models</h2><p>No models yet.</p>`);
   for (const [name, version] of pictures) {
     for (const plot of ["confusion_matrix.png", "embedding_pca.png", "training_curves.png"]) {
       const img = document.createElement("img");
       img.className = "plot";
       img.alt = `${name} v${version} ${plot}`;
-      img.src = await image(`/models/${name}/versions/${version}/plots/${plot}`);
+      img.src = await image(`/models/${path(name)}/versions/${version}/plots/${plot}`);
       document.getElementById("pictures").append(img);
     }
   }
