@@ -152,6 +152,22 @@ document.addEventListener('securitypolicyviolation',
     (e) => window.violations.push(e.violatedDirective + ' ' + e.blockedURI));"""
 
 
+TOPIC = "/<img src=y onerror=\"window.pwned=2;fetch('/pwned')\">"
+
+
+def bag_on_topic(path: Path, seconds: float, topic: str) -> None:
+    """A Panda log whose state topic has a name of the uploader's choosing."""
+    from rosbags.rosbag1 import Writer
+
+    from ingest.shapes import bundled_typestore
+    from ingest.simulate.writers import FRANKA_STATE, serialized_messages
+
+    with Writer(path) as writer:
+        conn = writer.add_connection(topic, FRANKA_STATE.msgtype, typestore=bundled_typestore(1))
+        for log_ns, raw in serialized_messages(FRANKA_STATE, simulate_run(seconds, seed=6), "ros1"):
+            writer.write(conn, log_ns, raw)
+
+
 def open_browser(pw, base: str, seen: list[str]):
     browser = pw.chromium.launch(executable_path=CHROMIUM, headless=True, args=FLAGS)
     page = browser.new_page(viewport={"width": 1400, "height": 1000})
@@ -166,7 +182,7 @@ def test_stored_markup_is_shown_as_text_and_never_run(live_server, tmp_path):
 
     base, tokens = live_server
     log = tmp_path / "run.bag"
-    write_log(simulate_run(3.0, seed=6), log, "rosbag1")
+    bag_on_topic(log, 3.0, TOPIC)
     run_id = upload(base, tokens["labeler"], log, robot=PAYLOAD)
     seen: list[str] = []
     with sync_playwright() as pw:
@@ -176,11 +192,12 @@ def test_stored_markup_is_shown_as_text_and_never_run(live_server, tmp_path):
         page.click("#login button")
         row = page.locator(f"tr[data-run='{run_id}']")
         expect(row).to_contain_text(PAYLOAD)  # the literal text, as typed
+        expect(row).to_contain_text(TOPIC)
         assert row.locator("img").count() == 0
         row.click()
         heading = page.locator("h2")
         # The first champion look-up loads the trainer, which takes a while.
-        expect(heading).to_contain_text(PAYLOAD, timeout=60_000)
+        expect(heading).to_contain_text(f"{PAYLOAD}, {TOPIC}", timeout=60_000)
         assert heading.locator("img").count() == 0
         page.wait_for_function("() => document.getElementById('plot')?.data")
         assert page.evaluate("() => window.pwned") is None
