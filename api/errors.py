@@ -20,6 +20,7 @@ from labeling import (
     LabelingError,
     UnknownLabelError,
     UnknownRunError,
+    UnknownTokenError,
 )
 
 from .uploads import UploadTooLargeError
@@ -27,6 +28,7 @@ from .uploads import UploadTooLargeError
 BASE_STATUS: list[tuple[type[Exception], int]] = [  # first match wins: subclasses first
     (UnknownRunError, 404),
     (UnknownLabelError, 404),
+    (UnknownTokenError, 404),
     (UnknownDatasetError, 404),
     (CorruptTableError, 503),
     (LabelConflictError, 409),
