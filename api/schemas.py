@@ -190,9 +190,9 @@ class TokenPublic(BaseModel):
     id: str
     name: str
     role: str
-    created_at: datetime
-    expires_at: datetime | None
-    revoked_at: datetime | None
+    created_at: Timestamp
+    expires_at: Timestamp | None
+    revoked_at: Timestamp | None
 
 
 class TokenCreated(TokenPublic):
@@ -280,6 +280,6 @@ class RetrainEventPublic(BaseModel):
         None, description="the champion gate's verdict on the retrained version"
     )
     backoff: str | None = Field(None, description="after a failure: how long the retry waits")
-    retry_after: datetime | None = Field(
+    retry_after: Timestamp | None = Field(
         None, description="after a failure: the earliest time a retry on these labels starts"
     )
