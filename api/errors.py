@@ -50,4 +50,7 @@ def install(app: FastAPI) -> None:
 
 async def _handle(request: Request, exc: Exception) -> JSONResponse:
     status = next(code for kind, code in status_table() if isinstance(exc, kind))
-    return JSONResponse({"detail": " ".join(str(exc).split())}, status_code=status)
+    detail = " ".join(str(exc).split())
+    if ws := getattr(request.app.state, "workspace", None):
+        detail = ws.settings.without_paths(detail)
+    return JSONResponse({"detail": detail}, status_code=status)

@@ -38,6 +38,12 @@ class Settings(BaseSettings):
         root = self.storage_url.rstrip("/") + "/tables"
         return TableStore(root, self.layout.tables_dir, s3_options_from_env(dict(os.environ)))
 
+    def without_paths(self, text: str) -> str:
+        """``text`` with the data dir's absolute path cut off: no server path in a response."""
+        for root in {str(self.data_dir.resolve()), str(self.data_dir.absolute())}:
+            text = text.replace(root + os.sep, "").replace(root, ".")
+        return text
+
     @property
     def resolved_database_url(self) -> str:
         return self.database_url or f"sqlite:///{self.layout.database_file.resolve()}"

@@ -12,7 +12,7 @@ from pathlib import Path
 import pyarrow as pa
 
 from dataset import WindowSpec
-from ingest import LogPlan, RunIngest, plan_log
+from ingest import IngestError, LogPlan, RunIngest, plan_log
 from labeling import Run, add_run, get_run
 
 from ..workspace import Workspace
@@ -39,14 +39,18 @@ def ingest_path(
     progress: ProgressFactory | None = None,
 ) -> list[IngestOutcome]:
     """Ingest every Panda topic of one log. A failure leaves table and runs as they were."""
-    plan = plan_log(path, topic=topic, spec=spec)
     try:
-        return [
-            _ingest_run(ws, plan, job, robot, progress(job) if progress else None)
-            for job in plan.runs
-        ]
-    finally:
-        plan.close()
+        plan = plan_log(path, topic=topic, spec=spec)
+        try:
+            return [
+                _ingest_run(ws, plan, job, robot, progress(job) if progress else None)
+                for job in plan.runs
+            ]
+        finally:
+            plan.close()
+    except IngestError as err:  # its message becomes a job's error, shown to clients
+        err.args = (ws.settings.without_paths(str(err)),)
+        raise
 
 
 def _ingest_run(
@@ -73,7 +77,7 @@ def _ingest_run(
     version = ws.windows.append(batches, run_id=info.run_id)
     try:
         with ws.session() as session:
-            run = add_run(session, _run_row(job, robot, version))
+            run = add_run(session, _run_row(ws, job, robot, version))
     except BaseException:
         ws.windows.delete_run(info.run_id)
         raise
@@ -98,12 +102,12 @@ def _with_run_id(batch: pa.RecordBatch, run_id: str) -> pa.RecordBatch:
     return batch.add_column(0, pa.field("run_id", pa.string(), nullable=False), column)
 
 
-def _run_row(job: RunIngest, robot: str, version: int) -> Run:
+def _run_row(ws: Workspace, job: RunIngest, robot: str, version: int) -> Run:
     info = job.info
     assert info.t_start_ns is not None and info.t_end_ns is not None
     return Run(
         run_id=info.run_id,
-        source=info.source,
+        source=ws.settings.without_paths(info.source),  # an upload: logs/<digest>.bag
         format=info.format,
         topic=info.topic,
         msgtype=info.msgtype,
