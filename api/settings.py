@@ -21,6 +21,9 @@ class Settings(BaseSettings):
     mlflow_uri: str | None = None
     ray_address: str | None = None
     upload_limit_bytes: int = 4 << 30  # 4 GiB
+    # An archive may expand to this many times the upload limit, in at most this many entries.
+    archive_size_factor: int = 4
+    archive_max_files: int = 10_000
     retrain_enabled: bool = True  # the retrain policy's default; the stored policy overrides
 
     @property

@@ -2,15 +2,13 @@
 
 from __future__ import annotations
 
-import shutil
 from typing import Annotated
 
-from fastapi import APIRouter, File, Form, HTTPException, Query, Request, UploadFile
+from fastapi import APIRouter, HTTPException, Query, Request
 from fastapi.responses import Response
+from starlette.concurrency import run_in_threadpool
 
 from dataset.storage import copy_to_store
-from ingest import IngestError, open_log
-from ingest.pipeline import panda_topics
 from labeling import (
     Run,
     add_label,
@@ -36,7 +34,8 @@ from ..schemas import (
     errors,
 )
 from ..services.signals import run_signals
-from ..uploads import UploadTooLargeError, store_upload
+from ..uploads import FIELDS, ArchiveLimits, Received, receive_upload, store_upload
+from ..workspace import Workspace
 
 router = APIRouter(prefix="/runs", tags=["runs"], responses=errors(401, 403, 422, 404, 409, 413))
 
@@ -64,38 +63,50 @@ def run(run_id: str, session: ReaderDep, _: Viewer) -> RunPublic:
     return _public(require_run(session, run_id), labelled)
 
 
-@router.post("", response_model=JobAccepted, status_code=202)
-def upload(
-    request: Request,
-    ws: WorkspaceDep,
-    _: Labeler,
-    file: Annotated[UploadFile, File(description=".bag, .mcap, or a rosbag2 folder as .zip/.tar")],
-    robot: Annotated[str, Form(max_length=64)] = "panda",
-    topic: Annotated[str | None, Form(max_length=256)] = None,
-) -> JobAccepted:
-    """Store the log (content-addressed, deduplicated) and ingest it in a background job."""
-    limit = ws.settings.upload_limit_bytes
-    declared = request.headers.get("content-length")
-    if declared and declared.isdigit() and int(declared) > limit + (1 << 20):
-        raise UploadTooLargeError(f"upload of {declared} bytes exceeds the {limit} byte limit")
-    stored = store_upload(file.file, ws.settings.layout.logs_dir, limit)
-    try:  # a quick look now, so a log that cannot be ingested is refused, not queued
-        with open_log(stored.path) as reader:
-            panda_topics(reader, topic)
-    except IngestError:
-        if stored.created:
-            target = stored.path.parent if stored.path.is_dir() else stored.path
-            shutil.rmtree(target) if target.is_dir() else target.unlink(missing_ok=True)
-        raise
+# The form is read by the route itself, as a stream, so FastAPI is told its shape here.
+UPLOAD_SCHEMA = {
+    "type": "object",
+    "required": ["file"],
+    "properties": {
+        "file": {
+            "type": "string",
+            "format": "binary",
+            "description": ".bag, .mcap, or a rosbag2 folder as .zip/.tar",
+        },
+        "robot": {"type": "string", "maxLength": FIELDS["robot"], "default": "panda"},
+        "topic": {"type": "string", "maxLength": FIELDS["topic"]},
+    },
+}
+UPLOAD_FORM = {
+    "requestBody": {"required": True, "content": {"multipart/form-data": {"schema": UPLOAD_SCHEMA}}}
+}
+
+
+@router.post("", response_model=JobAccepted, status_code=202, openapi_extra=UPLOAD_FORM)
+async def upload(request: Request, ws: WorkspaceDep, _: Labeler) -> JobAccepted:
+    """Store the log (content-addressed, deduplicated) and ingest it in a background job.
+
+    The token is checked before the body is read; the body streams to disk under the limit.
+    """
+    settings = ws.settings
+    received = await receive_upload(request, settings.layout.logs_dir, settings.upload_limit_bytes)
+    return await run_in_threadpool(_store_and_submit, ws, received)
+
+
+def _store_and_submit(ws: Workspace, received: Received) -> JobAccepted:
+    settings = ws.settings
+    robot = received.fields.get("robot") or "panda"
+    topic = received.fields.get("topic") or None
+    limits = ArchiveLimits(
+        settings.archive_size_factor * settings.upload_limit_bytes, settings.archive_max_files
+    )
+    stored = store_upload(received, settings.layout.logs_dir, limits, topic)
     params = {"path": str(stored.path), "robot": robot, "topic": topic, "digest": stored.digest}
     if not ws.tables.is_local:  # raw logs go beside the tables, for workers elsewhere
-        entry = (
-            stored.path.parent if stored.path.parent != ws.settings.layout.logs_dir else stored.path
-        )
-        uri = f"{ws.settings.storage_url.rstrip('/')}/logs/{entry.name}"  # type: ignore[union-attr]
+        uri = f"{settings.storage_url.rstrip('/')}/logs/{stored.entry.name}"  # type: ignore[union-attr]
         if stored.created:
-            copy_to_store(entry, uri, ws.tables.storage_options or {})
-        params |= {"log_uri": uri, "log_entry": str(entry)}
+            copy_to_store(stored.entry, uri, ws.tables.storage_options or {})
+        params |= {"log_uri": uri, "log_entry": str(stored.entry)}
     with ws.session() as session:  # only now: the copy above must not hold the write lock
         job = jobs.submit(session, "ingest", f"{stored.digest}:{robot}:{topic}", params)
         return JobAccepted(job_id=job.id)
