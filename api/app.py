@@ -8,6 +8,7 @@ from contextlib import asynccontextmanager
 from fastapi import FastAPI
 
 from . import errors, jobs
+from .body_limit import BodyLimit
 from .routes import api_router
 from .settings import Settings
 from .ui import router as ui_router
@@ -44,6 +45,7 @@ def create_app(settings: Settings, *, run_worker: bool = True) -> FastAPI:
         lifespan=lifespan,
     )
     errors.install(app)
+    app.add_middleware(BodyLimit, settings=settings)  # bodies bounded before any route reads
     app.include_router(api_router)
     app.include_router(ui_router)
     return app

@@ -24,6 +24,7 @@ class Settings(BaseSettings):
     # An archive may expand to this many times the upload limit, in at most this many entries.
     archive_size_factor: int = 4
     archive_max_files: int = 10_000
+    body_limit_bytes: int = 4 << 20  # any other request body (JSON): a few hundred windows
     retrain_enabled: bool = True  # the retrain policy's default; the stored policy overrides
 
     @property

@@ -19,6 +19,7 @@ from pathlib import Path
 from urllib.parse import urlsplit
 
 import httpx
+import psutil
 import pytest
 
 from api.settings import Settings
@@ -250,6 +251,38 @@ def test_an_oversized_upload_is_refused_while_it_streams(live_server, data_dir, 
     assert (status, json.loads(body)["detail"]) == (413, f"upload exceeds the {2 * MiB} byte limit")
     assert sent < 64 * MiB
     assert held == [0] and stored(data_dir) == set()  # not even while the body was open
+
+
+@SQLITE_ONLY
+@limits(body_limit_bytes=MiB)
+def test_a_big_json_body_is_refused_without_being_held(live_server):
+    base, tokens = live_server
+    server = psutil.Process()  # the server runs in this process, in a thread
+    rss_before = server.memory_info().rss
+    growth: list[int] = []
+    head = b'{"start_ns": 0, "end_ns": 1, "label": "'
+    for auth in ({}, {"Authorization": f"Bearer {tokens['labeler']}"}):
+        status, body, sent = stream_post(
+            base,
+            "/api/v1/runs/r/labels",
+            {"Content-Type": "application/json"} | auth,
+            head,
+            64 * MiB,
+            lambda: growth.append(server.memory_info().rss - rss_before),
+        )
+        assert status == 413 and json.loads(body)["detail"] == (
+            f"request body exceeds the {MiB} byte limit"
+        )
+        assert sent < 64 * MiB
+    assert max(growth) < 32 * MiB, growth  # far less than the 64 MiB offered
+    url = urlsplit(base)
+    claimed = http.client.HTTPConnection(url.hostname, url.port, timeout=30)
+    claimed.putrequest("POST", "/api/v1/runs/r/labels")
+    claimed.putheader("Content-Length", str(1 << 30))  # claimed, never sent
+    claimed.endheaders()
+    refused = claimed.getresponse()
+    assert refused.status == 413 and "byte limit" in json.loads(refused.read())["detail"]
+    claimed.close()
 
 
 # --- item 5: archives that expand past their caps ----------------------------------------------

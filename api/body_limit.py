@@ -1,0 +1,49 @@
+"""Request bodies bounded while they stream in, before any route or form parser holds them."""
+
+from __future__ import annotations
+
+from starlette.datastructures import Headers
+from starlette.exceptions import HTTPException
+from starlette.responses import JSONResponse
+from starlette.types import ASGIApp, Message, Receive, Scope, Send
+
+from .settings import Settings
+
+UPLOAD = ("POST", "/api/v1/runs")
+MULTIPART_SLACK = 1 << 20  # the form's boundaries, headers and text fields around the file
+
+
+class BodyLimit:
+    """Pure ASGI: 413 once a body passes its limit (the upload limit for uploads, else
+    ``body_limit_bytes``), counted as it arrives; a declared length over it is refused unread."""
+
+    def __init__(self, app: ASGIApp, settings: Settings) -> None:
+        self.app = app
+        self.settings = settings
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+        upload = (scope["method"], scope["path"].rstrip("/")) == UPLOAD
+        limit = (
+            self.settings.upload_limit_bytes + MULTIPART_SLACK
+            if upload
+            else self.settings.body_limit_bytes
+        )
+        reason = f"request body exceeds the {limit} byte limit"
+        declared = Headers(scope=scope).get("content-length", "")
+        if declared.isdigit() and int(declared) > limit:
+            await JSONResponse({"detail": reason}, status_code=413)(scope, receive, send)
+            return
+        received = 0
+
+        async def limited() -> Message:
+            nonlocal received
+            message = await receive()
+            received += len(message.get("body", b""))
+            if received > limit:  # FastAPI re-raises an HTTPException met while reading a body
+                raise HTTPException(413, reason)
+            return message
+
+        await self.app(scope, limited, send)
