@@ -2,11 +2,12 @@
 
 from __future__ import annotations
 
+import hashlib
 import uuid
 from datetime import UTC, datetime
 from typing import Any
 
-from sqlalchemy import select, update
+from sqlalchemy import select, text, update
 from sqlalchemy.orm import Session
 
 from labeling import Job
@@ -15,7 +16,17 @@ INTERRUPTED = "interrupted: the server stopped while the job ran"
 
 
 def submit(session: Session, kind: str, key: str, params: dict[str, Any]) -> Job:
-    """The job for this work: an existing queued, running or succeeded one, else a new one."""
+    """The job for this work: an existing queued, running or succeeded one, else a new one.
+
+    Identical submits racing each other get one job. On PostgreSQL a transaction-scoped
+    advisory lock on (kind, key) orders them, so the later one finds the first one's row once
+    that commits. On SQLite a writing session holds the database's write lock from its start
+    (``BEGIN IMMEDIATE``, labeling.db), so the look-up and the insert never interleave.
+    """
+    if session.get_bind().dialect.name == "postgresql":
+        digest = hashlib.sha256(f"{kind}\0{key}".encode()).digest()
+        lock = int.from_bytes(digest[:8], "big", signed=True)
+        session.execute(text("SELECT pg_advisory_xact_lock(:lock)"), {"lock": lock})
     existing = session.scalar(
         select(Job)
         .where(Job.kind == kind, Job.key == key, Job.state != "failed")

@@ -25,6 +25,7 @@ import pytest
 from api.settings import Settings
 from ingest.simulate import simulate_run, write_log
 from tests.api.test_service import rosbag2_archive
+from tests.conftest import write_variant
 
 MiB = 1 << 20
 SQLITE_ONLY = pytest.mark.parametrize("database_url", ["sqlite"], indirect=True)
@@ -355,3 +356,28 @@ def test_identical_archive_uploads_at_once_all_get_the_same_job(live_server, tmp
     assert len(stored(data_dir)) == 1  # one folder; no staging left behind
     job = wait(base, tokens["viewer"], responses[0].json()["job_id"])
     assert job["state"] == "succeeded", job
+
+
+def test_identical_uploads_and_builds_at_once_make_one_job_each(live_server, tmp_path, short_run):
+    base, tokens = live_server
+    log = write_variant(short_run, tmp_path, "mcap-cdr-zstd")
+    responses = at_once(10, lambda: post(base, tokens["labeler"], log))
+    assert [r.status_code for r in responses] == [202] * 10, [r.text for r in responses]
+    assert len({r.json()["job_id"] for r in responses}) == 1
+    job = wait(base, tokens["viewer"], responses[0].json()["job_id"])
+    assert job["state"] == "succeeded", job
+    (run_id,) = job["result"]["run_ids"]
+    labeler = {"Authorization": f"Bearer {tokens['labeler']}"}
+    for item in short_run.truth:
+        made = httpx.post(f"{base}/api/v1/runs/{run_id}/labels", headers=labeler, json=item)
+        assert made.status_code == 201, made.text
+
+    admin = {"Authorization": f"Bearer {tokens['admin']}"}
+    builds = at_once(
+        8,
+        lambda: httpx.post(
+            f"{base}/api/v1/datasets/panda/versions", headers=admin, json={}, timeout=60
+        ),
+    )
+    assert [r.status_code for r in builds] == [202] * 8, [r.text for r in builds]
+    assert len({r.json()["job_id"] for r in builds}) == 1
