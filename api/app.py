@@ -8,6 +8,7 @@ from contextlib import asynccontextmanager
 from fastapi import FastAPI
 
 from . import errors, jobs
+from .body_limit import BodyLimit
 from .routes import api_router
 from .settings import Settings
 from .ui import SecurityHeaders
@@ -48,6 +49,7 @@ def create_app(settings: Settings, *, run_worker: bool = True) -> FastAPI:
     )
     app.add_middleware(SecurityHeaders)
     errors.install(app)
+    app.add_middleware(BodyLimit, settings=settings)  # bodies bounded before any route reads
     app.include_router(api_router)
     app.include_router(ui_router)
     return app

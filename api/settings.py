@@ -21,6 +21,10 @@ class Settings(BaseSettings):
     mlflow_uri: str | None = None
     ray_address: str | None = None
     upload_limit_bytes: int = 4 << 30  # 4 GiB
+    # An archive may expand to this many times the upload limit, in at most this many entries.
+    archive_size_factor: int = 4
+    archive_max_files: int = 10_000
+    body_limit_bytes: int = 4 << 20  # any other request body (JSON): a few hundred windows
     retrain_enabled: bool = True  # the retrain policy's default; the stored policy overrides
 
     @property
@@ -37,6 +41,12 @@ class Settings(BaseSettings):
             )
         root = self.storage_url.rstrip("/") + "/tables"
         return TableStore(root, self.layout.tables_dir, s3_options_from_env(dict(os.environ)))
+
+    def without_paths(self, text: str) -> str:
+        """``text`` with the data dir's absolute path cut off: no server path in a response."""
+        for root in {str(self.data_dir.resolve()), str(self.data_dir.absolute())}:
+            text = text.replace(root + os.sep, "").replace(root, ".")
+        return text
 
     @property
     def resolved_database_url(self) -> str:
