@@ -70,7 +70,7 @@ def iterate(path: Path, decode: bool) -> int:
 # process's pages, which a forked child maps until exec; VmHWM belongs to the exec'd image.
 CHILD = """
 import sys
-from api.cli import main
+from api.cli.main import main
 try:
     main()
 finally:

@@ -29,10 +29,10 @@ import torch  # noqa: E402
 
 from api.services.datasets import build_dataset  # noqa: E402
 from api.services.ingest import ingest_path  # noqa: E402
+from api.services.settings import Settings  # noqa: E402
 from api.services.sweep import grid, run_sweep  # noqa: E402
 from api.services.training import evaluate_model, registry_for  # noqa: E402
-from api.settings import Settings  # noqa: E402
-from api.workspace import Workspace  # noqa: E402
+from api.services.workspace import Workspace  # noqa: E402
 from dataset.versions import BuildRequest  # noqa: E402
 from ingest.simulate import simulate_run, write_log  # noqa: E402
 from labeling import import_labels  # noqa: E402

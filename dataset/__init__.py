@@ -3,7 +3,13 @@
 Every other package speaks in these names; this one imports none of them.
 """
 
-from .errors import CorruptTableError, DatasetError, StorageError, UnknownDatasetError
+from .errors import (
+    BadInputError,
+    CorruptTableError,
+    DatasetError,
+    StorageError,
+    UnknownDatasetError,
+)
 from .schema import (
     CHANNELS,
     LABELS,
@@ -23,6 +29,7 @@ __all__ = [
     "SAMPLE_RATE_HZ",
     "WINDOW_FEATURES",
     "WINDOW_SAMPLES",
+    "BadInputError",
     "CorruptTableError",
     "DataLayout",
     "DatasetError",

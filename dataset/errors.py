@@ -1,7 +1,15 @@
-"""Errors raised by the dataset package."""
+"""Errors raised by the dataset package, and the base of every "your input" error."""
 
 
-class DatasetError(Exception):
+class BadInputError(Exception):
+    """The caller's input cannot be used; the message says why in one line.
+
+    Every package's own error base derives from it, so the CLI exits 2 and the HTTP API
+    answers 4xx for all of them (the table is ``api.services.errors.STATUS``).
+    """
+
+
+class DatasetError(BadInputError):
     """A request about windows or dataset versions that cannot be met (bad name, bad option)."""
 
 

@@ -4,8 +4,10 @@ Every ``IngestError`` is the user's input being unusable: the CLI turns it into 
 HTTP API into a 4xx, each with the one-line message.
 """
 
+from dataset.errors import BadInputError
 
-class IngestError(Exception):
+
+class IngestError(BadInputError):
     """The log cannot be ingested; the message says why in one line."""
 
 

@@ -1,7 +1,9 @@
 """Errors raised by the label store; the API maps each to an HTTP status in one place."""
 
+from dataset.errors import BadInputError
 
-class LabelingError(Exception):
+
+class LabelingError(BadInputError):
     """A request the label store refuses; the message says why in one line."""
 
 

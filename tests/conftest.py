@@ -10,8 +10,8 @@ import pytest
 from click.testing import CliRunner, Result
 
 from api.cli import main
-from api.settings import Settings
-from api.workspace import Workspace
+from api.services.settings import Settings
+from api.services.workspace import Workspace
 from ingest.simulate import simulate_run, write_log
 from ingest.simulate.scenario import SimulatedRun
 
@@ -170,7 +170,7 @@ def api_settings(data_dir: Path, database_url) -> Settings:
 def api(api_settings: Settings):
     from fastapi.testclient import TestClient
 
-    from api.app import create_app
+    from api.http.app import create_app
 
     tokens = make_tokens(api_settings)
     with TestClient(create_app(api_settings)) as client:
@@ -194,7 +194,7 @@ def live_server(api_settings: Settings):
     import httpx
     import uvicorn
 
-    from api.app import create_app
+    from api.http.app import create_app
 
     tokens = make_tokens(api_settings)
     port = free_port()

@@ -1,7 +1,9 @@
 """Errors raised by the trainer."""
 
+from dataset.errors import BadInputError
 
-class TrainerError(Exception):
+
+class TrainerError(BadInputError):
     """A training or evaluation request that cannot be met; the message says why."""
 
 

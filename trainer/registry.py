@@ -195,6 +195,11 @@ class Registry:
     def plot(self, name: str, version: int, plot: str) -> Path:
         return self._cached(name, version, f"plots/{plot}")
 
+    def artifact_uri(self, name: str, version: int) -> str:
+        """Where the version's run keeps its artifacts (plots/, deploy/), for people to open."""
+        _, mv = self.version(ModelRef(name, version))
+        return str(self.client.get_run(mv.run_id).info.artifact_uri)
+
     def _cached(self, name: str, version: int, artifact_path: str) -> Path:
         cached = self.cache_dir / name / str(version) / artifact_path
         if cached.exists():

@@ -6,7 +6,7 @@ from dataset.schema import LABELS
 from dataset.versions import BuildRequest, LabelInterval, build_version
 from labeling import current_labels, latest_revision
 
-from ..workspace import Workspace
+from .workspace import Workspace
 
 
 def build_dataset(ws: Workspace, request: BuildRequest) -> tuple[dict, bool]:

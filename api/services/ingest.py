@@ -15,7 +15,7 @@ from dataset import WindowSpec
 from ingest import IngestError, LogPlan, RunIngest, plan_log
 from labeling import Run, add_run, get_run
 
-from ..workspace import Workspace
+from .workspace import Workspace
 
 # Windows held while waiting for the digest: bounded, so a slow disk never means unbounded memory.
 PREFETCH_BYTES = 64 << 20
@@ -146,7 +146,7 @@ def ingest_on_worker(
     settings_json: str, path: str, topic: str | None, robot: str, stride: int
 ) -> list[dict[str, object]]:
     """One log's ingest, in whatever process runs it (a Ray task); returns run summaries."""
-    from ..settings import Settings
+    from .settings import Settings
 
     ws = Workspace(Settings.model_validate_json(settings_json))
     try:

@@ -12,8 +12,8 @@ from collections.abc import Callable, Iterator
 
 from dataset.versions import get_manifest
 
-from ..workspace import Workspace
 from .training import fit_and_score, register
+from .workspace import Workspace
 
 
 def grid(archs: list[str], losses: list[str], seeds: int, target: str, epochs: int):  # type: ignore[no-untyped-def]

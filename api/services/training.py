@@ -11,8 +11,8 @@ from pathlib import Path
 
 from dataset.versions import dataset_path, get_manifest
 
-from ..settings import Settings
-from ..workspace import Workspace
+from .settings import Settings
+from .workspace import Workspace
 
 
 def registry_for(settings: Settings):  # type: ignore[no-untyped-def]

@@ -10,11 +10,11 @@ import httpx
 import psutil
 import pytest
 
-from api import jobs
+from api.jobs import queue
 from api.services.datasets import build_dataset
 from api.services.ingest import ingest_path
-from api.settings import Settings
-from api.workspace import Workspace
+from api.services.settings import Settings
+from api.services.workspace import Workspace
 from dataset.versions import BuildRequest
 from ingest.simulate import simulate_run, write_log
 from labeling import Job, import_labels
@@ -135,13 +135,13 @@ def test_cancel_a_queued_job_and_a_running_training(live_server, api_settings, t
 def test_cli_lists_and_cancels_jobs(cli, data_dir):
     ws = Workspace(Settings(data_dir=data_dir))
     with ws.session() as session:
-        queued = jobs.submit(session, "train", "train:a", {"dataset": "x"}).id
-        ingest = jobs.submit(session, "ingest", "ingest:b", {"path": "x.bag"}).id
+        queued = queue.submit(session, "train", "train:a", {"dataset": "x"}).id
+        ingest = queue.submit(session, "ingest", "ingest:b", {"path": "x.bag"}).id
     with ws.session() as session:
-        jobs.claim_next(session, "test-worker")  # the oldest, the training...
+        queue.claim_next(session, "test-worker")  # the oldest, the training...
     with ws.session() as session:
-        jobs.finish(session, queued, error="boom")  # ...is over; the ingest is queued
-        jobs.claim_next(session, "test-worker")  # and now running
+        queue.finish(session, queued, error="boom")  # ...is over; the ingest is queued
+        queue.claim_next(session, "test-worker")  # and now running
     ws.close()
 
     running = cli("jobs", "cancel", ingest)
@@ -162,7 +162,7 @@ def test_cli_lists_and_cancels_jobs(cli, data_dir):
 def test_cli_cancels_a_queued_job(cli, data_dir):
     ws = Workspace(Settings(data_dir=data_dir))
     with ws.session() as session:
-        job_id = jobs.submit(session, "train", "train:a", {"dataset": "x"}).id
+        job_id = queue.submit(session, "train", "train:a", {"dataset": "x"}).id
     ws.close()
     (row,) = cli.json("jobs", "cancel", job_id)
     assert (row["state"], row["error"]) == ("failed", "cancelled by the command line")
@@ -171,20 +171,20 @@ def test_cli_cancels_a_queued_job(cli, data_dir):
 def test_a_restart_fails_running_jobs_and_keeps_a_cancel_reason(data_dir):
     ws = Workspace(Settings(data_dir=data_dir))
     with ws.session() as session:
-        cancelled = jobs.submit(session, "train", "train:a", {"dataset": "x"})
-        jobs.submit(session, "retrain", "retrain:1", {"dataset": "auto"})
+        cancelled = queue.submit(session, "train", "train:a", {"dataset": "x"})
+        queue.submit(session, "retrain", "retrain:1", {"dataset": "auto"})
     for _ in range(2):
         with ws.session() as session:
-            jobs.claim_next(session, "dead-worker")
+            queue.claim_next(session, "dead-worker")
     with ws.session() as session:
-        job = jobs.cancel(session, session.get(Job, cancelled.id), "admin-user")
+        job = queue.cancel(session, session.get(Job, cancelled.id), "admin-user")
         assert (job.state, job.error) == ("running", "cancelled by admin-user")
     with ws.session() as session:
-        assert jobs.fail_interrupted(session) == 2
+        assert queue.fail_interrupted(session) == 2
     with ws.reader() as session:
-        errors = {j.kind: (j.state, j.error) for j in jobs.list_jobs(session)}
+        errors = {j.kind: (j.state, j.error) for j in queue.list_jobs(session)}
     assert errors == {
         "train": ("failed", "cancelled by admin-user"),
-        "retrain": ("failed", jobs.INTERRUPTED),
+        "retrain": ("failed", queue.INTERRUPTED),
     }
     ws.close()

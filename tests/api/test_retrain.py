@@ -8,9 +8,9 @@ from pathlib import Path
 
 import httpx
 
-from api.retrain import evaluate_trigger
+from api.jobs.retrain import evaluate_trigger
 from api.services.ingest import ingest_path
-from api.workspace import Workspace
+from api.services.workspace import Workspace
 from ingest.simulate import simulate_run, write_log
 from labeling import import_labels
 

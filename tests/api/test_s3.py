@@ -49,8 +49,8 @@ def s3_server(monkeypatch):
 def test_logs_tables_build_and_download_on_s3(s3_server, data_dir, tmp_path):
     from fastapi.testclient import TestClient
 
-    from api.app import create_app
-    from api.settings import Settings
+    from api.http.app import create_app
+    from api.services.settings import Settings
     from tests.conftest import Api, make_tokens
 
     settings = Settings(data_dir=data_dir, storage_url=f"s3://{BUCKET}/contactlab")

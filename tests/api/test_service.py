@@ -110,7 +110,7 @@ def test_bad_uploads_get_4xx_and_nothing_is_kept(api, tmp_path, log_file, data_d
 def test_oversized_upload_is_refused_with_413(api_settings, tmp_path, log_file):
     from fastapi.testclient import TestClient
 
-    from api.app import create_app
+    from api.http.app import create_app
     from tests.conftest import Api, make_tokens
 
     small = api_settings.model_copy(update={"upload_limit_bytes": 10_000})
@@ -244,7 +244,7 @@ def test_dataset_versions_over_http(api, tmp_path):
 
     assert build() == first and job_ids[0] == job_ids[1]  # nothing changed: the same job
     from api.services.datasets import build_dataset
-    from api.workspace import Workspace
+    from api.services.workspace import Workspace
     from dataset.versions import BuildRequest
 
     ws = Workspace(api.settings)
@@ -309,14 +309,14 @@ def test_run_windows_formats(api, log_file):
 def test_restart_fails_jobs_left_running(api_settings):
     from fastapi.testclient import TestClient
 
-    from api import jobs
-    from api.app import create_app
-    from api.workspace import Workspace
+    from api.http.app import create_app
+    from api.jobs import queue
+    from api.services.workspace import Workspace
 
     ws = Workspace(api_settings)
     with ws.session() as session:
-        job = jobs.submit(session, "dataset_build", "k", {"name": "x"})
-        assert jobs.claim_next(session, "dead-worker").id == job.id
+        job = queue.submit(session, "dataset_build", "k", {"name": "x"})
+        assert queue.claim_next(session, "dead-worker").id == job.id
     ws.close()
     tokens = make_tokens_for(api_settings)
     with TestClient(create_app(api_settings, run_worker=False)) as client:

@@ -7,7 +7,7 @@ from datetime import UTC, datetime, timedelta
 import pytest
 from sqlalchemy import update
 
-from api.workspace import Workspace
+from api.services.workspace import Workspace
 from labeling import Token, parse_lifetime
 
 

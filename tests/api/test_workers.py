@@ -70,7 +70,7 @@ def test_separate_workers_share_the_jobs_and_never_run_one_twice(api_settings, t
         for proc in procs:
             proc.wait(timeout=30)
 
-    from api.workspace import Workspace
+    from api.services.workspace import Workspace
     from labeling import Job
 
     ws = Workspace(api_settings)

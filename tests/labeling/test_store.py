@@ -9,8 +9,8 @@ from alembic.autogenerate import compare_metadata
 from alembic.migration import MigrationContext
 
 from api.services.ingest import ingest_path
-from api.settings import Settings
-from api.workspace import Workspace
+from api.services.settings import Settings
+from api.services.workspace import Workspace
 from labeling import Base, list_runs, make_engine, migrate
 from labeling.db import MIGRATIONS, SCHEMA_REVISION, current_revision
 

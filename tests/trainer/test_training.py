@@ -12,9 +12,9 @@ import torch
 
 from api.services.datasets import build_dataset
 from api.services.ingest import ingest_path
+from api.services.settings import Settings
 from api.services.training import evaluate_model, registry_for, train_model
-from api.settings import Settings
-from api.workspace import Workspace
+from api.services.workspace import Workspace
 from dataset.versions import BuildRequest
 from ingest.simulate import simulate_run, write_log
 from labeling import import_labels
@@ -163,7 +163,7 @@ def test_bad_training_requests(trained):
 def test_models_over_http(trained):
     from fastapi.testclient import TestClient
 
-    from api.app import create_app
+    from api.http.app import create_app
     from tests.conftest import make_tokens
 
     ws, first, _ = trained

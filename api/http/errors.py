@@ -1,9 +1,9 @@
-"""Domain errors to HTTP statuses, in one place. Every error body is {"detail": "..."}."""
+"""Errors as HTTP responses, statuses from the one table in ``api.services.errors``; every
+body is {"detail": ...}."""
 
 from __future__ import annotations
 
 import re
-from functools import cache
 
 from fastapi import FastAPI, Request
 from fastapi.exception_handlers import http_exception_handler
@@ -11,54 +11,18 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse, Response
 from starlette.exceptions import HTTPException
 
-from dataset import CorruptTableError, DatasetError, UnknownDatasetError
-from ingest import IngestError
-from labeling import (
-    AuthError,
-    InvalidLabelError,
-    LabelConflictError,
-    LabelingError,
-    UnknownLabelError,
-    UnknownRunError,
-    UnknownTokenError,
-)
-
-from .uploads import UploadTooLargeError
-
-BASE_STATUS: list[tuple[type[Exception], int]] = [  # first match wins: subclasses first
-    (UnknownRunError, 404),
-    (UnknownLabelError, 404),
-    (UnknownTokenError, 404),
-    (UnknownDatasetError, 404),
-    (CorruptTableError, 503),
-    (LabelConflictError, 409),
-    (InvalidLabelError, 422),
-    (AuthError, 401),
-    (UploadTooLargeError, 413),
-    (IngestError, 422),
-    (DatasetError, 422),
-    (LabelingError, 422),
-]
-
-
-@cache
-def status_table() -> tuple[tuple[type[Exception], int], ...]:
-    try:  # the trainer needs torch, an optional extra
-        from trainer.errors import TrainerError, UnknownModelError
-    except ImportError:
-        return tuple(BASE_STATUS)
-    return ((UnknownModelError, 404), *BASE_STATUS, (TrainerError, 422))
+from ..services.errors import STATUS, status_for
 
 
 def install(app: FastAPI) -> None:
-    for kind, _ in status_table():
+    for kind, _ in STATUS:
         app.add_exception_handler(kind, _handle)
     app.add_exception_handler(RequestValidationError, _invalid)  # type: ignore[arg-type]
     app.add_exception_handler(HTTPException, _http)  # type: ignore[arg-type]
 
 
 async def _handle(request: Request, exc: Exception) -> JSONResponse:
-    status = next(code for kind, code in status_table() if isinstance(exc, kind))
+    status = status_for(exc) or 500
     detail = " ".join(str(exc).split())
     if ws := getattr(request.app.state, "workspace", None):
         detail = ws.settings.without_paths(detail)

@@ -7,7 +7,7 @@ from starlette.exceptions import HTTPException
 from starlette.responses import JSONResponse
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
-from .settings import Settings
+from ..services.settings import Settings
 
 UPLOAD = ("POST", "/api/v1/runs")
 MULTIPART_SLACK = 1 << 20  # the form's boundaries, headers and text fields around the file

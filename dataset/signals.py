@@ -9,13 +9,16 @@ from __future__ import annotations
 
 import numpy as np
 
-from dataset.schema import CHANNELS, N_CHANNELS, WindowSpec
-from dataset.storage import WindowsTable
+from .errors import DatasetError
+from .schema import CHANNELS, N_CHANNELS, WindowSpec
+from .storage import WindowsTable
 
 
 def run_signals(
     windows: WindowsTable, run_id: str, start_ns: int, end_ns: int, max_points: int
 ) -> dict:
+    if start_ns >= end_ns:
+        raise DatasetError(f"start_ns {start_ns} must be before end_ns {end_ns}")
     spec: WindowSpec = windows.spec
     table = windows.read_range(run_id, start_ns, end_ns)
     t, x = _samples(table, spec)

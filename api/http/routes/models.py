@@ -11,7 +11,8 @@ from fastapi.responses import FileResponse
 from dataset.versions import get_manifest
 from labeling import require_run
 
-from .. import jobs
+from ...jobs import queue
+from ...services.training import registry_for
 from ..deps import Admin, ReaderDep, SessionDep, Viewer, WorkspaceDep
 from ..schemas import (
     JobAccepted,
@@ -22,7 +23,6 @@ from ..schemas import (
     WindowPrediction,
     errors,
 )
-from ..services.training import registry_for
 
 router = APIRouter(tags=["models"], responses=errors(401, 403, 422, 404))
 
@@ -40,7 +40,7 @@ def start_training(
     TrainConfig(**body.model_dump(exclude={"dataset", "version"})).validate()
     manifest = get_manifest(ws.tables, body.dataset, body.version)
     params = body.model_dump() | {"version": manifest["version"]}
-    job = jobs.submit(session, "train", f"train:{sorted(params.items())!r}", params)
+    job = queue.submit(session, "train", f"train:{sorted(params.items())!r}", params)
     return JobAccepted(job_id=job.id)
 
 

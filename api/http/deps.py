@@ -11,7 +11,7 @@ from sqlalchemy.orm import Session
 
 from labeling import AuthError, Token, authenticate, has_role
 
-from .workspace import Workspace
+from ..services.workspace import Workspace
 
 bearer = HTTPBearer(auto_error=False, description="An API token from `contactlab token create`.")
 

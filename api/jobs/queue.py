@@ -12,15 +12,14 @@ from sqlalchemy.orm import Session
 
 from labeling import Job
 
+from ..services.errors import NotCancellableError, UnknownJobError
+
 INTERRUPTED = "interrupted: the server stopped while the job ran"
 STATES = ("queued", "running", "succeeded", "failed")
+KINDS = ("ingest", "dataset_build", "train", "retrain")
 # Kinds whose running work happens in a child process the worker can stop: the others (ingest,
 # dataset build) run in the worker's thread and can only be cancelled while queued.
 STOPPABLE = ("train", "retrain")
-
-
-class NotCancellableError(Exception):
-    """The job has finished, or runs work that cannot be stopped half-way."""
 
 
 def submit(session: Session, kind: str, key: str, params: dict[str, Any]) -> Job:
@@ -105,6 +104,13 @@ def fail_interrupted(session: Session) -> int:
         )
     )
     return result.rowcount
+
+
+def require_job(session: Session, job_id: str) -> Job:
+    job = session.get(Job, job_id)
+    if job is None:
+        raise UnknownJobError(f"no job {job_id}")
+    return job
 
 
 def list_jobs(

@@ -2,7 +2,7 @@
 
 from fastapi import APIRouter
 
-from .. import retrain
+from ...jobs import retrain
 from ..deps import Admin, ReaderDep, SessionDep, Viewer, WorkspaceDep
 from ..schemas import RetrainEventPublic, RetrainPolicyPublic, RetrainPolicyUpdate, errors
 

@@ -4,13 +4,14 @@ from __future__ import annotations
 
 from typing import Annotated
 
-from fastapi import APIRouter, HTTPException, Query, Request
+from fastapi import APIRouter, Query, Request
 from fastapi.responses import Response
 from starlette.concurrency import run_in_threadpool
 
-from dataset.storage import copy_to_store
+from dataset.signals import run_signals
 from labeling import (
     Run,
+    UnknownLabelError,
     add_label,
     current_labels,
     delete_label,
@@ -20,7 +21,9 @@ from labeling import (
     update_label,
 )
 
-from .. import jobs
+from ...jobs import queue
+from ...services.uploads import Received, stored_for_ingest
+from ...services.workspace import Workspace
 from ..deps import Labeler, ReaderDep, SessionDep, Viewer, WorkspaceDep
 from ..payloads import WINDOW_RESPONSES, WindowFormat, windows_response
 from ..schemas import (
@@ -35,9 +38,7 @@ from ..schemas import (
     Signals,
     errors,
 )
-from ..services.signals import run_signals
-from ..uploads import FIELDS, ArchiveLimits, Received, receive_upload, store_upload
-from ..workspace import Workspace
+from ..uploads import FIELDS, receive_upload
 
 router = APIRouter(prefix="/runs", tags=["runs"], responses=errors(401, 403, 422, 404, 409, 413))
 
@@ -96,22 +97,9 @@ async def upload(request: Request, ws: WorkspaceDep, _: Labeler) -> JobAccepted:
 
 
 def _store_and_submit(ws: Workspace, received: Received) -> JobAccepted:
-    settings = ws.settings
-    robot = received.fields.get("robot") or "panda"
-    topic = received.fields.get("topic") or None
-    limits = ArchiveLimits(
-        settings.archive_size_factor * settings.upload_limit_bytes, settings.archive_max_files
-    )
-    stored = store_upload(received, settings.layout.logs_dir, limits, topic)
-    params = {"path": str(stored.path), "robot": robot, "topic": topic, "digest": stored.digest}
-    if not ws.tables.is_local:  # raw logs go beside the tables, for workers elsewhere
-        uri = f"{settings.storage_url.rstrip('/')}/logs/{stored.entry.name}"  # type: ignore[union-attr]
-        if stored.created:
-            copy_to_store(stored.entry, uri, ws.tables.storage_options or {})
-        params |= {"log_uri": uri, "log_entry": str(stored.entry)}
-    with ws.session() as session:  # only now: the copy above must not hold the write lock
-        job = jobs.submit(session, "ingest", f"{stored.digest}:{robot}:{topic}", params)
-        return JobAccepted(job_id=job.id)
+    key, params = stored_for_ingest(ws, received)
+    with ws.session() as session:  # only now: storing the log must not hold a write session
+        return JobAccepted(job_id=queue.submit(session, "ingest", key, params).id)
 
 
 @router.get("/{run_id}/signals", response_model=Signals)
@@ -128,8 +116,6 @@ def signals(
     found = require_run(session, run_id)
     start = found.t_start_ns if start_ns is None else start_ns
     end = found.t_end_ns + 1 if end_ns is None else end_ns
-    if start >= end:
-        raise HTTPException(422, f"start_ns {start} must be before end_ns {end}")
     return run_signals(ws.windows, run_id, start, end, max_points)
 
 
@@ -171,7 +157,7 @@ def history(run_id: str, label_id: str, session: ReaderDep, _: Viewer) -> list:
     require_run(session, run_id)
     rows = [r for r in label_history(session, label_id) if r.run_id == run_id]
     if not rows:
-        raise HTTPException(404, f"no label {label_id} on run {run_id}")
+        raise UnknownLabelError(f"no label {label_id} on run {run_id}")
     return rows
 
 

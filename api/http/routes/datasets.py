@@ -8,7 +8,7 @@ from fastapi.responses import Response
 from dataset.versions import BuildRequest, get_manifest, list_datasets, list_versions, read_version
 from labeling import latest_revision
 
-from .. import jobs
+from ...jobs import queue
 from ..deps import Admin, SessionDep, Viewer, WorkspaceDep
 from ..payloads import WINDOW_RESPONSES, WindowFormat, windows_response
 from ..schemas import INT64_MAX, DatasetBuild, DatasetPublic, JobAccepted, Manifest, errors
@@ -30,7 +30,7 @@ def build(
     params = body.model_dump() | {"name": name}
     state = (ws.windows.version(), latest_revision(session))
     key = f"{name}:{sorted(params.items())!r}:{state!r}"
-    return JobAccepted(job_id=jobs.submit(session, "dataset_build", key, params).id)
+    return JobAccepted(job_id=queue.submit(session, "dataset_build", key, params).id)
 
 
 @router.get("", response_model=list[DatasetPublic])

@@ -1,18 +1,16 @@
 """Uploaded logs into the content-addressed store: logs/<sha256>.bag|.mcap or a folder.
 
-The multipart body streams to disk while it is hashed, never held whole in memory, and is
-refused the moment it passes the size limit. Each upload works in a private staging folder
-(``logs/.incoming-<uuid>``): the log is unpacked and checked there, then moved into place with
-one atomic link or rename, so a refused upload only ever removes its own staging folder, and
-identical uploads racing each other all end at the same stored entry. A rosbag2 folder arrives
-as a .zip or .tar archive; an entry that would land outside the folder (absolute, '..', a link)
-is refused, and so is an archive that expands past its size or entry cap.
+Each upload works in a private staging folder (``logs/.incoming-<uuid>``): the log is unpacked
+and checked there, then moved into place with one atomic link or rename, so a refused upload
+only ever removes its own staging folder, and identical uploads racing each other all end at
+the same stored entry. A rosbag2 folder arrives as a .zip or .tar archive; an entry that would
+land outside the folder (absolute, '..', a link) is refused, and so is an archive that expands
+past its size or entry cap.
 """
 
 from __future__ import annotations
 
 import errno
-import hashlib
 import os
 import shutil
 import tarfile
@@ -21,30 +19,23 @@ import zipfile
 import zlib
 from dataclasses import dataclass, field
 from pathlib import Path, PurePosixPath
-from typing import BinaryIO
+from typing import Any, BinaryIO
 
-from python_multipart import MultipartParser
-from python_multipart.exceptions import MultipartParseError
-from python_multipart.multipart import parse_options_header
-from starlette.concurrency import run_in_threadpool
-from starlette.requests import Request
-
+from dataset.storage import copy_to_store
 from ingest import open_log
 from ingest.errors import UnsupportedLogError
 from ingest.pipeline import panda_topics
 from ingest.readers import MCAP_MAGIC, ROSBAG1_MAGIC
 
+from .errors import UploadTooLargeError
+from .workspace import Workspace
+
 CHUNK = 1 << 20
-FIELDS = {"robot": 64, "topic": 256}  # the form's text fields and their longest values
 STAGING_PREFIX = ".incoming-"
 
 
-class UploadTooLargeError(Exception):
-    pass
-
-
 class BadArchiveError(UnsupportedLogError):
-    pass
+    """An archive that is unreadable, escapes its folder, or holds too many entries."""
 
 
 class BadUploadError(UnsupportedLogError):
@@ -75,114 +66,26 @@ class Received:
     fields: dict[str, str] = field(default_factory=dict)
 
 
-async def receive_upload(request: Request, logs_dir: Path, limit_bytes: int) -> Received:
-    """Stream the form's ``file`` part to disk (hashed, under the limit) and keep its fields."""
-    kind, options = parse_options_header(request.headers.get("content-type", ""))
-    if kind != b"multipart/form-data" or not options.get(b"boundary"):
-        raise BadUploadError("the upload must be multipart/form-data with a 'file' part")
-    staging = new_staging(logs_dir)
-    try:
-        form = _Form(staging / "body", limit_bytes)
-        parser = MultipartParser(options[b"boundary"], form.callbacks())
-        try:
-            async for chunk in request.stream():
-                parser.write(chunk)
-                if len(form.pending) >= CHUNK:  # disk writes and hashing off the event loop
-                    await run_in_threadpool(form.flush)
-            parser.finalize()
-        except MultipartParseError as err:
-            raise BadUploadError(f"malformed multipart body: {err}") from err
-        finally:
-            await run_in_threadpool(form.close)
-        if not form.ended:
-            raise BadUploadError("the multipart body ends before its closing boundary")
-        if not form.has_file:
-            raise BadUploadError("the upload has no 'file' part")
-        return Received(staging, form.body, form.digest.hexdigest(), form.fields)
-    except BaseException:
-        remove_staging(staging, logs_dir)
-        raise
+def stored_for_ingest(ws: Workspace, received: Received) -> tuple[str, dict[str, Any]]:
+    """Store a received upload and return its ingest job's (key, params).
 
-
-class _Form:
-    """python-multipart callbacks: the file part to disk, text fields to memory, both bounded."""
-
-    def __init__(self, body: Path, limit_bytes: int) -> None:
-        self.body, self.limit = body, limit_bytes
-        self.out: BinaryIO = body.open("wb")
-        self.digest = hashlib.sha256()
-        self.size = 0
-        self.pending = bytearray()
-        self.fields: dict[str, str] = {}
-        self.has_file = self.ended = False
-        self._header_name = self._header_value = b""
-        self._disposition = b""
-        self._part: str | None = None  # "file", a field's name, or None: ignored
-        self._value = bytearray()
-
-    def callbacks(self) -> dict:
-        return {
-            "on_part_begin": self._begin,
-            "on_header_field": lambda d, s, e: self._add("_header_name", d[s:e]),
-            "on_header_value": lambda d, s, e: self._add("_header_value", d[s:e]),
-            "on_header_end": self._header_end,
-            "on_headers_finished": self._headers_finished,
-            "on_part_data": self._data,
-            "on_part_end": self._end,
-            "on_end": lambda: setattr(self, "ended", True),
-        }
-
-    def _add(self, attr: str, data: bytes) -> None:
-        setattr(self, attr, getattr(self, attr) + data)
-
-    def _begin(self) -> None:
-        self._disposition, self._part = b"", None
-        self._value.clear()
-
-    def _header_end(self) -> None:
-        if self._header_name.lower() == b"content-disposition":
-            self._disposition = self._header_value
-        self._header_name = self._header_value = b""
-
-    def _headers_finished(self) -> None:
-        _, options = parse_options_header(self._disposition)
-        name = options.get(b"name", b"").decode("latin-1")
-        if name == "file":
-            if self.has_file:
-                raise BadUploadError("the upload has more than one 'file' part")
-            self.has_file = True
-        self._part = name if name == "file" or name in FIELDS else None
-
-    def _data(self, data: bytes, start: int, end: int) -> None:
-        if self._part == "file":
-            self.size += end - start
-            if self.size > self.limit:
-                raise UploadTooLargeError(f"upload exceeds the {self.limit} byte limit")
-            self.pending += data[start:end]
-        elif self._part is not None:
-            self._value += data[start:end]
-            if len(self._value) > 4 * FIELDS[self._part]:  # UTF-8: at most 4 bytes a character
-                raise BadUploadError(f"{self._part} is longer than {FIELDS[self._part]} characters")
-
-    def _end(self) -> None:
-        if self._part in FIELDS:
-            try:
-                value = self._value.decode()
-            except UnicodeDecodeError as err:
-                raise BadUploadError(f"{self._part} is not valid UTF-8") from err
-            if len(value) > FIELDS[self._part]:
-                raise BadUploadError(f"{self._part} is longer than {FIELDS[self._part]} characters")
-            self.fields[self._part] = value
-
-    def flush(self) -> None:
-        self.digest.update(self.pending)
-        self.out.write(self.pending)
-        self.pending.clear()
-
-    def close(self) -> None:
-        if not self.out.closed:
-            self.flush()
-            self.out.close()
+    On S3 the raw log is copied beside the tables, for workers on other machines. A log that
+    cannot be ingested raises IngestError, and the store is left as it was.
+    """
+    settings = ws.settings
+    robot = received.fields.get("robot") or "panda"
+    topic = received.fields.get("topic") or None
+    limits = ArchiveLimits(
+        settings.archive_size_factor * settings.upload_limit_bytes, settings.archive_max_files
+    )
+    stored = store_upload(received, settings.layout.logs_dir, limits, topic)
+    params = {"path": str(stored.path), "robot": robot, "topic": topic, "digest": stored.digest}
+    if settings.storage_url and not ws.tables.is_local:
+        uri = f"{settings.storage_url.rstrip('/')}/logs/{stored.entry.name}"
+        if stored.created:
+            copy_to_store(stored.entry, uri, ws.tables.storage_options or {})
+        params |= {"log_uri": uri, "log_entry": str(stored.entry)}
+    return f"{stored.digest}:{robot}:{topic}", params
 
 
 def store_upload(

@@ -25,8 +25,8 @@ from dataset.versions import get_manifest
 from labeling import Job, current_labels, latest_revision
 from labeling.models import RetrainEvent, RetrainPolicy
 
-from . import jobs
-from .workspace import Workspace
+from ..services.workspace import Workspace
+from . import queue
 
 DEFAULT_POLICY: dict[str, Any] = {
     "enabled": True,
@@ -84,7 +84,7 @@ def _baseline_revision(ws: Workspace, session: Session, target: str) -> int:
     try:
         from trainer.registry import ModelRef, model_name
 
-        from .services.training import registry_for
+        from ..services.training import registry_for
 
         registry = registry_for(ws.settings)
         name = model_name(target)
@@ -152,7 +152,7 @@ def evaluate_trigger(ws: Workspace, now: datetime | None = None) -> RetrainEvent
         if new < policy["min_new_windows"]:
             return None
         params = {k: policy[k] for k in ("dataset", "arch", "loss", "target", "epochs")}
-        job = jobs.submit(
+        job = queue.submit(
             session, "retrain", f"retrain:{revision}", params | {"label_revision": revision}
         )
         event = RetrainEvent(

@@ -2,11 +2,11 @@
 
 from typing import Literal
 
-from fastapi import APIRouter, HTTPException, Query
+from fastapi import APIRouter, Query
 
 from labeling import Job
 
-from .. import jobs
+from ...jobs import queue
 from ..deps import Admin, ReaderDep, SessionDep, Viewer
 from ..schemas import JobPublic, errors
 
@@ -22,25 +22,17 @@ def list_jobs(
     limit: int = Query(100, ge=1, le=1000),
 ) -> list[Job]:
     """The newest jobs first."""
-    return jobs.list_jobs(session, state, kind, limit)
+    return queue.list_jobs(session, state, kind, limit)
 
 
 @router.get("/{job_id}", response_model=JobPublic)
 def get_job(job_id: str, session: ReaderDep, _: Viewer) -> Job:
-    job = session.get(Job, job_id)
-    if job is None:
-        raise HTTPException(404, f"no job {job_id}")
-    return job
+    return queue.require_job(session, job_id)
 
 
 @router.post("/{job_id}/cancel", response_model=JobPublic, responses=errors(409))
 def cancel_job(job_id: str, session: SessionDep, token: Admin) -> Job:
     """A queued job fails at once; a running training is stopped by the worker within a poll
     (its training process is killed) and registers nothing. Its error: "cancelled by NAME"."""
-    job = session.get(Job, job_id)
-    if job is None:
-        raise HTTPException(404, f"no job {job_id}")
-    try:
-        return jobs.cancel(session, job, token.name or f"an {token.role} token")
-    except jobs.NotCancellableError as err:
-        raise HTTPException(409, str(err)) from err
+    job = queue.require_job(session, job_id)
+    return queue.cancel(session, job, token.name or f"an {token.role} token")

@@ -22,24 +22,17 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from dataset import DatasetError
 from dataset.versions import BuildRequest
-from ingest import IngestError, RunIngest
-from labeling import LabelingError
+from ingest import RunIngest
 
-from . import jobs
-from .services.datasets import build_dataset, manifest_summary
-from .services.ingest import ingest_path, run_summary
-from .workspace import Workspace
+from ..services.datasets import build_dataset, manifest_summary
+from ..services.errors import job_error, status_for
+from ..services.ingest import ingest_path, run_summary
+from ..services.uploads import remove_partial_uploads
+from ..services.workspace import Workspace
+from . import queue
 
 log = logging.getLogger("contactlab.worker")
-BAD_INPUT: tuple[type[Exception], ...] = (IngestError, DatasetError, LabelingError)
-try:  # the trainer needs torch, an optional extra
-    from trainer.errors import TrainerError
-
-    BAD_INPUT = (*BAD_INPUT, TrainerError)
-except ImportError:
-    pass
 PROGRESS_EVERY_S = 0.5
 
 
@@ -47,11 +40,12 @@ class JobStoppedError(Exception):
     """The job's training process did not return a result; the message says why."""
 
 
-def _child_failure(err: BaseException) -> str:
-    """The job error for an exception in the child, worded as the worker words its own."""
-    if isinstance(err, BAD_INPUT):
-        return " ".join(str(err).split())
-    return f"internal error: {type(err).__name__}: {err}"
+def start_up(ws: Workspace) -> None:
+    """What a process that runs jobs does first: jobs a dead process left running are failed
+    (with the reason), and uploads it left half-copied are removed."""
+    with ws.session() as session:
+        queue.fail_interrupted(session)
+    remove_partial_uploads(ws.settings.layout.logs_dir)
 
 
 def _death(exitcode: int | None) -> str:
@@ -68,7 +62,7 @@ def _train_child(conn, settings, dataset: str, version: int, params: dict, champ
     try:
         from trainer.train import TrainConfig
 
-        from .services.training import fit_and_score
+        from ..services.training import fit_and_score
 
         def progress(fraction: float, what: str) -> None:
             conn.send(("progress", fraction, what))
@@ -77,9 +71,9 @@ def _train_child(conn, settings, dataset: str, version: int, params: dict, champ
         fitted = fit_and_score(settings.table_store(), dataset, version, config, progress, champion)
         conn.send(("done", fitted))
     except Exception as err:
-        if not isinstance(err, BAD_INPUT):
+        if status_for(err) is None:
             log.error("training process failed:\n%s", traceback.format_exc())
-        conn.send(("failed", _child_failure(err)))
+        conn.send(("failed", job_error(err)))
     finally:
         conn.close()
 
@@ -131,7 +125,7 @@ class Worker:
     def run_one(self) -> bool:
         """Run the next queued job, if any; True if one ran."""
         with self.ws.session() as session:
-            job = jobs.claim_next(session, self.name)
+            job = queue.claim_next(session, self.name)
             if job is None:
                 return False
             job_id, kind, params = job.id, job.kind, dict(job.params)
@@ -139,18 +133,17 @@ class Worker:
             result = self.handlers[kind](job_id, params)
         except JobStoppedError as err:
             self._finish(job_id, error=str(err))
-        except BAD_INPUT as err:
-            self._finish(job_id, error=" ".join(str(err).split()))
         except Exception as err:
-            log.error("job %s failed:\n%s", job_id, traceback.format_exc())
-            self._finish(job_id, error=f"internal error: {type(err).__name__}: {err}")
+            if status_for(err) is None:
+                log.error("job %s failed:\n%s", job_id, traceback.format_exc())
+            self._finish(job_id, error=self.ws.settings.without_paths(job_error(err)))
         else:
             self._finish(job_id, result=result)
         return True
 
     def _finish(self, job_id: str, **kwargs: Any) -> None:
         with self.ws.session() as session:
-            jobs.finish(session, job_id, **kwargs)
+            queue.finish(session, job_id, **kwargs)
 
     def _progress(self, job_id: str) -> Callable[[RunIngest], Callable[[int], None]]:
         """Ingest progress: messages decoded out of those the log's index announced."""
@@ -176,7 +169,7 @@ class Worker:
             if time.monotonic() - last >= PROGRESS_EVERY_S:
                 last = time.monotonic()
                 with self.ws.session() as session:
-                    jobs.set_progress(session, job_id, start + (1 - start) * fraction)
+                    queue.set_progress(session, job_id, start + (1 - start) * fraction)
 
         return update
 
@@ -211,7 +204,7 @@ class Worker:
 
         manifest, created = build_dataset(self.ws, BuildRequest(params["dataset"]))
         with self.ws.session() as session:
-            jobs.set_progress(session, job_id, 0.1)
+            queue.set_progress(session, job_id, 0.1)
         config = TrainConfig(
             arch=params["arch"],
             loss=params["loss"],
@@ -228,7 +221,7 @@ class Worker:
     ) -> dict[str, Any]:
         """Fit and score in a child process, then register here; JobStoppedError if the child died
         or the job was cancelled (the child is killed: at most one epoch's work is lost)."""
-        from .services.training import champion_for, register
+        from ..services.training import champion_for, register
 
         config.validate()
         champion = champion_for(self.ws, config.target)
@@ -270,9 +263,9 @@ class Worker:
 
     def _stop_if_cancelled(self, job_id: str) -> None:
         if self._stop.is_set():  # the server is stopping: end the child now, not at exit
-            raise JobStoppedError(jobs.INTERRUPTED)
+            raise JobStoppedError(queue.INTERRUPTED)
         with self.ws.reader() as session:
-            reason = jobs.cancel_requested(session, job_id)
+            reason = queue.cancel_requested(session, job_id)
         if reason:
             raise JobStoppedError(reason)
 

@@ -7,15 +7,14 @@ from contextlib import asynccontextmanager
 
 from fastapi import FastAPI
 
-from . import errors, jobs
+from ..jobs.worker import Worker, start_up
+from ..services.settings import Settings
+from ..services.workspace import Workspace
+from . import errors
 from .body_limit import BodyLimit
 from .routes import api_router
-from .settings import Settings
 from .ui import SecurityHeaders
 from .ui import router as ui_router
-from .uploads import remove_partial_uploads
-from .worker import Worker
-from .workspace import Workspace
 
 
 def create_app(settings: Settings, *, run_worker: bool = True) -> FastAPI:
@@ -24,9 +23,7 @@ def create_app(settings: Settings, *, run_worker: bool = True) -> FastAPI:
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         ws = Workspace(settings)
-        with ws.session() as session:
-            jobs.fail_interrupted(session)
-        remove_partial_uploads(settings.layout.logs_dir)
+        start_up(ws)
         app.state.workspace = ws
         worker = Worker(ws) if run_worker else None
         app.state.worker = worker
@@ -44,7 +41,7 @@ def create_app(settings: Settings, *, run_worker: bool = True) -> FastAPI:
         summary="Panda contact logs: upload, label, build datasets, download windows.",
         version="0.1.0",
         lifespan=lifespan,
-        docs_url=None,  # served by the UI from local files (see api.ui)
+        docs_url=None,  # served by the UI from local files (see api.http.ui)
         redoc_url=None,
     )
     app.add_middleware(SecurityHeaders)

@@ -1,0 +1,9 @@
+"""The ``contactlab`` command line: one module per command group, all on the group of ``main``.
+
+Importing the package registers every command; ``main`` is the console script.
+"""
+
+from . import data, dataset, demo, jobs, label, serve, token, train  # noqa: F401  (registers)
+from .main import main
+
+__all__ = ["main"]

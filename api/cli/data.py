@@ -1,0 +1,185 @@
+"""Logs and windows: ``simulate``, ``ingest``, ``runs``, ``windows``."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import click
+import pyarrow.parquet as pq
+
+from dataset import WindowSpec
+from labeling import list_runs, require_run
+
+from ..services.ingest import ingest_path, run_summary
+from ..services.settings import Settings
+from ..services.workspace import Workspace
+from .main import Output, common, main, progress_bar, with_workspace
+
+FORMATS = ("rosbag1", "rosbag2", "mcap")
+ROBOTS = ("source", "target")
+
+
+@main.command()
+@click.argument("out", type=click.Path(path_type=Path))
+@click.option("--format", "fmt", type=click.Choice(FORMATS), required=True)
+@click.option(
+    "--duration",
+    type=click.FloatRange(min=0.5),
+    default=60.0,
+    show_default=True,
+    help="Seconds of robot time.",
+)
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--robot", type=click.Choice(ROBOTS), default="source", show_default=True)
+@click.option(
+    "--rate",
+    type=click.FloatRange(min=50, max=5000),
+    default=1000.0,
+    show_default=True,
+    help="Message rate in Hz.",
+)
+@click.option(
+    "--storage",
+    type=click.Choice(["sqlite3", "mcap"]),
+    default="sqlite3",
+    show_default=True,
+    help="rosbag2 storage plugin.",
+)
+@click.option(
+    "--encoding",
+    type=click.Choice(["cdr", "ros1"]),
+    default="cdr",
+    show_default=True,
+    help="Message encoding of an MCAP file.",
+)
+@click.option(
+    "--compression",
+    type=click.Choice(["zstd", "lz4", "none"]),
+    default="zstd",
+    show_default=True,
+    help="MCAP chunk compression ('none': unchunked).",
+)
+@click.option(
+    "--msgtype",
+    type=click.Choice(["franka", "frankapy"]),
+    default="franka",
+    show_default=True,
+    help="ROS1 message shape: franka_ros FrankaState or frankapy RobotState.",
+)
+@common
+def simulate(settings: Settings, output: Output, **opts: Any) -> None:
+    """Write a simulated Panda log at OUT and its ground truth at OUT.truth.json."""
+    from ingest.simulate import simulate_run, write_log, write_truth
+
+    path: Path = opts["out"]
+    if path.exists():
+        raise click.BadParameter(f"{path} exists already; not overwriting")
+    run = simulate_run(
+        opts["duration"], seed=opts["seed"], robot=opts["robot"], rate_hz=opts["rate"]
+    )
+    messages = write_log(
+        run,
+        path,
+        opts["fmt"],
+        storage=opts["storage"],
+        encoding=opts["encoding"],
+        compression=opts["compression"],
+        msgtype=opts["msgtype"],
+    )
+    truth = path.with_name(path.name + ".truth.json")
+    write_truth(run, truth)
+    output.emit(
+        {"path": str(path), "truth": str(truth), "messages": messages, "events": len(run.events)},
+        f"wrote {path} ({messages} messages, {len(run.events)} contacts) and {truth}",
+    )
+
+
+@main.command()
+@click.argument("paths", nargs=-1, required=True, type=click.Path(path_type=Path))
+@click.option(
+    "--robot", default="panda", show_default=True, help="Name of the robot that made the log."
+)
+@click.option("--topic", default=None, help="Panda state topic (default: found by message type).")
+@click.option(
+    "--stride",
+    type=click.IntRange(min=1),
+    default=WindowSpec().stride,
+    show_default=True,
+    help="Samples between window starts.",
+)
+@with_workspace
+def ingest(
+    ws: Workspace,
+    output: Output,
+    paths: tuple[Path, ...],
+    robot: str,
+    topic: str | None,
+    stride: int,
+) -> None:
+    """Ingest Panda logs (ROS1 bags, rosbag2 folders, MCAP files) into the windows table."""
+    if ws.settings.ray_address and len(paths) > 1:
+        from ..services.ingest import ingest_many_on_ray
+
+        for summary in ingest_many_on_ray(ws, list(paths), topic=topic, robot=robot, stride=stride):
+            output.emit(
+                summary,
+                f"ingested run {summary['run_id']} ({summary['topic']}, "
+                f"{summary['windows']} windows) on Ray",
+            )
+        return
+    for path in paths:
+        for outcome in ingest_path(
+            ws,
+            path,
+            topic=topic,
+            robot=robot,
+            spec=WindowSpec(stride=stride),
+            progress=progress_bar,
+        ):
+            summary = run_summary(outcome.run) | {"created": outcome.created}
+            verb = "ingested" if outcome.created else "already ingested"
+            output.emit(
+                summary,
+                f"{verb} {path}: run {outcome.run.run_id} "
+                f"({outcome.run.topic}, {outcome.run.windows} windows)",
+            )
+
+
+@main.command()
+@with_workspace
+def runs(ws: Workspace, output: Output) -> None:
+    """List ingested runs."""
+    with ws.reader() as session:
+        rows = list_runs(session)
+    for run in rows:
+        seconds = (run.t_end_ns - run.t_start_ns) / 1e9
+        output.emit(
+            run_summary(run),
+            f"{run.run_id}  {run.robot:8s} {seconds:8.1f} s "
+            f"{run.windows:7d} windows  {run.topic}  {run.source}",
+        )
+
+
+@main.command()
+@click.argument("run_id")
+@click.option(
+    "--out",
+    "out_path",
+    type=click.Path(path_type=Path),
+    required=True,
+    help="Parquet file to write.",
+)
+@with_workspace
+def windows(ws: Workspace, output: Output, run_id: str, out_path: Path) -> None:
+    """Export one run's windows as a Parquet file."""
+    with ws.reader() as session:
+        require_run(session, run_id)
+    table = ws.windows.read_run(run_id)
+    tmp = out_path.with_name(f".{out_path.name}.partial")
+    pq.write_table(table, tmp)
+    tmp.replace(out_path)  # never leave a half-written file under the asked-for name
+    output.emit(
+        {"run_id": run_id, "path": str(out_path), "windows": table.num_rows},
+        f"wrote {table.num_rows} windows of run {run_id} to {out_path}",
+    )

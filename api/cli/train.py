@@ -1,0 +1,140 @@
+"""Models: ``train``, ``evaluate`` and ``sweep``."""
+
+from __future__ import annotations
+
+import sys
+from typing import Any
+
+import click
+from tqdm import tqdm
+
+from trainer.vocabulary import ARCHITECTURES, OBJECTIVES, TARGETS
+
+from ..services.workspace import Workspace
+from .main import Output, choice, fraction_bar, main, with_workspace
+from .main import dataset_ref as parse_dataset_ref
+
+DATASET = click.option("--dataset", "dataset_ref", required=True, help="NAME or NAME@VERSION.")
+TARGET = click.option("--target", type=choice(TARGETS), default="3class", show_default=True)
+EPOCHS = click.option("--epochs", type=click.IntRange(min=1), default=30, show_default=True)
+
+
+@main.command()
+@DATASET
+@click.option("--arch", type=choice(ARCHITECTURES), default="conv1d", show_default=True)
+@click.option("--loss", type=choice(OBJECTIVES), default="triplet", show_default=True)
+@TARGET
+@EPOCHS
+@click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True)
+@with_workspace
+def train(
+    ws: Workspace,
+    output: Output,
+    dataset_ref: str,
+    arch: str,
+    loss: str,
+    target: str,
+    epochs: int,
+    seed: int,
+) -> None:
+    """Train on a dataset version, evaluate on its test split, register the model."""
+    from trainer.train import TrainConfig
+
+    from ..services.training import train_model
+
+    name, version = parse_dataset_ref(dataset_ref)
+    config = TrainConfig(arch=arch, loss=loss, target=target, epochs=epochs, seed=seed)
+    with fraction_bar(f"training {arch} + {loss}") as progress:
+        result = train_model(ws, name, version, config, progress)
+    m = result["metrics"]
+    output.emit(
+        result,
+        f"registered {result['model']} v{result['version']} "
+        f"(champion: {result['champion']}; {result['champion_reason']}): accuracy "
+        f"{m['accuracy']:.4f}, contact accuracy {m['contact_accuracy']:.4f}, "
+        f"confusion {m['confusion_matrix']}",
+    )
+
+
+@main.command()
+@click.option("--model", "model_ref", required=True, help="NAME, NAME@VERSION or NAME@champion.")
+@DATASET
+@click.option("--split", type=click.Choice(["test", "all"]), default="test", show_default=True)
+@with_workspace
+def evaluate(ws: Workspace, output: Output, model_ref: str, dataset_ref: str, split: str) -> None:
+    """Score a registered model on a dataset version without retraining."""
+    from ..services.training import evaluate_model
+
+    name, version = parse_dataset_ref(dataset_ref)
+    result = evaluate_model(ws, model_ref, name, version, split)
+    m = result["metrics"]
+    output.emit(
+        result,
+        f"{result['model']} v{result['version']} on {name}@{result['dataset_version']} "
+        f"({split}): accuracy {m['accuracy']:.4f}, contact accuracy "
+        f"{m['contact_accuracy']:.4f}, confusion {m['confusion_matrix']}",
+    )
+
+
+@main.command()
+@DATASET
+@click.option("--arch", "archs", default=",".join(ARCHITECTURES), show_default=True)
+@click.option("--loss", "losses", default=",".join(OBJECTIVES), show_default=True)
+@click.option("--seeds", type=click.IntRange(min=1), default=3, show_default=True)
+@TARGET
+@EPOCHS
+@with_workspace
+def sweep(
+    ws: Workspace,
+    output: Output,
+    dataset_ref: str,
+    archs: str,
+    losses: str,
+    seeds: int,
+    target: str,
+    epochs: int,
+) -> None:
+    """Train the grid of architectures × objectives × seeds (on Ray when configured)."""
+    from ..services.sweep import grid, run_sweep
+
+    name, version = parse_dataset_ref(dataset_ref)
+    configs = grid(_names(archs, ARCHITECTURES), _names(losses, OBJECTIVES), seeds, target, epochs)
+    bar = tqdm(
+        total=len(configs),
+        unit="model",
+        file=sys.stderr,
+        disable=not sys.stderr.isatty(),
+        leave=False,
+    )
+
+    def show(result: dict[str, Any]) -> None:
+        bar.update(1)
+        r = result["recipe"]
+        output.emit(
+            result,
+            f"{r['arch']:8s} {r['loss']:9s} seed {r['seed']}: v{result['version']} "
+            f"accuracy {result['metrics']['accuracy']:.4f} ({result['train_seconds']:.0f} s)",
+        )
+
+    try:
+        _, table = run_sweep(ws, name, version, configs, show)
+    finally:
+        bar.close()
+    if output.as_json:
+        output.emit({"table": table}, "")
+        return
+    click.echo(f"{'':18s} {'accuracy (mean ± std)':>24s} {'contact':>8s} {'train s':>8s}")
+    for row in table:
+        click.echo(
+            f"{row['arch']:8s} {row['loss']:9s} {row['accuracy_mean']:15.4f} ± "
+            f"{row['accuracy_std']:.4f} {row['contact_accuracy_mean']:8.4f} "
+            f"{row['train_seconds_mean']:8.1f}"
+        )
+
+
+def _names(text: str, known: tuple[str, ...]) -> list[str]:
+    """A comma-separated list of names from ``known``; a bad one is refused by name."""
+    names = [n for n in text.split(",") if n]
+    if unknown := [n for n in names if n not in known]:
+        raise click.BadParameter(f"unknown {', '.join(unknown)}; choose from {', '.join(known)}")
+    return names

@@ -1,0 +1,1 @@
+"""The HTTP adapter: the FastAPI app, its routes, dependencies, schemas, error map and web UI."""

@@ -1,0 +1,10 @@
+"""The trainer's names, torch-free: the CLI and the HTTP schemas offer exactly these.
+
+``trainer.networks``, ``trainer.objectives`` and ``trainer.data`` implement one entry for each
+name here; a test keeps them in step.
+"""
+
+ARCHITECTURES = ("conv1d", "conv2d", "facenet")  # the paper's embedding networks (II.E)
+OBJECTIVES = ("triplet", "pairwise", "magnet", "ce")  # three DML losses and the baseline
+TARGETS = ("3class", "5class")  # non-contact / intentional / collision, or the five labels
+SPLITS = ("test", "train", "all")  # what `evaluate` may score
