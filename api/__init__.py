@@ -1,1 +1,1 @@
-"""contactlab's application: services (the use cases), jobs, and the HTTP and command-line adapters."""
+"""contactlab's application: the use cases (services), jobs, and the HTTP and CLI adapters."""
