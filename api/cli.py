@@ -189,14 +189,13 @@ def main() -> None:
 @common
 def simulate(settings: Settings, output: Output, **opts: Any) -> None:
     """Write a simulated Panda log at OUT and its ground truth at OUT.truth.json."""
-    from ingest.simulate import simulate_run, write_log, write_truth
+    from ingest.simulate import plan_run, write_log, write_truth
 
     path: Path = opts["out"]
     if path.exists():
         raise click.BadParameter(f"{path} exists already; not overwriting")
-    run = simulate_run(
-        opts["duration"], seed=opts["seed"], robot=opts["robot"], rate_hz=opts["rate"]
-    )
+    # Planned, then generated and written chunk by chunk: memory stays flat in the duration.
+    run = plan_run(opts["duration"], seed=opts["seed"], robot=opts["robot"], rate_hz=opts["rate"])
     messages = write_log(
         run,
         path,
@@ -212,6 +211,44 @@ def simulate(settings: Settings, output: Output, **opts: Any) -> None:
         {"path": str(path), "truth": str(truth), "messages": messages, "events": len(run.events)},
         f"wrote {path} ({messages} messages, {len(run.events)} contacts) and {truth}",
     )
+
+
+@main.command("simulate-campaign")
+@click.argument("out", type=click.Path(path_type=Path))
+@click.option("--robot", type=click.Choice(["source", "target"]), required=True)
+@click.option(
+    "--runs", type=int, default=None, help="Logs to write [default: source 10, target 8]."
+)
+@click.option("--duration", type=float, default=120.0, show_default=True, help="Seconds per log.")
+@click.option("--seed", type=int, default=0, show_default=True, help="Log i gets seed K*10000+i.")
+@click.option(
+    "--formats", default="rosbag1", show_default=True, help="Comma-separated, used in turn."
+)
+@click.option("--held/--no-held", default=True, show_default=True, help="Held tau_ext samples.")
+@common
+def simulate_campaign(settings: Settings, output: Output, **opts: Any) -> None:
+    """Write N simulated logs of one robot into OUT with truth files and a manifest.json."""
+    from ingest.simulate.campaign import DEFAULT_RUNS, CampaignSpec, write_campaign
+
+    spec = CampaignSpec(
+        robot=opts["robot"],
+        runs=DEFAULT_RUNS[opts["robot"]] if opts["runs"] is None else opts["runs"],
+        duration_s=opts["duration"],
+        seed=opts["seed"],
+        formats=tuple(f.strip() for f in opts["formats"].split(",") if f.strip()),
+        held=opts["held"],
+    )
+    totals = {"intentional": 0, "incidental": 0}
+    for entry in write_campaign(opts["out"], spec):
+        events: dict[str, int] = entry["events"]  # type: ignore[assignment]
+        totals = {k: totals[k] + events[k] for k in totals}
+        output.emit(
+            entry,
+            f"wrote {entry['path']} ({entry['format']}, seed {entry['seed']}, "
+            f"{events['intentional']} intentional, {events['incidental']} incidental)",
+        )
+    summary = {"manifest": str(opts["out"] / "manifest.json"), "runs": spec.runs, "events": totals}
+    output.emit(summary, f"{spec.runs} logs, events {totals}; manifest {summary['manifest']}")
 
 
 @main.command()

@@ -38,28 +38,46 @@ TORQUE_STEP = 2 * TORQUE_RANGE / 2**13
 GRAVITY = np.array([0.0, 0.0, -9.81])
 
 
-def _dh_transforms(q: np.ndarray) -> np.ndarray:
-    """(n, 8, 4, 4) joint-to-joint transforms, the flange last."""
+def frame_columns(q: np.ndarray) -> np.ndarray:
+    """(4, 8, 3, n): the x, y, z axes and origin of link frames 1-7 and the flange, time last.
+
+    Each modified-DH step ``Rx(α) Tx(a) Rz(θ) Tz(d)`` is applied to the previous frame's
+    columns directly (two plane rotations and a translation), on contiguous (3, n) rows:
+    cheap enough to run at every sample of a 1 kHz log.
+    """
+    q = np.atleast_2d(q)
     n = q.shape[0]
-    theta = np.concatenate([q, np.zeros((n, 1))], axis=1)
+    theta = np.concatenate([q, np.zeros((n, 1))], axis=1).T
     ct, st = np.cos(theta), np.sin(theta)
-    ca, sa = np.cos(DH_ALPHA), np.sin(DH_ALPHA)
-    T = np.zeros((n, 8, 4, 4))
-    T[..., 0, 0], T[..., 0, 1], T[..., 0, 3] = ct, -st, DH_A
-    T[..., 1, 0], T[..., 1, 1], T[..., 1, 2], T[..., 1, 3] = st * ca, ct * ca, -sa, -DH_D * sa
-    T[..., 2, 0], T[..., 2, 1], T[..., 2, 2], T[..., 2, 3] = st * sa, ct * sa, ca, DH_D * ca
-    T[..., 3, 3] = 1.0
-    return T
+    out = np.empty((4, 8, 3, n))
+    x, y, z = np.eye(3)[:, :, None].repeat(n, axis=2)  # the base frame's axes, (3, n) each
+    p = np.zeros((3, n))
+    for i in range(8):
+        ca, sa = np.cos(DH_ALPHA[i]), np.sin(DH_ALPHA[i])
+        p = p + DH_A[i] * x
+        y, z = ca * y + sa * z, ca * z - sa * y  # Rx(α)
+        p = p + DH_D[i] * z
+        x, y = ct[i] * x + st[i] * y, ct[i] * y - st[i] * x  # Rz(θ)
+        out[0, i], out[1, i], out[2, i], out[3, i] = x, y, z, p
+    return out
 
 
 def forward_kinematics(q: np.ndarray) -> np.ndarray:
     """(n, 8, 4, 4) poses of link frames 1-7 and the flange in the base frame."""
-    T = _dh_transforms(np.atleast_2d(q))
-    frames = np.empty_like(T)
-    frames[:, 0] = T[:, 0]
-    for i in range(1, 8):
-        frames[:, i] = frames[:, i - 1] @ T[:, i]
+    cols = frame_columns(q)
+    frames = np.zeros((cols.shape[-1], 8, 4, 4))
+    frames[:, :, :3, :] = cols.transpose(3, 1, 2, 0)
+    frames[:, :, 3, 3] = 1.0
     return frames
+
+
+def flange_pose(cols: np.ndarray) -> np.ndarray:
+    """(n, 16) column-major flange pose (libfranka's ``O_T_EE``) from ``frame_columns``."""
+    pose = np.zeros((cols.shape[-1], 16))
+    for k in range(4):
+        pose[:, 4 * k : 4 * k + 3] = cols[k, 7].T
+    pose[:, 15] = 1.0
+    return pose
 
 
 def point_jacobian(frames: np.ndarray, link: int, point: np.ndarray) -> np.ndarray:
@@ -76,12 +94,32 @@ def point_jacobian(frames: np.ndarray, link: int, point: np.ndarray) -> np.ndarr
     return J
 
 
-def gravity_torque(frames: np.ndarray, mass_scale: float = 1.0) -> np.ndarray:
-    """(n, 7) torque the motors must supply to hold the arm against gravity."""
-    tau = np.zeros((frames.shape[0], 7))
-    for k in range(1, 8):
-        J = point_jacobian(frames, k, LINK_COM[k - 1])
-        tau -= np.einsum("nij,i->nj", J, LINK_MASS[k - 1] * mass_scale * GRAVITY)
+def gravity_torque(
+    cols: np.ndarray,
+    mass_scale: float = 1.0,
+    payload_kg: float = 0.0,
+    payload_at: np.ndarray | None = None,
+) -> np.ndarray:
+    """(n, 7) torque the motors must supply to hold the arm (and a payload) against gravity.
+
+    ``cols`` from ``frame_columns``. Joint i carries every mass beyond it:
+    τ_i = -z_i · ((Σ m_k p_k - o_i Σ m_k) × g) over links k ≥ i, one cross product per joint.
+    """
+    x, y, z, origin = cols
+    masses = [*(LINK_MASS * mass_scale), payload_kg]
+    points = [*LINK_COM, np.zeros(3) if payload_at is None else payload_at]
+    owners = [*range(7), 6]  # the payload rides on link 7
+    moment = np.zeros(origin.shape[1:])  # Σ m_k p_k over the links beyond joint i, (3, n)
+    total = 0.0
+    tau = np.empty((origin.shape[-1], 7))
+    for i in range(6, -1, -1):
+        for k in (k for k, link in enumerate(owners) if link == i and masses[k]):
+            px, py, pz = points[k]
+            moment += masses[k] * (origin[i] + px * x[i] + py * y[i] + pz * z[i])
+            total += masses[k]
+        r = moment - total * origin[i]
+        # z · (r × g) with g = (0, 0, -g0): -g0 (z_x r_y - z_y r_x)
+        tau[:, i] = -GRAVITY[2] * (z[i, 0] * r[1] - z[i, 1] * r[0])
     return tau
 
 
