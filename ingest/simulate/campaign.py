@@ -45,7 +45,7 @@ class CampaignSpec:
             raise CampaignError(f"unknown robot {self.robot!r}; choose from {', '.join(PROFILES)}")
         if not 1 <= self.runs < SEED_STRIDE:
             raise CampaignError(f"--runs must be between 1 and {SEED_STRIDE - 1}, not {self.runs}")
-        if self.duration_s < 5:
+        if not self.duration_s >= 5:  # NaN too
             raise CampaignError(f"--duration must be at least 5 s, not {self.duration_s:g}")
         if self.seed < 0:
             raise CampaignError(f"--seed must not be negative, not {self.seed}")

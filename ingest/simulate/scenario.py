@@ -405,23 +405,7 @@ class Simulation:
             m = hi - lo
             t = np.arange(lo, hi) * dt
             q_d, dq_d, ddq_d = trajectory(self.segments, t)
-            tau_contact = np.zeros((m, 7))
-            for ev in self.events:
-                if ev.start_s >= t[-1] + dt or ev.label_end_s < t[0]:
-                    continue
-                rows = np.flatnonzero((t >= ev.start_s) & (t < ev.start_s + ev.duration_s))
-                if len(rows):
-                    frames = panda.forward_kinematics(q_d[rows])
-                    J = panda.point_jacobian(frames, ev.link, ev.point)
-                    force = ev.envelope(t[rows])[:, None] * ev.direction
-                    tau_contact[rows] = np.einsum("nij,ni->nj", J, force)
-                x = (t - ev.start_s - ev.duration_s) / REACTION_S
-                back = np.flatnonzero((x >= 0) & (x < 1))
-                if len(back) and ev.kind == "incidental":  # the reflex: out and back, sin²
-                    w = np.pi / REACTION_S
-                    q_d[back] += np.sin(np.pi * x[back])[:, None] ** 2 * ev.reflex
-                    dq_d[back] += (w * np.sin(2 * np.pi * x[back]))[:, None] * ev.reflex
-                    ddq_d[back] += (2 * w**2 * np.cos(2 * np.pi * x[back]))[:, None] * ev.reflex
+            tau_contact = _contacts(self.events, t, q_d, dq_d, ddq_d)
 
             friction = np.array(p.coulomb) * np.tanh(dq_d / 0.02) + np.array(p.viscous) * dq_d
             u = p.inertia_error * inertia * ddq_d + friction - tau_contact
@@ -502,6 +486,33 @@ class Simulation:
         )
         run.events, run.truth = self.events, self.truth
         return run
+
+
+def _contacts(
+    events: list[ContactEvent], t: np.ndarray, q_d: np.ndarray, dq_d: np.ndarray, ddq_d: np.ndarray
+) -> np.ndarray:
+    """(n, 7) contact torque Jᵀ F over ``t``; adds each impact's reflex to the desired path.
+
+    The Jacobian is taken along the desired path: tracking errors are millimetres.
+    """
+    dt = t[1] - t[0] if len(t) > 1 else 0.0
+    tau_contact = np.zeros((len(t), 7))
+    for ev in events:
+        if ev.start_s >= t[-1] + dt or ev.label_end_s < t[0]:
+            continue
+        rows = np.flatnonzero((t >= ev.start_s) & (t < ev.start_s + ev.duration_s))
+        if len(rows):
+            J = panda.point_jacobian(panda.forward_kinematics(q_d[rows]), ev.link, ev.point)
+            force = ev.envelope(t[rows])[:, None] * ev.direction
+            tau_contact[rows] = np.einsum("nij,ni->nj", J, force)
+        x = (t - ev.start_s - ev.duration_s) / REACTION_S
+        back = np.flatnonzero((x >= 0) & (x < 1))
+        if len(back) and ev.kind == "incidental":  # the reflex: out and back, sin²
+            w = np.pi / REACTION_S
+            q_d[back] += np.sin(np.pi * x[back])[:, None] ** 2 * ev.reflex
+            dq_d[back] += (w * np.sin(2 * np.pi * x[back]))[:, None] * ev.reflex
+            ddq_d[back] += (2 * w**2 * np.cos(2 * np.pi * x[back]))[:, None] * ev.reflex
+    return tau_contact
 
 
 def _run(rate_hz: float, a: dict[str, np.ndarray]) -> SimulatedRun:
