@@ -30,13 +30,13 @@ import torch  # noqa: E402
 from api.services.datasets import build_dataset  # noqa: E402
 from api.services.ingest import ingest_path  # noqa: E402
 from api.services.settings import Settings  # noqa: E402
-from api.services.sweep import grid, run_sweep  # noqa: E402
-from api.services.training import evaluate_model, registry_for  # noqa: E402
+from api.services.training import evaluate_model, registry_for, run_sweep  # noqa: E402
 from api.services.workspace import Workspace  # noqa: E402
 from dataset.versions import BuildRequest  # noqa: E402
 from ingest.simulate import simulate_run, write_log  # noqa: E402
 from labeling import import_labels  # noqa: E402
 from trainer.export import load  # noqa: E402
+from trainer.sweep import grid  # noqa: E402
 
 PAPER_TABLE_I = {  # test accuracy, paper Table I (their data, random 80/20 window split)
     ("facenet", "pairwise"): 0.8298,

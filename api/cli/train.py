@@ -95,7 +95,9 @@ def sweep(
     epochs: int,
 ) -> None:
     """Train the grid of architectures × objectives × seeds (on Ray when configured)."""
-    from ..services.sweep import grid, run_sweep
+    from trainer.sweep import grid
+
+    from ..services.training import run_sweep
 
     name, version = parse_dataset_ref(dataset_ref)
     configs = grid(_names(archs, ARCHITECTURES), _names(losses, OBJECTIVES), seeds, target, epochs)

@@ -60,9 +60,8 @@ def _death(exitcode: int | None) -> str:
 def _train_child(conn, settings, dataset: str, version: int, params: dict, champion) -> None:  # type: ignore[no-untyped-def]
     """The child process: fit and score one recipe (and the champion), send the result."""
     try:
+        from trainer.lifecycle import fit_and_score
         from trainer.train import TrainConfig
-
-        from ..services.training import fit_and_score
 
         def progress(fraction: float, what: str) -> None:
             conn.send(("progress", fraction, what))
@@ -221,10 +220,12 @@ class Worker:
     ) -> dict[str, Any]:
         """Fit and score in a child process, then register here; JobStoppedError if the child died
         or the job was cancelled (the child is killed: at most one epoch's work is lost)."""
-        from ..services.training import champion_for, register
+        from trainer.lifecycle import champion_for
+
+        from ..services.training import register, registry_for
 
         config.validate()
-        champion = champion_for(self.ws, config.target)
+        champion = champion_for(registry_for(self.ws.settings), config.target)
         ctx = multiprocessing.get_context("spawn")
         receive, send = ctx.Pipe(duplex=False)
         child = ctx.Process(

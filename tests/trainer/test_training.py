@@ -231,7 +231,8 @@ def test_models_over_http(trained):
 def test_sweep_runs_as_ray_tasks_on_a_local_cluster(trained, ray_cluster):
     import os
 
-    from api.services.sweep import grid, run_sweep
+    from api.services.training import run_sweep
+    from trainer.sweep import grid
 
     ws, _, _ = trained
     ray_ws = Workspace(ws.settings.model_copy(update={"ray_address": ray_cluster}))

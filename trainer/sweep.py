@@ -10,15 +10,17 @@ from __future__ import annotations
 import statistics
 from collections.abc import Callable, Iterator
 
+from dataset.storage import TableStore
 from dataset.versions import get_manifest
 
-from .training import fit_and_score, register
-from .workspace import Workspace
+from .lifecycle import fit_and_score, register
+from .registry import Registry
+from .train import TrainConfig
 
 
-def grid(archs: list[str], losses: list[str], seeds: int, target: str, epochs: int):  # type: ignore[no-untyped-def]
-    from trainer.train import TrainConfig
-
+def grid(
+    archs: list[str], losses: list[str], seeds: int, target: str, epochs: int
+) -> list[TrainConfig]:
     return [
         TrainConfig(arch=arch, loss=loss, target=target, epochs=epochs, seed=seed)
         for arch in archs
@@ -28,28 +30,30 @@ def grid(archs: list[str], losses: list[str], seeds: int, target: str, epochs: i
 
 
 def run_sweep(
-    ws: Workspace,
+    tables: TableStore,
+    registry: Registry,
+    ray_address: str | None,
     dataset: str,
     version: int | None,
-    configs: list,
+    configs: list[TrainConfig],
     on_result: Callable[[dict], None] | None = None,
 ) -> tuple[list[dict], list[dict]]:
     """Train every config; returns (registered results, summary table rows)."""
     for config in configs:
         config.validate()
-    tables = ws.tables
     v = get_manifest(tables, dataset, version)["version"]
     results = []
-    for fitted in _fitted(ws, tables, dataset, v, configs):
-        result = register(ws, dataset, v, fitted) | {"worker_pid": fitted["pid"]}
+    for fitted in _fitted(ray_address, tables, dataset, v, configs):
+        result = register(tables, registry, dataset, v, fitted) | {"worker_pid": fitted["pid"]}
         results.append(result)
         if on_result:
             on_result(result)
     return results, summarise(results)
 
 
-def _fitted(ws: Workspace, tables, dataset: str, version: int, configs: list) -> Iterator[dict]:  # type: ignore[no-untyped-def]
-    address = ws.settings.ray_address
+def _fitted(
+    address: str | None, tables: TableStore, dataset: str, version: int, configs: list[TrainConfig]
+) -> Iterator[dict]:
     if not address:
         for config in configs:
             yield fit_and_score(tables, dataset, version, config)

@@ -1,0 +1,246 @@
+"""The model lifecycle: fit → score → register → compare with the champion → promote.
+
+Every step is handed what it works on (the table store, the registry), never the application's
+workspace, so the CLI, the HTTP jobs, the worker's training process and Ray tasks all run the
+same code. ``fit_and_score`` is pure computation (no registry), so it can run anywhere the
+dataset is readable; ``register`` is the one writer to the registry.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+from dataset.storage import TableStore
+from dataset.versions import dataset_path, get_manifest
+
+from .registry import Registry
+
+
+def fit_and_score(
+    tables_dir: TableStore,
+    dataset: str,
+    version: int,
+    config,
+    progress: Callable[[float, str], None] | None = None,
+    champion: tuple[int, Path] | None = None,
+) -> dict:
+    """Train one recipe and score it on the test split: pure computation, no registry, so it
+    can run anywhere the dataset is readable (a local process, the worker's child, a Ray task).
+
+    Returns the metrics, the training history, the TorchScript file and the plots as bytes, and
+    the test predictions; with ``champion`` (its version and TorchScript file), the champion's
+    predictions on the same test windows too, for the gate.
+    """
+    from .data import classes_for, load_windows
+    from .errors import TrainerError
+    from .evaluate import metrics, plot_confusion, plot_curves, plot_embedding, predict
+    from .export import export
+    from .train import train
+
+    config.validate()
+    manifest = get_manifest(tables_dir, dataset, version)
+    classes = classes_for(config.target)
+    train_windows = load_windows(tables_dir, dataset, version, "train", config.target)
+    test_windows = load_windows(tables_dir, dataset, version, "test", config.target)
+    if len(test_windows) == 0:
+        raise TrainerError(
+            f"{dataset}@{version} has no test windows: build it from more runs "
+            "(or with the random split)"
+        )
+    started = time.perf_counter()
+    trained = train(config, train_windows, classes, progress)
+    seconds = time.perf_counter() - started
+    probs, embeddings = predict(trained.model, test_windows.x)
+    predicted = probs.argmax(axis=1)
+    scores = metrics(test_windows.y, predicted, classes)
+    champion_predicted = None
+    if champion is not None:
+        champion_predicted = _predictions(champion[1], test_windows.x, classes)
+    recipe = f"{config.arch} + {config.loss}, {config.target}"
+    with tempfile.TemporaryDirectory(prefix="contactlab-train-") as tmp:
+        work = Path(tmp)
+        metadata = {
+            "classes": list(classes),
+            "dataset": dataset,
+            "dataset_version": version,
+            "window": manifest["window"],
+            **config.params(),
+        }
+        artifact = export(trained.model, work / "model.pt", metadata)
+        plots = [
+            plot_confusion(scores, work / "confusion_matrix.png", f"{recipe}: test"),
+            plot_embedding(
+                embeddings,
+                test_windows.y,
+                classes,
+                work / "embedding_pca.png",
+                f"{recipe}: test embeddings (PCA)",
+            ),
+            plot_curves(trained.history, work / "training_curves.png", recipe),
+        ]
+        return {
+            "config": config.params(),
+            "metrics": scores,
+            "history": trained.history,
+            "train_seconds": seconds,
+            "artifact": artifact.read_bytes(),
+            "plots": {p.name: p.read_bytes() for p in plots},
+            "pid": os.getpid(),
+            "test_labels": test_windows.y,
+            "test_predictions": predicted,
+            "champion_version": None if champion is None else champion[0],
+            "champion_predictions": champion_predicted,
+        }
+
+
+def _predictions(artifact: Path, x, classes: tuple[str, ...]):  # type: ignore[no-untyped-def]
+    """A registered model's classes for windows ``x``; it must have the same classes."""
+    from .errors import TrainerError
+    from .evaluate import predict
+    from .export import load
+
+    module, meta = load(artifact)
+    if tuple(meta["classes"]) != tuple(classes):
+        raise TrainerError(f"the champion's classes {meta['classes']} are not {list(classes)}")
+    return predict(module, x)[0].argmax(axis=1)
+
+
+def champion_for(registry: Registry, target: str) -> tuple[int, Path] | None:
+    """The current champion of ``target``'s model: (version, local TorchScript file)."""
+    from .registry import model_name
+
+    name = model_name(target)
+    version = registry.champion(name)
+    return None if version is None else (version, registry.artifact(name, version))
+
+
+def register(
+    tables: TableStore, registry: Registry, dataset: str, version: int, fitted: dict
+) -> dict:
+    """Log a fitted model to the registry, with the champion gate's verdict on the same test
+    windows stored on the version; move ``champion`` to it if the gate says so.
+
+    ``fitted`` holds the champion's test predictions when the champion was known at fitting
+    time (the worker's child computes them, so no evaluation runs in the worker itself); if
+    the champion has changed since (another job promoted one), it is re-scored here.
+    """
+    from .data import load_windows
+    from .gate import compare
+    from .registry import model_name
+    from .train import TrainConfig
+
+    config = TrainConfig(**fitted["config"])
+    manifest = get_manifest(tables, dataset, version)
+    scores = fitted["metrics"]
+    name = model_name(config.target)
+    champion = registry.champion(name)
+    if champion is None:
+        promoted, reason, comparison = True, "first version", None
+    else:
+        champion_predicted = fitted.get("champion_predictions")
+        if fitted.get("champion_version") != champion or champion_predicted is None:
+            test = load_windows(tables, dataset, version, "test", config.target)
+            champion_predicted = _predictions(
+                registry.artifact(name, champion), test.x, tuple(scores["classes"])
+            )
+        verdict = compare(
+            fitted["test_labels"], fitted["test_predictions"], champion_predicted, champion
+        )
+        promoted, reason = verdict.promote, f"{verdict.reason} on {dataset}@{version}"
+        comparison = verdict.as_dict() | {"reason": reason}
+    with tempfile.TemporaryDirectory(prefix="contactlab-register-") as tmp:
+        work = Path(tmp)
+        artifact = work / "model.pt"
+        artifact.write_bytes(fitted["artifact"])
+        plots = []
+        for plot_name, data in fitted["plots"].items():
+            (work / plot_name).write_bytes(data)
+            plots.append(work / plot_name)
+        params = config.params() | {
+            "window": str(manifest["window"]),
+            "train_seconds": round(fitted["train_seconds"], 2),
+        }
+        name, model_version, _run = registry.log(
+            params=params,
+            metrics=scores,
+            manifest=manifest,
+            dataset_path=dataset_path(tables, dataset),
+            artifact=artifact,
+            plots=plots,
+            history=fitted["history"],
+            target=config.target,
+            comparison=comparison,
+        )
+    if promoted:
+        registry.promote(name, model_version, reason)
+    return {
+        "model": name,
+        "version": model_version,
+        "metrics": scores,
+        "dataset": dataset,
+        "dataset_version": version,
+        "champion": promoted,
+        "champion_reason": reason,
+        "comparison": comparison,
+        "train_seconds": round(fitted["train_seconds"], 2),
+        "recipe": fitted["config"],
+    }
+
+
+def train_model(
+    tables: TableStore,
+    registry: Registry,
+    dataset: str,
+    version: int | None,
+    config,  # trainer.train.TrainConfig
+    progress: Callable[[float, str], None] | None = None,
+) -> dict:
+    """Train on ``dataset@version``'s train split, score its test split, register the model,
+    and move ``champion`` to it if the gate finds it better on that same test split."""
+    config.validate()
+    v = get_manifest(tables, dataset, version)["version"]
+    champion = champion_for(registry, config.target)
+    fitted = fit_and_score(tables, dataset, v, config, progress, champion)
+    return register(tables, registry, dataset, v, fitted)
+
+
+def evaluate_model(
+    tables: TableStore,
+    registry: Registry,
+    model_ref: str,
+    dataset: str,
+    version: int | None,
+    split: str = "test",
+) -> dict:
+    """Score a registered model on any dataset version (e.g. another robot's) as it is."""
+    from .data import load_windows
+    from .errors import TrainerError
+    from .evaluate import metrics, predict
+    from .export import load
+    from .registry import ModelRef
+    from .vocabulary import SPLITS
+
+    if split not in SPLITS:
+        raise TrainerError(f"unknown split {split!r}; choose {', '.join(SPLITS)}")
+    ref = ModelRef.parse(model_ref)
+    number, _ = registry.version(ref)
+    module, meta = load(registry.artifact(ref.name, number))
+    manifest = get_manifest(tables, dataset, version)
+    windows = load_windows(
+        tables, dataset, manifest["version"], None if split == "all" else split, meta["target"]
+    )
+    if len(windows) == 0:
+        raise TrainerError(f"{dataset}@{manifest['version']} has no {split} windows")
+    probs, _ = predict(module, windows.x)
+    return {
+        "model": ref.name,
+        "version": number,
+        "dataset": dataset,
+        "dataset_version": manifest["version"],
+        "split": split,
+        "metrics": metrics(windows.y, probs.argmax(axis=1), tuple(meta["classes"])),
+    }
