@@ -24,12 +24,13 @@ from labeling import LabelingError, create_token, import_labels, list_runs, requ
 
 from .services.ingest import ingest_path, run_summary
 from .settings import Settings
-from .workspace import Workspace
+from .workspace import DatabaseMissingError, Workspace
 
 BAD_INPUT: tuple[type[Exception], ...] = (
     IngestError,
     DatasetError,
     LabelingError,
+    DatabaseMissingError,  # a used data dir without its database: restore it, not recreate
     click.BadParameter,
 )
 

@@ -19,6 +19,7 @@ from labeling import (
 )
 
 from .uploads import UploadTooLargeError
+from .workspace import DatabaseUnavailableError
 
 BASE_STATUS: list[tuple[type[Exception], int]] = [  # first match wins: subclasses first
     (UnknownRunError, 404),
@@ -31,6 +32,7 @@ BASE_STATUS: list[tuple[type[Exception], int]] = [  # first match wins: subclass
     (IngestError, 422),
     (DatasetError, 422),
     (LabelingError, 422),
+    (DatabaseUnavailableError, 503),  # busy past db_wait_s (with Retry-After), or gone
 ]
 
 
@@ -50,4 +52,6 @@ def install(app: FastAPI) -> None:
 
 async def _handle(request: Request, exc: Exception) -> JSONResponse:
     status = next(code for kind, code in status_table() if isinstance(exc, kind))
-    return JSONResponse({"detail": " ".join(str(exc).split())}, status_code=status)
+    retry_after = getattr(exc, "retry_after_s", None)
+    headers = {"Retry-After": str(retry_after)} if retry_after else None
+    return JSONResponse({"detail": " ".join(str(exc).split())}, status_code=status, headers=headers)

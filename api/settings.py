@@ -6,6 +6,7 @@ import os
 from functools import cache
 from pathlib import Path
 
+from pydantic import Field
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 from dataset import DataLayout
@@ -22,6 +23,11 @@ class Settings(BaseSettings):
     ray_address: str | None = None
     upload_limit_bytes: int = 4 << 30  # 4 GiB
     retrain_enabled: bool = True  # the retrain policy's default; the stored policy overrides
+    # Database connections per process: half for requests that read, a quarter for requests
+    # that write (SQLite: one, its single writer), the rest for authentication and the worker.
+    db_pool_size: int = Field(20, ge=4)
+    # The longest a request waits for a connection, a write turn or a lock: then 503 Retry-After.
+    db_wait_s: float = Field(5.0, gt=0, allow_inf_nan=False)
 
     @property
     def layout(self) -> DataLayout:

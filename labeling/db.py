@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import sqlite3
 from pathlib import Path
 
 from sqlalchemy import Engine, create_engine, event, inspect, text
+from sqlalchemy.exc import DBAPIError
 from sqlalchemy.orm import Session, sessionmaker
 
 MIGRATIONS = Path(__file__).with_name("migrations")
@@ -13,10 +15,16 @@ READONLY = "contactlab_readonly"
 SCHEMA_REVISION = "0004"
 
 
-def make_engine(url: str) -> Engine:
-    """An engine for ``url``; SQLite files get WAL and a busy timeout for concurrent writers."""
+def make_engine(url: str, *, pool_size: int = 5, wait_s: float = 30.0) -> Engine:
+    """An engine for ``url`` whose waits are all bounded by ``wait_s``.
+
+    A connection checkout waits at most ``wait_s`` (the pool never grows past ``pool_size``);
+    so does a statement waiting for a lock: SQLite's busy timeout, PostgreSQL's lock_timeout.
+    SQLite files also get WAL, so readers never wait for the writer.
+    """
+    pool = {"pool_size": pool_size, "max_overflow": 0, "pool_timeout": wait_s}
     if url.startswith("sqlite"):
-        engine = create_engine(url, connect_args={"timeout": 30})
+        engine = create_engine(url, connect_args={"timeout": wait_s}, **pool)
 
         @event.listens_for(engine, "connect")
         def _sqlite_pragmas(dbapi_conn, _record):  # type: ignore[no-untyped-def]
@@ -36,7 +44,25 @@ def make_engine(url: str) -> Engine:
             conn.exec_driver_sql("BEGIN" if readonly else "BEGIN IMMEDIATE")
 
         return engine
-    return create_engine(url, pool_pre_ping=True)
+    engine = create_engine(url, pool_pre_ping=True, **pool)
+
+    @event.listens_for(engine, "connect")
+    def _lock_timeout(dbapi_conn, _record):  # type: ignore[no-untyped-def]
+        # A row lock (``lock_run``'s FOR UPDATE) held elsewhere fails the wait, not hangs it.
+        cursor = dbapi_conn.cursor()
+        cursor.execute(f"SET lock_timeout = {max(int(wait_s * 1000), 1)}")
+        cursor.close()
+        dbapi_conn.commit()
+
+    return engine
+
+
+def lock_wait_expired(err: DBAPIError) -> bool:
+    """Whether ``err`` says a lock wait ran out (SQLite busy, PostgreSQL lock_not_available)."""
+    orig = err.orig
+    return (getattr(orig, "sqlite_errorcode", 0) & 0xFF) == sqlite3.SQLITE_BUSY or (
+        getattr(orig, "sqlstate", None) == "55P03"
+    )
 
 
 def current_revision(engine: Engine) -> str | None:
