@@ -21,6 +21,8 @@ import sys
 import tempfile
 import threading
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import httpx
@@ -165,27 +167,53 @@ def label_latency(
     }
 
 
-def bench_database(
-    name: str, database_url: str | None, args: argparse.Namespace, tmp: Path
-) -> None:
+def server_env(database_url: str | None) -> dict[str, str]:
+    """This process's environment, with the database to benchmark (None: SQLite)."""
     env = dict(os.environ)
     env.pop("CONTACTLAB_DATABASE_URL", None)
     if database_url:
         env["CONTACTLAB_DATABASE_URL"] = database_url
+    return env
+
+
+def clear_labels(base: str, token: str, run_ids: list[str]) -> dict[str, int]:
+    """Delete the imported truth (it covers every run) to make room for new labels; each
+    run's start time."""
+    with httpx.Client(headers={"Authorization": f"Bearer {token}"}, timeout=60) as http:
+        for run_id in run_ids:
+            for label in http.get(f"{base}/runs/{run_id}/labels").json():
+                http.delete(f"{base}/runs/{run_id}/labels/{label['label_id']}")
+        return {r: http.get(f"{base}/runs/{r}").json()["t_start_ns"] for r in run_ids}
+
+
+@contextmanager
+def postgres_schema(url: str) -> Iterator[str]:
+    """A fresh schema on the PostgreSQL server at ``url``, dropped afterwards: its URL."""
+    import sqlalchemy as sa
+
+    schema = f"bench{os.getpid()}"
+    engine = sa.create_engine(url)
+    with engine.begin() as conn:
+        conn.execute(sa.text(f"CREATE SCHEMA {schema}"))
+    try:
+        scoped = sa.make_url(url).update_query_dict({"options": f"-csearch_path={schema}"})
+        yield scoped.render_as_string(hide_password=False)
+    finally:
+        with engine.begin() as conn:
+            conn.execute(sa.text(f"DROP SCHEMA {schema} CASCADE"))
+        engine.dispose()
+
+
+def bench_database(
+    name: str, database_url: str | None, args: argparse.Namespace, tmp: Path
+) -> None:
+    env = server_env(database_url)
     data_dir = tmp / name / "data"
     data_dir.mkdir(parents=True)
     token, run_ids = setup(data_dir, env, args.minutes, args.runs)
     proc, base = serve(data_dir, env)
     try:
-        headers = {"Authorization": f"Bearer {token}"}
-        # Label-free stretch for the latency test: delete nothing, use the time after each run's
-        # imported truth? Truth covers the whole run, so post on fresh runs' labels instead.
-        for run_id in run_ids:
-            for label in httpx.get(f"{base}/runs/{run_id}/labels", headers=headers).json():
-                httpx.delete(f"{base}/runs/{run_id}/labels/{label['label_id']}", headers=headers)
-        t0 = {
-            r: httpx.get(f"{base}/runs/{r}", headers=headers).json()["t_start_ns"] for r in run_ids
-        }
+        t0 = clear_labels(base, token, run_ids)
         if name == "sqlite":
             d = download(base, token, tmp)
             print(
@@ -216,20 +244,8 @@ def main() -> None:
     try:
         bench_database("sqlite", None, args, tmp)
         if args.postgres:
-            import sqlalchemy as sa
-
-            schema = f"bench{os.getpid()}"
-            engine = sa.create_engine(args.postgres)
-            with engine.begin() as conn:
-                conn.execute(sa.text(f"CREATE SCHEMA {schema}"))
-            url = sa.make_url(args.postgres).update_query_dict(
-                {"options": f"-csearch_path={schema}"}
-            )
-            try:
-                bench_database("postgresql", url.render_as_string(hide_password=False), args, tmp)
-            finally:
-                with engine.begin() as conn:
-                    conn.execute(sa.text(f"DROP SCHEMA {schema} CASCADE"))
+            with postgres_schema(args.postgres) as url:
+                bench_database("postgresql", url, args, tmp)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
 

@@ -1,0 +1,199 @@
+"""Service under load: 10 to 200 concurrent clients mixing signals, Arrow windows and label POSTs.
+
+Starts ``contactlab serve`` (uvicorn, in a subprocess) on 127.0.0.1, on SQLite and, when
+``--postgres URL`` is given, PostgreSQL, and for each client count runs for ``--duration``
+seconds a mix of the three requests the labelling UI and the trainer make:
+  * ``GET /runs/{id}/signals`` over a random 10 s stretch (the plot);
+  * ``GET /datasets/bench/versions/1/windows?format=arrow`` 500 windows at a random offset;
+  * ``POST /runs/{id}/labels`` of a new, disjoint interval.
+It records throughput, p50/p99 per request kind, timeouts (a request unanswered after
+``--timeout`` seconds: a hang), 5xx other than 503, deliberate 503s (a client honours
+Retry-After, up to 1 s), and reads back every acknowledged label: lost writes must be 0.
+After the last level the server must stop on SIGTERM.
+
+    python benchmarks/load.py [--duration 60] [--clients 10,20,50,200] [--postgres URL]
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import itertools
+import random
+import shutil
+import signal
+import subprocess
+import tempfile
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import httpx
+
+HERE = Path(__file__).resolve().parent
+# benchmarks/api.py is named like the package it measures: load it under another name.
+_spec = importlib.util.spec_from_file_location("api_benchmark", HERE / "api.py")
+assert _spec and _spec.loader
+bench = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(bench)
+
+KINDS = ("signals", "windows", "label")
+SLOT_NS = 200_000  # each label POST gets its own 100 µs interval, 200 µs apart
+
+
+@dataclass
+class Level:
+    clients: int
+    latencies: dict[str, list[float]] = field(default_factory=lambda: {k: [] for k in KINDS})
+    timeouts: int = 0
+    errors_5xx: int = 0
+    refused_503: int = 0
+    other: dict[int, int] = field(default_factory=dict)
+    acknowledged: dict[str, str] = field(default_factory=dict)  # label_id -> run_id
+    wall_s: float = 0.0
+    lost: int = 0
+    health_ok: bool = False
+
+
+def quantile(values: list[float], q: float) -> float:
+    ordered = sorted(values)
+    return ordered[min(int(q * len(ordered)), len(ordered) - 1)] if ordered else float("nan")
+
+
+def run_level(base: str, token: str, t0: dict[str, int], clients: int, args, slots) -> Level:
+    level = Level(clients)
+    lock = threading.Lock()
+    run_ids = list(t0)
+    deadline = time.monotonic() + args.duration
+    headers = {"Authorization": f"Bearer {token}"}
+
+    def request(http: httpx.Client, kind: str, rng: random.Random) -> httpx.Response:
+        run_id = rng.choice(run_ids)
+        if kind == "signals":
+            start = t0[run_id] + rng.randrange(0, (args.minutes * 60 - 10) * 10**9)
+            params = {"start_ns": start, "end_ns": start + 10 * 10**9, "max_points": 2000}
+            return http.get(f"{base}/runs/{run_id}/signals", params=params)
+        if kind == "windows":
+            params = {"format": "arrow", "offset": rng.randrange(0, 2000), "limit": 500}
+            return http.get(f"{base}/datasets/bench/versions/1/windows", params=params)
+        start = t0[run_id] + next(slots) * SLOT_NS
+        body = {"start_ns": start, "end_ns": start + SLOT_NS // 2, "label": "non_contact"}
+        return http.post(f"{base}/runs/{run_id}/labels", json=body)
+
+    def client(k: int) -> None:
+        rng = random.Random(k)
+        with httpx.Client(headers=headers, timeout=args.timeout) as http:
+            for i in itertools.count():
+                if time.monotonic() >= deadline:
+                    return
+                kind = KINDS[(k + i) % len(KINDS)]
+                began = time.perf_counter()
+                try:
+                    response = request(http, kind, rng)
+                except httpx.TimeoutException:
+                    with lock:
+                        level.timeouts += 1
+                    continue
+                elapsed = time.perf_counter() - began
+                with lock:
+                    if response.status_code == 503:
+                        level.refused_503 += 1
+                    elif response.status_code >= 500:
+                        level.errors_5xx += 1
+                    elif response.status_code in (200, 201):
+                        level.latencies[kind].append(elapsed)
+                        if kind == "label":
+                            level.acknowledged[response.json()["label_id"]] = response.json()[
+                                "run_id"
+                            ]
+                    else:
+                        level.other[response.status_code] = (
+                            level.other.get(response.status_code, 0) + 1
+                        )
+                if response.status_code == 503:
+                    time.sleep(min(float(response.headers.get("Retry-After", 1)), 1.0))
+
+    threads = [threading.Thread(target=client, args=(k,)) for k in range(clients)]
+    began = time.perf_counter()
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    level.wall_s = time.perf_counter() - began
+    try:
+        level.health_ok = httpx.get(f"{base}/health", timeout=5).status_code == 200
+    except httpx.TransportError:
+        level.health_ok = False
+    stored: set[str] = set()
+    for run_id in run_ids:
+        labels = httpx.get(f"{base}/runs/{run_id}/labels", headers=headers, timeout=120).json()
+        stored |= {lab["label_id"] for lab in labels}
+    level.lost = len(set(level.acknowledged) - stored)
+    return level
+
+
+def report(name: str, level: Level) -> str:
+    done = sum(len(v) for v in level.latencies.values())
+    cells = [name, str(level.clients), f"{done / level.wall_s:.0f}"]
+    for kind in KINDS:
+        lat = level.latencies[kind]
+        cells.append(f"{1000 * quantile(lat, 0.5):.0f} / {1000 * quantile(lat, 0.99):.0f}")
+    cells += [str(level.timeouts), str(level.errors_5xx), str(level.refused_503)]
+    cells += [f"{len(level.acknowledged)} / {level.lost}", "yes" if level.health_ok else "NO"]
+    return "| " + " | ".join(cells) + " |"
+
+
+def bench_database(name: str, database_url: str | None, args, tmp: Path) -> bool:
+    env = bench.server_env(database_url)
+    data_dir = tmp / name / "data"
+    data_dir.mkdir(parents=True)
+    token, run_ids = bench.setup(data_dir, env, args.minutes, args.runs)
+    proc, base = bench.serve(data_dir, env)
+    try:
+        t0 = bench.clear_labels(base, token, run_ids)
+        slots = itertools.count()  # thread-safe enough: next() on a count is atomic in CPython
+        for clients in args.clients:
+            print(report(name, run_level(base, token, t0, clients, args, slots)), flush=True)
+    finally:
+        proc.send_signal(signal.SIGTERM)
+        try:
+            proc.wait(timeout=30)
+            stopped = True
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+            stopped = False
+    print(f"{name}: server stopped on SIGTERM: {'yes' if stopped else 'NO'}", flush=True)
+    return stopped
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--duration", type=float, default=60.0, help="seconds per client count")
+    parser.add_argument(
+        "--clients", type=lambda s: [int(n) for n in s.split(",")], default=[10, 20, 50, 200]
+    )
+    parser.add_argument("--timeout", type=float, default=30.0, help="a request this slow hangs")
+    parser.add_argument("--minutes", type=int, default=2, help="length of each simulated run")
+    parser.add_argument("--runs", type=int, default=2)
+    parser.add_argument("--postgres", default=None, help="PostgreSQL URL for the second database")
+    args = parser.parse_args()
+    print(
+        "| database | clients | requests/s | signals p50 / p99 ms | Arrow windows p50 / p99 ms"
+        " | label POST p50 / p99 ms | timeouts | 5xx (not 503) | 503 | labels acked / lost"
+        " | /health after |"
+    )
+    print("| --- " * 11 + "|")
+    tmp = Path(tempfile.mkdtemp(prefix="contactlab-load-"))
+    try:
+        bench_database("SQLite", None, args, tmp)
+        if args.postgres:
+            with bench.postgres_schema(args.postgres) as url:
+                bench_database("PostgreSQL", url, args, tmp)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+if __name__ == "__main__":
+    main()
