@@ -3,16 +3,18 @@
 from __future__ import annotations
 
 from collections.abc import AsyncIterator
+from contextlib import AbstractContextManager, asynccontextmanager
+from functools import partial
 from typing import Annotated
 
+import anyio
 from fastapi import Depends, HTTPException, Request
-from fastapi.concurrency import contextmanager_in_threadpool
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from sqlalchemy.orm import Session
 
 from labeling import AuthError, Token, authenticate, has_role
 
-from .workspace import Workspace
+from .workspace import Turns, Workspace
 
 bearer = HTTPBearer(auto_error=False, description="An API token from `contactlab token create`.")
 
@@ -38,6 +40,28 @@ def current_token(
 CurrentToken = Annotated[Token, Depends(current_token)]
 
 
+@asynccontextmanager
+async def _in_turn(turns: Turns, cm: AbstractContextManager[Session]) -> AsyncIterator[Session]:
+    """``cm`` inside one of ``turns``: entered here, on the event loop (a session does no I/O
+    until its first statement, in the route's thread), and exited in a thread of its own, as
+    FastAPI exits sync dependencies: the turn never waits for the shared threadpool but to
+    run the route and write its response.
+    """
+    async with turns.take():
+        session = cm.__enter__()
+        limiter = anyio.CapacityLimiter(1)
+        try:
+            yield session
+        except BaseException as err:
+            with anyio.CancelScope(shield=True):
+                exit_ = partial(cm.__exit__, type(err), err, err.__traceback__)
+                if not await anyio.to_thread.run_sync(exit_, limiter=limiter):
+                    raise
+        else:
+            with anyio.CancelScope(shield=True):
+                await anyio.to_thread.run_sync(cm.__exit__, None, None, None, limiter=limiter)
+
+
 async def get_session(ws: WorkspaceDep, _: CurrentToken) -> AsyncIterator[Session]:
     """A writing session for one request, committed before the response is sent.
 
@@ -46,13 +70,13 @@ async def get_session(ws: WorkspaceDep, _: CurrentToken) -> AsyncIterator[Sessio
     the response, the commit), and the wait is bounded (503). Callers authenticate first, so
     no turn is spent on a bad token.
     """
-    async with ws.write_turns.take(), contextmanager_in_threadpool(ws.session()) as session:
+    async with _in_turn(ws.write_turns, ws.session()) as session:
         yield session
 
 
 async def get_reader(ws: WorkspaceDep, _: CurrentToken) -> AsyncIterator[Session]:
     """A reading session for one request: as ``get_session``, in one of the read turns."""
-    async with ws.read_turns.take(), contextmanager_in_threadpool(ws.reader()) as session:
+    async with _in_turn(ws.read_turns, ws.reader()) as session:
         yield session
 
 
