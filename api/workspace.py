@@ -61,10 +61,10 @@ class Turns:
 class Workspace:
     """The data dir's engine, sessions and windows table; the schema is migrated on open.
 
-    No lock is held here between statements: a session takes its connection, and on SQLite
-    the write lock (BEGIN IMMEDIATE), at its first statement, in the thread that runs it, and
-    every wait for either is bounded by ``db_wait_s``. Requests take ``read_turns`` or
-    ``write_turns`` first (``deps``), so they never wait for a connection while holding one.
+    No Python lock: a session takes its connection, and on SQLite the write lock (BEGIN
+    IMMEDIATE), at its first statement, in the thread that runs it, and every wait for either
+    is bounded by ``db_wait_s``. Requests first take one of ``read_turns`` or ``write_turns``
+    (``deps``), which leave connections to spare for authentication and the worker.
     """
 
     def __init__(self, settings: Settings) -> None:
