@@ -11,11 +11,11 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse, Response
 from starlette.exceptions import HTTPException
 
-from ..services.errors import STATUS, status_for
+from ..services.errors import ERRORS, status_for
 
 
 def install(app: FastAPI) -> None:
-    for kind, _ in STATUS:
+    for kind, _status, _exit in ERRORS:
         app.add_exception_handler(kind, _handle)
     app.add_exception_handler(RequestValidationError, _invalid)  # type: ignore[arg-type]
     app.add_exception_handler(HTTPException, _http)  # type: ignore[arg-type]
@@ -26,7 +26,9 @@ async def _handle(request: Request, exc: Exception) -> JSONResponse:
     detail = " ".join(str(exc).split())
     if ws := getattr(request.app.state, "workspace", None):
         detail = ws.settings.without_paths(detail)
-    return JSONResponse({"detail": detail}, status_code=status)
+    retry_after = getattr(exc, "retry_after_s", None)
+    headers = {"Retry-After": str(retry_after)} if retry_after else None
+    return JSONResponse({"detail": detail}, status_code=status, headers=headers)
 
 
 async def _invalid(request: Request, exc: RequestValidationError) -> JSONResponse:

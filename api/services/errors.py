@@ -1,8 +1,9 @@
-"""What each error means to a caller, in one table: its HTTP status and so the CLI's exit code.
+"""What each error means to a caller, in one table: its HTTP status and the CLI's exit code.
 
 Domain errors live in their packages' ``errors.py``; every one that is the caller's input
 derives from ``dataset.errors.BadInputError``. The HTTP error handlers and the CLI's group both
-read ``STATUS``, so a refusal gets the same verdict on either side: a 4xx is exit 2, the rest 1.
+read ``ERRORS``, so a refusal gets the same verdict on either side. Anything not in the table is
+a bug: HTTP 500, exit 1.
 """
 
 from __future__ import annotations
@@ -22,6 +23,20 @@ class UploadTooLargeError(BadInputError):
     """An upload, an archive's contents or a request body over its size limit."""
 
 
+class DatabaseUnavailableError(Exception):
+    """The database cannot serve the request now (HTTP 503); retrying helps if retry_after_s."""
+
+    retry_after_s: int | None = None
+
+
+class DatabaseBusyError(DatabaseUnavailableError):
+    retry_after_s = 1
+
+
+class DatabaseMissingError(DatabaseUnavailableError):
+    """The data dir's SQLite file is gone: refusing beats writing to a new, empty one."""
+
+
 class UnknownJobError(BadInputError):
     """No job with that id."""
 
@@ -30,31 +45,40 @@ class NotCancellableError(BadInputError):
     """The job has finished, or runs work that cannot be stopped half-way."""
 
 
-STATUS: tuple[tuple[type[Exception], int], ...] = (  # first match wins: subclasses first
-    (UnknownRunError, 404),
-    (UnknownLabelError, 404),
-    (UnknownTokenError, 404),
-    (UnknownDatasetError, 404),
-    (UnknownModelError, 404),
-    (UnknownJobError, 404),
-    (CorruptTableError, 503),
-    (LabelConflictError, 409),
-    (NotCancellableError, 409),
-    (AuthError, 401),
-    (UploadTooLargeError, 413),
-    (BadInputError, 422),
+# (error, HTTP status, CLI exit code); the first row an error matches wins: subclasses first.
+ERRORS: tuple[tuple[type[Exception], int, int], ...] = (
+    (UnknownRunError, 404, 2),
+    (UnknownLabelError, 404, 2),
+    (UnknownTokenError, 404, 2),
+    (UnknownDatasetError, 404, 2),
+    (UnknownModelError, 404, 2),
+    (UnknownJobError, 404, 2),
+    (LabelConflictError, 409, 2),
+    (NotCancellableError, 409, 2),
+    (AuthError, 401, 2),
+    (UploadTooLargeError, 413, 2),
+    (BadInputError, 422, 2),
+    (CorruptTableError, 503, 1),
+    # A used data dir without its database: restore the file; a new, empty one would hide it.
+    (DatabaseMissingError, 503, 2),
+    (DatabaseUnavailableError, 503, 1),  # busy past db_wait_s (with Retry-After)
 )
+
+
+def _row(err: BaseException) -> tuple[type[Exception], int, int] | None:
+    return next((row for row in ERRORS if isinstance(err, row[0])), None)
 
 
 def status_for(err: BaseException) -> int | None:
     """The HTTP status of a known error; None for anything else (a bug, a crash: 500)."""
-    return next((code for kind, code in STATUS if isinstance(err, kind)), None)
+    row = _row(err)
+    return row[1] if row else None
 
 
 def exit_code(err: BaseException) -> int:
     """The CLI's exit code: 2 for what the caller can fix, 1 for everything else."""
-    status = status_for(err)
-    return 2 if status is not None and 400 <= status < 500 else 1
+    row = _row(err)
+    return row[2] if row else 1
 
 
 def one_line(err: BaseException) -> str:
