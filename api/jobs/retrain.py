@@ -81,19 +81,16 @@ def _baseline_revision(ws: Workspace, session: Session, target: str) -> int:
         job = session.get(Job, last.job_id)
         if job is not None and job.state == "succeeded":
             revisions.append(last.label_revision)
-    try:
-        from trainer.registry import ModelRef, model_name
+    from trainer.registry import ModelRef, model_name
 
-        from ..services.training import registry_for
+    from ..services.training import registry_for
 
-        registry = registry_for(ws.settings)
-        name = model_name(target)
-        if registry.champion(name) is not None:
-            _, mv = registry.version(ModelRef(name, None, "champion"))
-            manifest = get_manifest(ws.tables, mv.tags["dataset"], int(mv.tags["dataset_version"]))
-            revisions.append(manifest["inputs"]["label_revision"])
-    except ImportError:  # no trainer installed: nothing to compare with
-        pass
+    registry = registry_for(ws.settings)
+    name = model_name(target)
+    if registry.champion(name) is not None:
+        _, mv = registry.version(ModelRef(name, None, "champion"))
+        manifest = get_manifest(ws.tables, mv.tags["dataset"], int(mv.tags["dataset_version"]))
+        revisions.append(manifest["inputs"]["label_revision"])
     return max(revisions)
 
 
@@ -124,17 +121,26 @@ def _backoffs(session: Session) -> dict[int, dict[str, Any]]:
     return out
 
 
-def evaluate_trigger(ws: Workspace, now: datetime | None = None) -> RetrainEvent | None:
-    """Start a retrain job if the policy says so; the event records why."""
-    now = now or datetime.now(UTC)
-    with ws.session() as session:
-        policy = get_policy(session, ws.settings.retrain_enabled)
-        if not policy["enabled"]:
-            return None
-        busy = session.scalar(
-            select(Job).where(Job.kind == "retrain", Job.state.in_(("queued", "running")))
+def _retrain_pending(session: Session) -> bool:
+    return (
+        session.scalar(
+            select(Job.id).where(Job.kind == "retrain", Job.state.in_(("queued", "running")))
         )
-        if busy is not None:
+        is not None
+    )
+
+
+def evaluate_trigger(ws: Workspace, now: datetime | None = None) -> RetrainEvent | None:
+    """Start a retrain job if the policy says so; the event records why.
+
+    The decision is read in a reader session (the champion lookup in MLflow is slow, and a
+    write session would hold every labeller's write turn meanwhile); only the job and its
+    event are written, in a short write session that checks again that no retrain is pending.
+    """
+    now = now or datetime.now(UTC)
+    with ws.reader() as session:
+        policy = get_policy(session, ws.settings.retrain_enabled)
+        if not policy["enabled"] or _retrain_pending(session):
             return None
         last = session.scalar(select(RetrainEvent).order_by(RetrainEvent.id.desc()).limit(1))
         debounce = timedelta(minutes=policy["debounce_minutes"])
@@ -146,12 +152,15 @@ def evaluate_trigger(ws: Workspace, now: datetime | None = None) -> RetrainEvent
             if backoff is not None and now < backoff["retry_after"]:
                 return None
         baseline = _baseline_revision(ws, session, policy["target"])
-        new = labelled_windows(current_labels(session)) - (
+        new = labelled_windows(current_labels(session, at_revision=revision)) - (
             labelled_windows(current_labels(session, at_revision=baseline)) if baseline else 0
         )
-        if new < policy["min_new_windows"]:
+    if new < policy["min_new_windows"]:
+        return None
+    params = {k: policy[k] for k in ("dataset", "arch", "loss", "target", "epochs")}
+    with ws.session() as session:
+        if _retrain_pending(session):  # another worker decided the same meanwhile
             return None
-        params = {k: policy[k] for k in ("dataset", "arch", "loss", "target", "epochs")}
         job = queue.submit(
             session, "retrain", f"retrain:{revision}", params | {"label_revision": revision}
         )
