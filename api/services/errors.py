@@ -57,8 +57,8 @@ ERRORS: tuple[tuple[type[Exception], int, int], ...] = (
     (NotCancellableError, 409, 2),
     (AuthError, 401, 2),
     (UploadTooLargeError, 413, 2),
+    (CorruptTableError, 503, 1),  # a dataset error, but the store's fault, not the caller's
     (BadInputError, 422, 2),
-    (CorruptTableError, 503, 1),
     # A used data dir without its database: restore the file; a new, empty one would hide it.
     (DatabaseMissingError, 503, 2),
     (DatabaseUnavailableError, 503, 1),  # busy past db_wait_s (with Retry-After)

@@ -1,0 +1,31 @@
+"""The one error table: every domain error gets its status, subclasses before their bases."""
+
+from __future__ import annotations
+
+import itertools
+
+from api.services.errors import ERRORS, exit_code, status_for
+from dataset.errors import BadInputError, CorruptTableError, DatasetError
+from ingest.errors import NoPandaTopicError
+from labeling.errors import LabelConflictError
+from trainer.errors import TrainerError, UnknownModelError
+
+
+def test_no_row_is_shadowed_by_an_earlier_one() -> None:
+    for (i, (early, *_)), (j, (late, *_)) in itertools.combinations(enumerate(ERRORS), 2):
+        assert not issubclass(late, early), f"row {j} ({late.__name__}) never matches: {i}"
+
+
+def test_statuses_and_exit_codes() -> None:
+    cases = [
+        (CorruptTableError("damaged"), 503, 1),
+        (DatasetError("bad name"), 422, 2),
+        (NoPandaTopicError("no topic"), 422, 2),
+        (LabelConflictError("overlap"), 409, 2),
+        (UnknownModelError("no model"), 404, 2),
+        (TrainerError("no test windows"), 422, 2),
+        (ValueError("a bug"), None, 1),
+    ]
+    for err, status, code in cases:
+        assert (status_for(err), exit_code(err)) == (status, code), err
+    assert all(issubclass(e, BadInputError) for e in (DatasetError, TrainerError))
