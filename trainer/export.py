@@ -42,3 +42,66 @@ def load(path: Path) -> tuple[torch.jit.ScriptModule, dict]:
     extra = {META: ""}
     module = torch.jit.load(str(path), map_location="cpu", _extra_files=extra)
     return module.eval(), json.loads(extra[META] or "{}")
+
+
+# ONNX beside TorchScript, for robot-side runtimes (ONNX Runtime from C++). The ONNX file is
+# made from the TorchScript file itself, so both are one program: normalisation, network and
+# classifier. Its input is ``windows`` (n, 784) float32, each window row-major (time, channel)
+# as over HTTP; its outputs are ``probabilities`` (n, classes) and ``embeddings`` (n, 64). The
+# metadata_props hold the classes, window spec, channels and layout, and ``contactlab.json``.
+ONNX_OPSET = 17
+
+
+class _FlatWindows(nn.Module):
+    """(n, samples × channels) rows → (probabilities, embeddings) of a scripted Deployable."""
+
+    def __init__(self, deployable: torch.jit.ScriptModule, samples: int, channels: int) -> None:
+        super().__init__()
+        self.deployable = deployable
+        self.samples = samples
+        self.channels = channels
+
+    def forward(self, windows: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        x = windows.reshape(windows.shape[0], self.samples, self.channels)
+        embeddings = self.deployable.embed(x)
+        return torch.softmax(self.deployable.classifier(embeddings), dim=1), embeddings
+
+
+def export_onnx(torchscript: Path, path: Path) -> Path:
+    """Write the ONNX twin of a TorchScript deployable (see above); dynamic batch axis."""
+    import warnings
+
+    import onnx
+
+    from dataset.schema import CHANNELS
+
+    module, meta = load(torchscript)
+    channels = int(module.mean.numel())
+    samples = int(meta["window"]["samples"])
+    flat = torch.jit.script(_FlatWindows(module, samples, channels))
+    with warnings.catch_warnings():
+        # torch.export (the new exporter) cannot take a ScriptModule; the TorchScript-based
+        # exporter can, and is deprecated but kept in torch 2.x (pinned below 2.15).
+        warnings.simplefilter("ignore", DeprecationWarning)
+        torch.onnx.export(
+            flat,
+            (torch.zeros(2, samples * channels),),
+            str(path),
+            dynamo=False,
+            input_names=["windows"],
+            output_names=["probabilities", "embeddings"],
+            dynamic_axes={name: {0: "n"} for name in ("windows", "probabilities", "embeddings")},
+            opset_version=ONNX_OPSET,
+        )
+    model = onnx.load(str(path))
+    props = {
+        META: json.dumps(meta, sort_keys=True),
+        "contactlab.classes": json.dumps(meta["classes"]),
+        "contactlab.window": json.dumps(meta["window"], sort_keys=True),
+        "contactlab.channels": json.dumps(list(CHANNELS)),
+        "contactlab.layout": f"row-major (time {samples}, channel {channels})",
+    }
+    onnx.helper.set_model_props(model, props)
+    onnx.checker.check_model(model)
+    onnx.save(model, str(path))
+    return path

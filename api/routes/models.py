@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 from fastapi import APIRouter, HTTPException
@@ -75,14 +75,22 @@ def champion(name: str, ws: WorkspaceDep, _: Viewer) -> dict[str, Any]:
     responses={
         200: {
             "content": {"application/octet-stream": {}},
-            "description": "TorchScript file: torch.jit.load(f)(x) → probabilities",
+            "description": "TorchScript file: torch.jit.load(f)(x) → probabilities; or ONNX "
+            "file: windows (n, 784) → probabilities, embeddings (classes in its metadata)",
         }
     },
 )
-def artifact(name: str, version: int, ws: WorkspaceDep, _: Viewer) -> FileResponse:
-    path = _registry(ws).artifact(name, version)
+def artifact(
+    name: str,
+    version: int,
+    ws: WorkspaceDep,
+    _: Viewer,
+    format: Literal["torchscript", "onnx"] = "torchscript",
+) -> FileResponse:
+    path = _registry(ws).artifact(name, version, format)
+    suffix = ".onnx" if format == "onnx" else ".pt"
     return FileResponse(
-        path, media_type="application/octet-stream", filename=f"{name}-v{version}.pt"
+        path, media_type="application/octet-stream", filename=f"{name}-v{version}{suffix}"
     )
 
 
