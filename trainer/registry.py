@@ -1,9 +1,14 @@
 """The model registry: MLflow runs, registered versions, and the ``champion`` alias.
 
-Each training is an MLflow run with its parameters, metrics, plots, the dataset version as a
-logged input (name, Delta version, content digest), a model signature, and a registered model
-version (``contact-3class`` or ``contact-5class``). The deployable TorchScript file is stored
-with the run under ``deploy/model.pt``.
+Each training is an MLflow run named for what it trained (``conv1d-triplet-3class-source@1-
+seed0``) with its parameters, metrics, plots, the dataset version as a logged input (name,
+window schema, Delta version, content digest), and a registered model version
+(``contact-3class`` or ``contact-5class``). The deployable is stored with the run twice, as
+TorchScript (``deploy/model.pt``) and ONNX (``deploy/model.onnx``); the registered model is a
+pyfunc (``trainer/pyfunc_model.py``): (n, 784) windows in, a frame with a probability column
+per class name and ``predicted`` out, the class names also in the model's metadata.
+Each ``evaluate`` is a run of the ``evaluations`` experiment, tagged with the model version and
+the dataset version it scored, which is its input.
 
 Champion rule (``trainer.gate``): a new version takes the ``champion`` alias if there is none
 yet, or if, on the new version's test windows, it is significantly better than the champion by
@@ -19,12 +24,15 @@ import os
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 from .errors import TrainerError, UnknownModelError
 
 CHAMPION = "champion"
 COMPARISON = "comparison"  # model-version tag: the champion gate's verdict, as JSON
 EXPERIMENT = "contactlab"
+EVALUATIONS = "evaluations"  # the experiment of `contactlab evaluate` runs
+ARTIFACTS = {"torchscript": "deploy/model.pt", "onnx": "deploy/model.onnx"}
 
 
 def model_name(target: str) -> str:
@@ -65,14 +73,17 @@ class Registry:
         self.cache_dir = artifact_root.parent / "model-cache"
         self._use()
         self.client = MlflowClient(tracking_uri=tracking_uri, registry_uri=tracking_uri)
-        experiment = self.client.get_experiment_by_name(EXPERIMENT)
-        if experiment is None:
-            artifact_root.mkdir(parents=True, exist_ok=True)
-            self.experiment_id = self.client.create_experiment(
-                EXPERIMENT, artifact_location=artifact_root.resolve().as_uri()
-            )
-        else:
-            self.experiment_id = experiment.experiment_id
+        self.artifact_root = artifact_root
+        self.experiment_id = self._experiment(EXPERIMENT, artifact_root)
+
+    def _experiment(self, name: str, artifact_root: Path) -> str:
+        experiment = self.client.get_experiment_by_name(name)
+        if experiment is not None:
+            return str(experiment.experiment_id)
+        artifact_root.mkdir(parents=True, exist_ok=True)
+        return str(
+            self.client.create_experiment(name, artifact_location=artifact_root.resolve().as_uri())
+        )
 
     def _use(self) -> None:
         """Point MLflow's module-level functions (start_run, artifacts) at this registry."""
@@ -97,16 +108,18 @@ class Registry:
         ``comparison`` (the champion gate's verdict) is written with the version, in the same
         call that creates it, so no version is ever seen without it.
         """
-        import numpy as np
         import torch
-        from mlflow.data.delta_dataset_source import DeltaDatasetSource
-        from mlflow.data.meta_dataset import MetaDataset
-        from mlflow.models import infer_signature
+
+        from .export import export_onnx
 
         self._use()
         mlflow = self.mlflow
         name = model_name(target)
-        with mlflow.start_run(experiment_id=self.experiment_id) as run:
+        run_name = (
+            f"{params['arch']}-{params['loss']}-{target}-"
+            f"{manifest['name']}@{manifest['version']}-seed{params['seed']}"
+        )
+        with mlflow.start_run(experiment_id=self.experiment_id, run_name=run_name) as run:
             mlflow.log_params(params)
             mlflow.log_metrics(_flat_metrics(metrics))
             for step, (train_loss, val_loss) in enumerate(
@@ -115,31 +128,18 @@ class Registry:
                 mlflow.log_metrics({"train_loss": train_loss, "val_loss": val_loss}, step=step)
             mlflow.log_dict(metrics, "metrics.json")
             mlflow.log_dict(manifest, "dataset_manifest.json")
-            source = DeltaDatasetSource(
-                path=str(dataset_path), delta_table_version=manifest["version"] - 1
-            )
-            mlflow.log_input(
-                MetaDataset(
-                    source,
-                    name=f"{manifest['name']}@{manifest['version']}",
-                    digest=manifest["digest"][:36],
-                ),
-                context="training",
-            )
+            _log_dataset(mlflow, manifest, dataset_path, "training")
             for plot in plots:
                 mlflow.log_artifact(str(plot), "plots")
             mlflow.log_artifact(str(artifact), "deploy")
-            scripted = torch.jit.load(str(artifact))
-            example = np.zeros((1, 28, 28), dtype=np.float32)
-            signature = infer_signature(
-                example, scripted(torch.from_numpy(example)).detach().numpy()
-            )
+            mlflow.log_artifact(str(export_onnx(artifact, artifact.with_suffix(".onnx"))), "deploy")
             torch_pin = f"torch=={torch.__version__.split('+')[0]}"  # no "+cpu" local label
-            info = mlflow.pytorch.log_model(
-                scripted,
+            info = mlflow.pyfunc.log_model(
                 name="model",
-                signature=signature,
-                serialization_format="pickle",
+                python_model=str(Path(__file__).with_name("pyfunc_model.py")),
+                artifacts={"torchscript": str(artifact)},
+                signature=_signature(manifest, metrics["classes"]),
+                metadata={"classes": metrics["classes"], "window": manifest["window"]},
                 pip_requirements=[torch_pin],
             )
             version = self.client.create_model_version(
@@ -188,9 +188,17 @@ class Registry:
         self.client.set_registered_model_alias(name, CHAMPION, str(version))
         self.client.set_model_version_tag(name, str(version), "promoted", reason)
 
-    def artifact(self, name: str, version: int) -> Path:
-        """The version's TorchScript file as a local path (downloaded once, then cached)."""
-        return self._cached(name, version, "deploy/model.pt")
+    def artifact(self, name: str, version: int, fmt: str = "torchscript") -> Path:
+        """The version's deployable file (TorchScript or ONNX) as a local path (downloaded
+        once, then cached); UnknownModelError if the version has none in that format."""
+        if fmt not in ARTIFACTS:
+            raise TrainerError(f"unknown format {fmt!r}; choose {', '.join(ARTIFACTS)}")
+        if fmt != "torchscript":  # versions registered before ONNX have only TorchScript
+            _, mv = self.version(ModelRef(name, version))
+            stored = {a.path for a in self.client.list_artifacts(mv.run_id, "deploy")}
+            if ARTIFACTS[fmt] not in stored:
+                raise UnknownModelError(f"{name} v{version} has no {fmt} file")
+        return self._cached(name, version, ARTIFACTS[fmt])
 
     def plot(self, name: str, version: int, plot: str) -> Path:
         return self._cached(name, version, f"plots/{plot}")
@@ -235,6 +243,80 @@ class Registry:
                 }
             )
         return out
+
+    def log_evaluation(
+        self, result: dict[str, Any], manifest: dict[str, Any], dataset_path: str
+    ) -> str:
+        """Log one ``evaluate`` (``result``: model, version, split, metrics) as a run of the
+        ``evaluations`` experiment, the scored dataset version as its input; returns its id."""
+        self._use()
+        mlflow = self.mlflow
+        experiment_id = self._experiment(EVALUATIONS, self.artifact_root / EVALUATIONS)
+        model = f"{result['model']}@{result['version']}"
+        dataset = f"{manifest['name']}@{manifest['version']}"
+        split = result["split"]
+        tags = {"model": result["model"], "model_version": str(result["version"])}
+        tags |= {"dataset": dataset, "split": split}
+        with mlflow.start_run(
+            experiment_id=experiment_id, run_name=f"{model}-on-{dataset}-{split}", tags=tags
+        ) as run:
+            flat = _flat_metrics(result["metrics"])
+            mlflow.log_metrics({f"{split}_{key}": value for key, value in flat.items()})
+            mlflow.log_dict(result["metrics"], "metrics.json")
+            _log_dataset(mlflow, manifest, dataset_path, "evaluation")
+        return str(run.info.run_id)
+
+
+def _signature(manifest: dict[str, Any], classes: list[str]) -> Any:
+    """(n, 784) float32 windows in; a probability column per class and ``predicted`` out."""
+    import numpy as np
+    from mlflow.models import ModelSignature
+    from mlflow.types import ColSpec, Schema, TensorSpec
+
+    from dataset.schema import N_CHANNELS
+
+    features = manifest["window"]["samples"] * N_CHANNELS
+    outputs: list[ColSpec | TensorSpec] = [ColSpec("float", name) for name in classes]
+    return ModelSignature(
+        inputs=Schema([TensorSpec(np.dtype(np.float32), (-1, features))]),
+        outputs=Schema([*outputs, ColSpec("string", "predicted")]),
+    )
+
+
+def _log_dataset(
+    mlflow: Any, manifest: dict[str, Any], dataset_path: Path | str, context: str
+) -> None:
+    """The dataset version as a run input: its window schema, Delta version and digest."""
+    import numpy as np
+    from mlflow.data.delta_dataset_source import DeltaDatasetSource
+    from mlflow.data.meta_dataset import MetaDataset
+    from mlflow.types import ColSpec, Schema, TensorSpec
+
+    from dataset.schema import WindowSpec
+    from dataset.versions import dataset_schema
+
+    class Source(DeltaDatasetSource):
+        # MLflow drops a Delta version that is 0 (falsy): dataset version 1 is Delta version 0.
+        def to_dict(self) -> dict[Any, Any]:
+            return super().to_dict() | {"delta_table_version": self.delta_table_version}
+
+    columns: list[ColSpec | TensorSpec] = []
+    for field in dataset_schema(WindowSpec(**manifest["window"])):
+        if field.type.num_fields:  # features: a fixed-size list of float32
+            columns.append(TensorSpec(np.dtype(np.float32), (-1, field.type.list_size), field.name))
+        else:
+            columns.append(TensorSpec(np.dtype(field.type.to_pandas_dtype()), (-1,), field.name))
+    delta_version = manifest["version"] - 1  # as dataset.versions.read_version reads it
+    mlflow.log_input(
+        MetaDataset(
+            Source(path=str(dataset_path), delta_table_version=delta_version),
+            name=f"{manifest['name']}@{manifest['version']}",
+            digest=manifest["digest"][:36],
+            schema=Schema(columns),
+        ),
+        context=context,
+        tags={"delta_version": str(delta_version), "digest": manifest["digest"]},
+    )
 
 
 def _flat_metrics(metrics: dict) -> dict[str, float]:

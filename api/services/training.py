@@ -240,7 +240,7 @@ def evaluate_model(
     if len(windows) == 0:
         raise TrainerError(f"{dataset}@{manifest['version']} has no {split} windows")
     probs, _ = predict(module, windows.x)
-    return {
+    result = {
         "model": ref.name,
         "version": number,
         "dataset": dataset,
@@ -248,3 +248,5 @@ def evaluate_model(
         "split": split,
         "metrics": metrics(windows.y, probs.argmax(axis=1), tuple(meta["classes"])),
     }
+    result["run_id"] = registry.log_evaluation(result, manifest, dataset_path(tables, dataset))
+    return result

@@ -82,7 +82,7 @@ def test_metrics_and_registry_lineage(trained):
         "plots/training_curves.png",
     }
     model_info = registry.mlflow.models.get_model_info("models:/contact-3class/1")
-    assert tuple(model_info.signature.inputs.to_dict()[0]["tensor-spec"]["shape"]) == (-1, 28, 28)
+    assert tuple(model_info.signature.inputs.to_dict()[0]["tensor-spec"]["shape"]) == (-1, 784)
 
 
 def test_champion_moves_only_to_a_better_model(trained):
