@@ -257,14 +257,26 @@ class Registry:
         split = result["split"]
         tags = {"model": result["model"], "model_version": str(result["version"])}
         tags |= {"dataset": dataset, "split": split}
+        _, mv = self.version(ModelRef(result["model"], result["version"]))
         with mlflow.start_run(
             experiment_id=experiment_id, run_name=f"{model}-on-{dataset}-{split}", tags=tags
         ) as run:
+            logged = _log_dataset(mlflow, manifest, dataset_path, "evaluation")
             flat = _flat_metrics(result["metrics"])
-            mlflow.log_metrics({f"{split}_{key}": value for key, value in flat.items()})
+            mlflow.log_metrics(
+                {f"{split}_{key}": value for key, value in flat.items()},
+                model_id=_logged_model_id(mv),  # shown on the model's page, by dataset
+                dataset=logged,
+            )
             mlflow.log_dict(result["metrics"], "metrics.json")
-            _log_dataset(mlflow, manifest, dataset_path, "evaluation")
         return str(run.info.run_id)
+
+
+def _logged_model_id(mv: Any) -> str | None:
+    """MLflow's logged model behind a version: its source is ``models:/<model id>`` (the SQL
+    registry keeps no model_id on the version itself)."""
+    source = str(mv.source)
+    return source.removeprefix("models:/") if source.startswith("models:/m-") else None
 
 
 def _signature(manifest: dict[str, Any], classes: list[str]) -> Any:
@@ -285,8 +297,8 @@ def _signature(manifest: dict[str, Any], classes: list[str]) -> Any:
 
 def _log_dataset(
     mlflow: Any, manifest: dict[str, Any], dataset_path: Path | str, context: str
-) -> None:
-    """The dataset version as a run input: its window schema, Delta version and digest."""
+) -> Any:
+    """Log the dataset version as a run input (window schema, Delta version, digest); return it."""
     import numpy as np
     from mlflow.data.delta_dataset_source import DeltaDatasetSource
     from mlflow.data.meta_dataset import MetaDataset
@@ -307,16 +319,15 @@ def _log_dataset(
         else:
             columns.append(TensorSpec(np.dtype(field.type.to_pandas_dtype()), (-1,), field.name))
     delta_version = manifest["version"] - 1  # as dataset.versions.read_version reads it
-    mlflow.log_input(
-        MetaDataset(
-            Source(path=str(dataset_path), delta_table_version=delta_version),
-            name=f"{manifest['name']}@{manifest['version']}",
-            digest=manifest["digest"][:36],
-            schema=Schema(columns),
-        ),
-        context=context,
-        tags={"delta_version": str(delta_version), "digest": manifest["digest"]},
+    dataset = MetaDataset(
+        Source(path=str(dataset_path), delta_table_version=delta_version),
+        name=f"{manifest['name']}@{manifest['version']}",
+        digest=manifest["digest"][:36],
+        schema=Schema(columns),
     )
+    tags = {"delta_version": str(delta_version), "digest": manifest["digest"]}
+    mlflow.log_input(dataset, context=context, tags=tags)
+    return dataset
 
 
 def _flat_metrics(metrics: dict) -> dict[str, float]:

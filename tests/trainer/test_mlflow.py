@@ -117,4 +117,9 @@ def test_evaluate_is_logged_as_a_run_with_its_dataset(registered):
         registry.mlflow.artifacts.load_text(f"runs:/{run.info.run_id}/metrics.json")
     )
     assert logged["confusion_matrix"] == result["metrics"]["confusion_matrix"]
+    # MLflow's own link: the metrics sit on the version's logged model, by dataset.
+    mv = registry.client.get_model_version("contact-3class", str(result["version"]))
+    on_model = registry.client.get_logged_model(mv.source.removeprefix("models:/")).metrics
+    (accuracy,) = [m for m in on_model if m.key == "all_accuracy"]
+    assert accuracy.dataset_name == "target@1" and accuracy.run_id == result["run_id"]
     assert trained["version"] == result["version"]
