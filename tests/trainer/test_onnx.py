@@ -120,3 +120,20 @@ def test_unknown_artifact_format_is_refused(registered):
         registry.artifact(trained["model"], trained["version"], "pickle")
     with pytest.raises(UnknownModelError, match="no model contact-3class@9"):
         registry.artifact(trained["model"], 9, "onnx")
+
+
+def test_a_version_registered_before_onnx_has_none_to_download(registered, tmp_path):
+    """A registry from before ONNX holds versions with only the TorchScript file."""
+    ws, trained = registered
+    registry = registry_for(ws.settings)
+    torchscript = registry.artifact(trained["model"], trained["version"])
+    registry._use()
+    with registry.mlflow.start_run(experiment_id=registry.experiment_id) as run:
+        registry.mlflow.log_artifact(str(torchscript), "deploy")
+    registry.client.create_registered_model("legacy")
+    registry.client.create_model_version(
+        "legacy", f"runs:/{run.info.run_id}/deploy", run.info.run_id
+    )
+    assert registry.artifact("legacy", 1).read_bytes() == torchscript.read_bytes()
+    with pytest.raises(UnknownModelError, match=r"^legacy v1 has no onnx file$"):
+        registry.artifact("legacy", 1, "onnx")
