@@ -7,7 +7,10 @@ a 30 ms impact stays visible however far the view is zoomed out.
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
+import pyarrow as pa
 
 from .errors import DatasetError
 from .schema import CHANNELS, N_CHANNELS, WindowSpec
@@ -16,7 +19,7 @@ from .storage import WindowsTable
 
 def run_signals(
     windows: WindowsTable, run_id: str, start_ns: int, end_ns: int, max_points: int
-) -> dict:
+) -> dict[str, Any]:
     if start_ns >= end_ns:
         raise DatasetError(f"start_ns {start_ns} must be before end_ns {end_ns}")
     spec: WindowSpec = windows.spec
@@ -40,7 +43,7 @@ def run_signals(
     }
 
 
-def _samples(table, spec: WindowSpec) -> tuple[np.ndarray, np.ndarray]:
+def _samples(table: pa.Table, spec: WindowSpec) -> tuple[np.ndarray, np.ndarray]:
     if table.num_rows == 0:
         return np.empty(0, np.int64), np.empty((0, N_CHANNELS), np.float32)
     starts = table.column("t_start_ns").to_numpy()

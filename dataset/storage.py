@@ -17,6 +17,7 @@ from collections.abc import Iterable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Literal
 from urllib.parse import unquote
 
 import pyarrow as pa
@@ -233,7 +234,8 @@ class WindowsTable:
         if table is None:
             return 0
         with reading("windows"):
-            return table.to_pyarrow_dataset().count_rows(filter=pc.field("run_id") == run_id)
+            rows: int = table.to_pyarrow_dataset().count_rows(filter=pc.field("run_id") == run_id)
+            return rows
 
     def read_range(self, run_id: str, start_ns: int, end_ns: int) -> pa.Table:
         """Windows of a run with any sample in [start_ns, end_ns), by time."""
@@ -282,7 +284,7 @@ def atomic_write(
     batches: Iterable[pa.RecordBatch],
     schema: pa.Schema,
     *,
-    mode: str,
+    mode: Literal["append", "overwrite"],
     description: str | None = None,
     metadata: dict[str, str] | None = None,
 ) -> int:
@@ -312,7 +314,7 @@ def atomic_write(
             write_deltalake(
                 uri,
                 reader,
-                mode=mode,  # type: ignore[arg-type]
+                mode=mode,
                 description=description,
                 commit_properties=CommitProperties(custom_metadata=metadata) if metadata else None,
                 storage_options=store.storage_options,

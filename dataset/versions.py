@@ -16,6 +16,7 @@ import re
 from collections.abc import Sequence
 from dataclasses import dataclass
 from datetime import UTC, datetime
+from typing import Any
 
 import numpy as np
 import pyarrow as pa
@@ -80,7 +81,7 @@ def dataset_schema(spec: WindowSpec = WindowSpec(), *, fixed_size: bool = True) 
     )
 
 
-def list_versions(tables_dir: TableStore, name: str) -> list[dict]:
+def list_versions(tables_dir: TableStore, name: str) -> list[dict[str, Any]]:
     """Manifests of every version of dataset ``name``, oldest first."""
     try:
         table = tables_dir.table("datasets", name)
@@ -96,7 +97,7 @@ def list_datasets(tables_dir: TableStore) -> list[str]:
     return tables_dir.list_tables("datasets")
 
 
-def get_manifest(tables_dir: TableStore, name: str, version: int | None = None) -> dict:
+def get_manifest(tables_dir: TableStore, name: str, version: int | None = None) -> dict[str, Any]:
     versions = list_versions(tables_dir, name)
     if not versions:
         raise UnknownDatasetError(f"no dataset {name}")
@@ -138,7 +139,7 @@ def build_version(
     request: BuildRequest,
     labels: Sequence[LabelInterval],
     label_revision: int,
-) -> tuple[dict, bool]:
+) -> tuple[dict[str, Any], bool]:
     """Build (or find) the version for these inputs; returns (manifest, created)."""
     request.validate()
     windows_version = windows.version()

@@ -13,8 +13,9 @@ import uuid
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from datetime import datetime
+from typing import Any
 
-from sqlalchemy import func, literal, select
+from sqlalchemy import Select, func, literal, select
 from sqlalchemy.orm import Session
 
 from dataset.schema import LABELS, WindowSpec
@@ -65,7 +66,7 @@ def current_labels(
     return [_interval(r) for r in rows]
 
 
-def _standing(session: Session, label_ids: select) -> list[Interval]:  # type: ignore[type-arg]
+def _standing(session: Session, label_ids: Select[Any]) -> list[Interval]:
     """The current state of the labels whose ids ``label_ids`` selects."""
     newest = (
         select(LabelRevision.label_id, func.max(LabelRevision.revision).label("rev"))

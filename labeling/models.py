@@ -7,6 +7,7 @@ match them (a test compares the two).
 from __future__ import annotations
 
 from datetime import UTC, datetime
+from typing import Any
 
 from sqlalchemy import JSON, BigInteger, DateTime, Float, ForeignKey, Index, Integer, String
 from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column
@@ -49,7 +50,7 @@ class Run(Base):
     t_end_ns: Mapped[int] = mapped_column(BigInteger)
     rate_hz: Mapped[int] = mapped_column(Integer)
     source_rate_hz: Mapped[float] = mapped_column(Float)
-    quality: Mapped[dict] = mapped_column(JSON)
+    quality: Mapped[dict[str, Any]] = mapped_column(JSON)
     table_version: Mapped[int] = mapped_column(Integer)
     created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
 
@@ -101,8 +102,8 @@ class Job(Base):
     key: Mapped[str] = mapped_column(String(256), index=True)
     state: Mapped[str] = mapped_column(String(16), index=True)  # queued running succeeded failed
     progress: Mapped[float] = mapped_column(Float, default=0.0)
-    params: Mapped[dict] = mapped_column(JSON)
-    result: Mapped[dict | None] = mapped_column(JSON, nullable=True)
+    params: Mapped[dict[str, Any]] = mapped_column(JSON)
+    result: Mapped[dict[str, Any] | None] = mapped_column(JSON, nullable=True)
     error: Mapped[str | None] = mapped_column(String(2048), nullable=True)
     worker: Mapped[str | None] = mapped_column(String(64), nullable=True)
     created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
@@ -115,7 +116,7 @@ class RetrainPolicy(Base):
     __tablename__ = "retrain_policy"
 
     id: Mapped[int] = mapped_column(Integer, primary_key=True)
-    policy: Mapped[dict] = mapped_column(JSON)
+    policy: Mapped[dict[str, Any]] = mapped_column(JSON)
     updated_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
 
 
