@@ -72,6 +72,70 @@ def test_triplet_is_zero_when_classes_are_far_apart_and_positive_when_mixed():
     assert TripletObjective(margin=0.2)(x, y).item() > 0.0
 
 
+def semihard_by_hand(x, y, margin, squared):
+    """TensorFlow's TripletSemiHardLoss, one anchor-positive pair at a time."""
+
+    def d(i, j):
+        if i == j:
+            return x[i].sum() * 0.0
+        d2 = ((x[i] - x[j]) ** 2).sum()
+        return d2 if squared else d2.sqrt()
+
+    terms = []
+    n = len(y)
+    for a in range(n):
+        negatives = [k for k in range(n) if y[k] != y[a]]
+        for p in range(n):
+            if p == a or y[p] != y[a]:
+                continue
+            farther = [k for k in negatives if d(a, k) > d(a, p)]
+            if farther:
+                d_an = min((d(a, k) for k in farther), key=lambda v: v.item())
+            elif negatives:
+                d_an = max((d(a, k) for k in negatives), key=lambda v: v.item())
+            else:
+                d_an = x[a].sum() * 0.0
+            terms.append(torch.clamp(d(a, p) - d_an + margin, min=0.0))
+    return torch.stack(terms).mean()
+
+
+@pytest.mark.parametrize(("margin", "squared"), [(1.0, False), (0.3, False), (1.0, True)])
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_triplet_matches_tensorflows_semihard_loss_by_hand(margin, squared, seed):
+    g = torch.Generator().manual_seed(seed)
+    x = torch.randn(9, 4, generator=g, dtype=torch.float64)
+    y = torch.tensor([0, 0, 0, 1, 1, 1, 2, 2, 0])
+    fast_x = x.clone().requires_grad_(True)
+    slow_x = x.clone().requires_grad_(True)
+    fast = TripletObjective(margin=margin, squared=squared)(fast_x, y)
+    slow = semihard_by_hand(slow_x, y, margin, squared)
+    fast.backward()
+    slow.backward()
+    assert fast.item() == pytest.approx(slow.item(), rel=1e-12)
+    torch.testing.assert_close(fast_x.grad, slow_x.grad, rtol=1e-10, atol=1e-12)
+
+
+def test_triplet_falls_back_to_the_farthest_negative():
+    # On a line: class 0 at 0 and 3, class 1 at 1 and 2; margin 0.5.
+    # (0, 1) and (1, 0): d_ap = 3, both negatives are nearer (1 and 2): no semi-hard negative,
+    # so the farthest (2) is taken: 3 - 2 + 0.5 = 1.5 each (a miner of semi-hard triplets
+    # would drop them). (2, 3) and (3, 2): d_ap = 1, semi-hard negative at 2: 1 - 2 + 0.5 < 0.
+    x = torch.tensor([[0.0], [3.0], [1.0], [2.0]], requires_grad=True)
+    y = torch.tensor([0, 0, 1, 1])
+    loss = TripletObjective(margin=0.5)(x, y)
+    assert loss.item() == pytest.approx((1.5 + 1.5 + 0 + 0) / 4)
+    loss.backward()
+    # x0's share: from (0, 1), d/dx0 (|x1 - x0| - |x3 - x0|) = -1 + 1 = 0; from (1, 0),
+    # d/dx0 |x0 - x1| = -1; the mean over four pairs gives -1/4.
+    assert x.grad[0].item() == pytest.approx(-0.25)
+
+
+def test_triplet_uses_the_margin_it_is_given():
+    x, y = blobs(0.0, n=4)  # every distance 0-ish: the loss is about the margin itself
+    assert TripletObjective(margin=1.0)(x * 0, y).item() == pytest.approx(1.0)
+    assert TripletObjective(margin=0.25)(x * 0, y).item() == pytest.approx(0.25)
+
+
 def test_pairwise_matches_a_loop_over_pairs():
     x, y = blobs(1.0, n=5)
     objective = PairwiseObjective(dim=8)

@@ -9,9 +9,11 @@ from .triplet import TripletObjective
 LOSSES = ("triplet", "pairwise", "magnet", "ce")
 
 
-def make_objective(name: str, n_classes: int, seed: int = 0) -> Objective:
+def make_objective(
+    name: str, n_classes: int, seed: int = 0, margin: float = 1.0, squared: bool = False
+) -> Objective:
     if name == "triplet":
-        return TripletObjective()
+        return TripletObjective(margin=margin, squared=squared)
     if name == "pairwise":
         return PairwiseObjective()
     if name == "magnet":

@@ -9,6 +9,8 @@ class Objective(nn.Module):
 
     # Whether the classifier trains with the embedding (cross-entropy) or after it (DML).
     joint_classifier = False
+    # Whether ``refresh`` wants the whole training set's embeddings before each epoch.
+    needs_refresh = False
 
     def forward(self, embeddings: torch.Tensor, labels: torch.Tensor) -> torch.Tensor:
         if embeddings.dim() != 2:

@@ -20,6 +20,8 @@ from .base import Objective
 
 
 class MagnetObjective(Objective):
+    needs_refresh = True
+
     def __init__(
         self, n_classes: int, clusters: int = 3, alpha: float = 1.0, seed: int = 0
     ) -> None:
