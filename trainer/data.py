@@ -63,20 +63,26 @@ class Normalizer:
         return cls(mean.astype(np.float32), np.where(std > 1e-8, std, 1.0).astype(np.float32))
 
     def apply(self, x: np.ndarray) -> np.ndarray:
-        return ((x - self.mean) / self.std).astype(np.float32)
+        out = np.subtract(x, self.mean, dtype=np.float32)  # one new array, scaled in place
+        out /= self.std
+        return out
 
 
-def carve_validation(train: Windows, seed: int, fraction: float = 0.2) -> tuple[Windows, Windows]:
-    """Hold out whole training runs for early stopping (random windows if under three runs)."""
-    runs = sorted(
-        set(train.run_ids.tolist()),
-        key=lambda r: hashlib.sha256(f"val:{seed}:{r}".encode()).hexdigest(),
-    )
+def carve_validation(train: Windows, fraction: float = 0.2) -> tuple[Windows, Windows]:
+    """Hold out whole training runs for model selection, at least two runs left to fit.
+
+    The choice depends only on the set of run ids (the data), never on the training seed, so
+    every seed of a recipe is selected on the same windows. Under three runs, windows are held
+    out at random instead, drawn from the same run-id digest.
+    """
+    names = sorted(set(train.run_ids.tolist()))
+    digest = hashlib.sha256("\n".join(names).encode()).hexdigest()
+    runs = sorted(names, key=lambda r: hashlib.sha256(f"val:{digest}:{r}".encode()).hexdigest())
     if len(runs) >= 3:
-        held = set(runs[: max(1, round(fraction * len(runs)))])
-        mask = np.array([r in held for r in train.run_ids.tolist()])
+        held = set(runs[: min(max(1, round(fraction * len(runs))), len(runs) - 2)])
+        mask = np.array([r in held for r in train.run_ids.tolist()], dtype=bool)
     else:
-        mask = np.random.default_rng(seed).uniform(size=len(train)) < fraction
+        mask = np.random.default_rng(int(digest[:16], 16)).uniform(size=len(train)) < fraction
     if mask.all() or not mask.any():
         raise TrainerError("too few training windows to hold out a validation set")
     return train.subset(~mask), train.subset(mask)

@@ -21,6 +21,39 @@ def predict(model: torch.nn.Module, x: np.ndarray) -> tuple[np.ndarray, np.ndarr
     return np.concatenate(probs), np.concatenate(embs)
 
 
+def macro_f1(y_true: np.ndarray, y_pred: np.ndarray) -> float:
+    """Mean F1 over the classes that occur in either labels or predictions (sklearn's
+    ``f1_score(average="macro")``): the selection score, blind to class imbalance."""
+    present = np.union1d(y_true, y_pred)
+    scores = []
+    for c in present:
+        tp = int(np.sum((y_true == c) & (y_pred == c)))
+        denominator = int(np.sum(y_true == c) + np.sum(y_pred == c))
+        scores.append(2 * tp / denominator if denominator else 0.0)
+    return float(np.mean(scores)) if scores else 0.0
+
+
+def knn_predict(
+    reference: torch.Tensor,
+    reference_y: torch.Tensor,
+    query: torch.Tensor,
+    n_classes: int,
+    k: int = 5,
+    batch: int = 1024,
+) -> torch.Tensor:
+    """Majority vote of the k nearest reference embeddings (Euclidean), ``batch`` queries at a
+    time, so memory is batch × references, never queries × references. Ties go to the lower
+    class index."""
+    k = min(k, len(reference))
+    out = []
+    for i in range(0, len(query), batch):
+        distances = torch.cdist(query[i : i + batch], reference)
+        nearest = distances.topk(k, dim=1, largest=False).indices
+        votes = torch.nn.functional.one_hot(reference_y[nearest], n_classes).sum(dim=1)
+        out.append(votes.argmax(dim=1))
+    return torch.cat(out) if out else reference_y[:0]
+
+
 def metrics(y_true: np.ndarray, y_pred: np.ndarray, classes: tuple[str, ...]) -> dict:
     """Accuracy, contact-vs-no-contact accuracy, per-class precision/recall, detection
     failures (missed) and false alarms per class, and the confusion matrix (rows: true)."""
@@ -119,9 +152,12 @@ def plot_curves(history: dict[str, list[float]], path: Path, title: str) -> Path
     left.set_xlabel("epoch")
     left.set_ylabel("objective")
     left.legend()
-    right.plot(history.get("val_accuracy", []))
-    right.set_xlabel("epoch (classifier)")
-    right.set_ylabel("validation accuracy")
+    right.plot(history.get("val_f1", []), label="network")
+    right.plot(history.get("classifier_val_f1", []), label="classifier")
+    right.plot(history.get("finetune_val_f1", []), label="fine-tuned")
+    right.set_xlabel("epoch")
+    right.set_ylabel("validation macro-F1 (selection)")
+    right.legend()
     fig.suptitle(title)
     fig.tight_layout()
     fig.savefig(path, dpi=110)

@@ -1,31 +1,42 @@
 """Training one recipe: embedding network + objective, then (for DML) the classifier.
 
-DML objectives train the embedding first, with early stopping on the validation split's
-objective loss; the classifier is then trained on the frozen embeddings ("after", as in the
-paper's two-step pipeline). The cross-entropy baseline trains network and classifier jointly.
-Batches are class-balanced (pytorch-metric-learning's MPerClassSampler); every source of
-randomness is seeded.
+DML objectives train the embedding first; the classifier is then trained on the frozen
+embeddings ("after", as in the paper's two-step pipeline) and, with ``head="finetune"``,
+network and classifier are then trained jointly at a small learning rate. The cross-entropy
+baseline trains network and classifier jointly from the start.
+
+One selection rule for every objective and phase: keep the epoch with the best validation
+macro-F1 of the downstream decision — a k-nearest-neighbour vote of the validation embeddings
+against the fit embeddings while the embedding trains, the classifier head otherwise. All
+scoring runs in batches, so memory grows with the data (its windows and 64-d embeddings), never
+with its square. Batches are class-balanced, drawn from a generator seeded by the recipe;
+deterministic algorithms and a recorded thread count make a recipe reproducible on CPU.
 """
 
 from __future__ import annotations
 
 import copy
 import random
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field
 
 import numpy as np
 import torch
-from pytorch_metric_learning.samplers import MPerClassSampler
 from torch import nn
 
 from .data import Normalizer, Windows, carve_validation
 from .errors import TrainerError
+from .evaluate import knn_predict, macro_f1
 from .export import Deployable
 from .networks import NETWORKS, Classifier
 from .objectives import LOSSES, make_objective
 
 Progress = Callable[[float, str], None]  # fraction done, what is happening
+
+HEADS = ("frozen", "finetune")
+EVAL_BATCH = 1024  # windows per forward pass when scoring: bounds memory, not the result
+NEIGHBOURS = 5
 
 
 @dataclass(frozen=True)
@@ -40,14 +51,25 @@ class TrainConfig:
     patience: int = 8
     min_epochs: int = 10  # validation scores are noisy early on: never stop before this
     classifier_epochs: int = 40
+    head: str = "frozen"  # DML only: classifier on frozen embeddings, or then fine-tuned jointly
+    finetune_lr: float = 1e-4
+    finetune_epochs: int = 10
+    margin: float = 1.0  # triplet: TF's TripletSemiHardLoss default
+    squared: bool = False  # triplet: squared instead of plain Euclidean distances
+    # Float sums depend on how work is split across threads: part of the recipe, recorded.
+    threads: int = field(default_factory=torch.get_num_threads)
 
     def validate(self) -> None:
         if self.arch not in NETWORKS:
             raise TrainerError(f"unknown arch {self.arch!r}; choose {', '.join(NETWORKS)}")
         if self.loss not in LOSSES:
             raise TrainerError(f"unknown loss {self.loss!r}; choose {', '.join(LOSSES)}")
+        if self.head not in HEADS:
+            raise TrainerError(f"unknown head {self.head!r}; choose {', '.join(HEADS)}")
         if self.epochs < 1 or self.batch_size < 4:
             raise TrainerError("epochs must be at least 1 and batch size at least 4")
+        if self.threads < 1:
+            raise TrainerError("threads must be at least 1")
 
     def params(self) -> dict:
         return asdict(self)
@@ -59,6 +81,7 @@ class TrainedModel:
     classes: tuple[str, ...]
     config: TrainConfig
     history: dict[str, list[float]] = field(default_factory=dict)
+    validation_runs: tuple[str, ...] = ()
 
 
 def seed_everything(seed: int) -> None:
@@ -71,19 +94,48 @@ def device() -> torch.device:
     return torch.device("cuda" if torch.cuda.is_available() else "cpu")
 
 
-def _batches(y: np.ndarray, batch_size: int, n_classes: int, seed: int):
-    present = len(np.unique(y))
-    per_class = max(2, batch_size // max(present, 1))
-    torch.manual_seed(seed)
-    sampler = MPerClassSampler(
-        y,
-        m=per_class,
-        batch_size=per_class * present,
-        length_before_new_iter=max(len(y), per_class * present),
-    )
-    indices = list(iter(sampler))
-    size = per_class * present
-    return [indices[i : i + size] for i in range(0, len(indices) - size + 1, size)]
+@contextmanager
+def deterministic(threads: int, dev: torch.device) -> Iterator[None]:
+    """Deterministic kernels on ``threads`` threads for the block; the caller's settings after."""
+    before = torch.get_num_threads(), torch.are_deterministic_algorithms_enabled()
+    torch.set_num_threads(threads)
+    # CUDA's deterministic cuBLAS needs an environment variable set before start-up: warn there.
+    torch.use_deterministic_algorithms(True, warn_only=dev.type != "cpu")
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before[0])
+        torch.use_deterministic_algorithms(before[1])
+
+
+def balanced_batches(y: np.ndarray, batch_size: int, rng: np.random.Generator) -> list:
+    """About one pass over ``y`` in batches holding m windows of every class present (as
+    pytorch-metric-learning's MPerClassSampler, but drawn from ``rng``, not numpy's global
+    state, so a concurrent caller cannot change the order)."""
+    present = np.unique(y)
+    m = max(2, batch_size // len(present))
+    pools = {c: rng.permutation(np.flatnonzero(y == c)) for c in present}
+    cursor = dict.fromkeys(present, 0)
+    batches = []
+    for _ in range(max(1, len(y) // (m * len(present)))):
+        batch = []
+        for c in present:
+            pool = pools[c]
+            take = np.take(pool, range(cursor[c], cursor[c] + m), mode="wrap")
+            cursor[c] += m
+            if cursor[c] >= len(pool):  # a class used up: reshuffle it
+                pools[c], cursor[c] = rng.permutation(pool), 0
+            batch.append(take)
+        batches.append(torch.from_numpy(rng.permutation(np.concatenate(batch))))
+    return batches
+
+
+def embed(network: nn.Module, x: torch.Tensor, batch: int | None = None) -> torch.Tensor:
+    """``network(x)`` in eval mode, ``batch`` windows at a time, without gradients."""
+    batch = batch or EVAL_BATCH
+    network.eval()
+    with torch.no_grad():
+        return torch.cat([network(x[i : i + batch]) for i in range(0, len(x), batch)])
 
 
 def train(
@@ -92,92 +144,117 @@ def train(
     config.validate()
     if len(np.unique(data.y)) < 2:
         raise TrainerError("the training split holds fewer than two classes")
-    seed_everything(config.seed)
     dev = device()
-    fit, val = carve_validation(data, config.seed)
+    with deterministic(config.threads, dev):
+        return _train(config, data, classes, progress, dev)
+
+
+def _train(config, data, classes, progress, dev) -> TrainedModel:
+    seed_everything(config.seed)
+    fit, val = carve_validation(data)
     norm = Normalizer.fit(fit.x)
     x_fit = torch.from_numpy(norm.apply(fit.x)).to(dev)
     y_fit = torch.from_numpy(fit.y).to(dev)
     x_val = torch.from_numpy(norm.apply(val.x)).to(dev)
     y_val = torch.from_numpy(val.y).to(dev)
+    n_classes = len(classes)
 
     embedder = NETWORKS[config.arch]().to(dev)
-    classifier = Classifier(len(classes)).to(dev)
-    objective = make_objective(config.loss, len(classes), config.seed).to(dev)
-    history: dict[str, list[float]] = {"train_loss": [], "val_loss": [], "val_accuracy": []}
-
-    def scores(x: torch.Tensor) -> torch.Tensor:
-        emb = embedder(x)
-        return classifier(emb) if objective.joint_classifier else emb
+    classifier = Classifier(n_classes).to(dev)
+    objective = make_objective(
+        config.loss, n_classes, config.seed, margin=config.margin, squared=config.squared
+    ).to(dev)
+    joint = objective.joint_classifier
+    history: dict[str, list[float]] = {"train_loss": [], "val_loss": [], "val_f1": []}
+    scorer = nn.Sequential(embedder, classifier) if joint else embedder
 
     params = [*embedder.parameters(), *objective.parameters()]
-    if objective.joint_classifier:
+    if joint:
         params += list(classifier.parameters())
     optimizer = torch.optim.Adam(params, lr=config.lr)
-    best, best_loss, waited = None, float("inf"), 0
+    rng = np.random.default_rng(config.seed)
+    best, best_f1, waited = None, -1.0, 0
     for epoch in range(config.epochs):
-        embedder.train()
-        if hasattr(objective, "centres"):
-            with torch.no_grad():
-                objective.refresh(embedder.eval()(x_fit), y_fit)
-            embedder.train()
+        if objective.needs_refresh:
+            objective.refresh(embed(embedder, x_fit), y_fit)
+        scorer.train()
         losses = []
-        for batch in _batches(fit.y, config.batch_size, len(classes), config.seed + epoch):
-            loss = objective(scores(x_fit[batch]), y_fit[batch])
+        for batch in balanced_batches(fit.y, config.batch_size, rng):
+            batch = batch.to(dev)
+            loss = objective(scorer(x_fit[batch]), y_fit[batch])
             optimizer.zero_grad()
             loss.backward()
             optimizer.step()
             losses.append(loss.item())
-        embedder.eval()
-        with torch.no_grad():
-            val_loss = objective(scores(x_val), y_val).item()
+        val_out = embed(scorer, x_val)
+        if joint:
+            f1 = macro_f1(y_val.cpu().numpy(), val_out.argmax(1).cpu().numpy())
+        else:
+            f1 = knn_f1(embed(embedder, x_fit), y_fit, val_out, y_val, n_classes)
         history["train_loss"].append(float(np.mean(losses)) if losses else float("nan"))
-        history["val_loss"].append(val_loss)
-        if objective.joint_classifier:
-            history["val_accuracy"].append(_accuracy(classifier, embedder, x_val, y_val))
+        history["val_loss"].append(_batched_objective(objective, val_out, y_val, config))
+        history["val_f1"].append(f1)
         if progress:
             progress(
-                (epoch + 1) / config.epochs * (1.0 if objective.joint_classifier else 0.8),
-                f"epoch {epoch + 1}: val loss {val_loss:.4f}",
+                (epoch + 1) / config.epochs * (1.0 if joint else 0.8),
+                f"epoch {epoch + 1}: validation macro-F1 {f1:.4f}",
             )
-        # The baseline stops on validation accuracy: its cross-entropy on the imbalanced
-        # validation split rises as balanced batches shift its priors, long before it is done.
-        score = -history["val_accuracy"][-1] if objective.joint_classifier else val_loss
-        if score < best_loss - 1e-6:
-            best_loss, waited = score, 0
+        if f1 > best_f1:  # ties keep the earlier epoch
+            best_f1, waited = f1, 0
             best = copy.deepcopy((embedder.state_dict(), classifier.state_dict()))
         else:
             waited += 1
             if waited >= config.patience and epoch + 1 >= config.min_epochs:
                 break
-    if best is not None:
-        embedder.load_state_dict(best[0])
-        classifier.load_state_dict(best[1])
-    if not objective.joint_classifier:
+    embedder.load_state_dict(best[0])
+    classifier.load_state_dict(best[1])
+    if not joint:
         _train_classifier(embedder, classifier, x_fit, y_fit, x_val, y_val, config, history)
+        if config.head == "finetune":
+            _finetune(embedder, classifier, x_fit, y_fit, x_val, y_val, config, history)
     if progress:
         progress(1.0, "trained")
     model = Deployable(embedder.eval(), classifier.eval(), norm.mean, norm.std)
-    return TrainedModel(model, classes, config, history)
+    runs = tuple(sorted(set(val.run_ids.tolist())))
+    return TrainedModel(model, classes, config, history, runs)
 
 
-def _accuracy(
-    classifier: nn.Module, embedder: nn.Module, x: torch.Tensor, y: torch.Tensor
-) -> float:
+def knn_f1(e_fit, y_fit, e_val, y_val, n_classes: int, batch: int | None = None) -> float:
+    """Validation macro-F1 of a k-NN vote of validation embeddings among the fit embeddings."""
+    predicted = knn_predict(e_fit, y_fit, e_val, n_classes, NEIGHBOURS, batch or EVAL_BATCH)
+    return macro_f1(y_val.cpu().numpy(), predicted.cpu().numpy())
+
+
+def _batched_objective(objective, out: torch.Tensor, y: torch.Tensor, config) -> float:
+    """The objective on validation batches, for the training curves only (not selection)."""
     with torch.no_grad():
-        return float((classifier(embedder(x)).argmax(1) == y).float().mean())
+        values = [
+            objective(out[i : i + config.batch_size], y[i : i + config.batch_size]).item()
+            for i in range(0, len(y), config.batch_size)
+        ]
+    return float(np.mean(values)) if values else float("nan")
+
+
+def _head_f1(embedder, classifier, x_or_e, y, on_embeddings: bool) -> float:
+    net = classifier if on_embeddings else nn.Sequential(embedder, classifier)
+    predicted = embed(net, x_or_e).argmax(1)
+    return macro_f1(y.cpu().numpy(), predicted.cpu().numpy())
+
+
+def _class_weighted_ce(y_fit: torch.Tensor, n_classes: int) -> nn.CrossEntropyLoss:
+    counts = torch.bincount(y_fit, minlength=n_classes).float()
+    weight = (counts.sum() / counts.clamp(min=1)) * (counts > 0)  # balance rare classes
+    return nn.CrossEntropyLoss(weight=weight / weight.sum() * (counts > 0).sum())
 
 
 def _train_classifier(embedder, classifier, x_fit, y_fit, x_val, y_val, config, history) -> None:
-    """The dense classifier on frozen embeddings, early-stopped on validation accuracy."""
-    with torch.no_grad():
-        e_fit, e_val = embedder.eval()(x_fit), embedder(x_val)
-    counts = torch.bincount(y_fit, minlength=classifier.layers[-1].out_features).float()
-    weight = (counts.sum() / counts.clamp(min=1)) * (counts > 0)  # balance rare classes
-    loss_fn = nn.CrossEntropyLoss(weight=weight / weight.sum() * (counts > 0).sum())
+    """The dense classifier on frozen embeddings, selected by validation macro-F1."""
+    e_fit, e_val = embed(embedder, x_fit), embed(embedder, x_val)
+    loss_fn = _class_weighted_ce(y_fit, classifier.layers[-1].out_features)
     optimizer = torch.optim.Adam(classifier.parameters(), lr=3e-3)
     generator = torch.Generator().manual_seed(config.seed)
-    best, best_acc, waited = None, -1.0, 0
+    best, best_f1, waited = None, -1.0, 0
+    history["classifier_val_f1"] = []
     for _ in range(config.classifier_epochs):
         classifier.train()
         order = torch.randperm(len(y_fit), generator=generator).to(y_fit.device)
@@ -187,15 +264,42 @@ def _train_classifier(embedder, classifier, x_fit, y_fit, x_val, y_val, config, 
             optimizer.zero_grad()
             loss.backward()
             optimizer.step()
-        classifier.eval()
-        with torch.no_grad():
-            acc = float((classifier(e_val).argmax(1) == y_val).float().mean())
-        history["val_accuracy"].append(acc)
-        if acc > best_acc:
-            best_acc, waited, best = acc, 0, copy.deepcopy(classifier.state_dict())
+        f1 = _head_f1(embedder, classifier, e_val, y_val, on_embeddings=True)
+        history["classifier_val_f1"].append(f1)
+        if f1 > best_f1:
+            best_f1, waited, best = f1, 0, copy.deepcopy(classifier.state_dict())
         else:
             waited += 1
             if waited >= 2 * config.patience:
                 break
-    if best is not None:
-        classifier.load_state_dict(best)
+    classifier.load_state_dict(best)
+
+
+def _finetune(embedder, classifier, x_fit, y_fit, x_val, y_val, config, history) -> None:
+    """Network and classifier trained jointly with cross-entropy at a small learning rate,
+    starting from the frozen result and keeping it unless validation macro-F1 improves."""
+    net = nn.Sequential(embedder, classifier)
+    loss_fn = _class_weighted_ce(y_fit, classifier.layers[-1].out_features)
+    optimizer = torch.optim.Adam(net.parameters(), lr=config.finetune_lr)
+    generator = torch.Generator().manual_seed(config.seed + 1)
+    best_f1 = max(history["classifier_val_f1"])
+    best, waited = copy.deepcopy(net.state_dict()), 0
+    history["finetune_val_f1"] = []
+    for _ in range(config.finetune_epochs):
+        net.train()
+        order = torch.randperm(len(y_fit), generator=generator).to(y_fit.device)
+        for i in range(0, len(order), config.batch_size):
+            batch = order[i : i + config.batch_size]
+            loss = loss_fn(net(x_fit[batch]), y_fit[batch])
+            optimizer.zero_grad()
+            loss.backward()
+            optimizer.step()
+        f1 = _head_f1(embedder, classifier, x_val, y_val, on_embeddings=False)
+        history["finetune_val_f1"].append(f1)
+        if f1 > best_f1:
+            best_f1, waited, best = f1, 0, copy.deepcopy(net.state_dict())
+        else:
+            waited += 1
+            if waited >= config.patience:
+                break
+    net.load_state_dict(best)

@@ -134,7 +134,7 @@ def test_saved_normalisation_is_the_training_splits(trained):
     # The validation runs are carved out of the training split before fitting.
     from trainer.data import carve_validation
 
-    fit, _ = carve_validation(train, seed=0)
+    fit, _ = carve_validation(train)
     norm = Normalizer.fit(fit.x)
     np.testing.assert_allclose(module.mean.numpy(), norm.mean, rtol=1e-6)
     np.testing.assert_allclose(module.std.numpy(), norm.std, rtol=1e-6)
