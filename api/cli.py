@@ -593,6 +593,13 @@ def _dataset_ref(text: str) -> tuple[str, int | None]:
 )
 @click.option("--epochs", type=click.IntRange(min=1), default=30, show_default=True)
 @click.option("--seed", type=int, default=0, show_default=True)
+@click.option(
+    "--head",
+    type=click.Choice(["frozen", "finetune"]),
+    default="frozen",
+    show_default=True,
+    help="DML: classifier on frozen embeddings, or then fine-tuned jointly.",
+)
 @common
 def train(
     settings: Settings,
@@ -603,6 +610,7 @@ def train(
     target: str,
     epochs: int,
     seed: int,
+    head: str,
 ) -> None:
     """Train on a dataset version, evaluate on its test split, register the model."""
     from trainer.train import TrainConfig
@@ -610,7 +618,7 @@ def train(
     from .services.training import train_model
 
     name, version = _dataset_ref(dataset_ref)
-    config = TrainConfig(arch=arch, loss=loss, target=target, epochs=epochs, seed=seed)
+    config = TrainConfig(arch=arch, loss=loss, target=target, epochs=epochs, seed=seed, head=head)
     ws = Workspace(settings)
     try:
         with fraction_bar(f"training {arch} + {loss}") as progress:
