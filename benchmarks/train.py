@@ -9,14 +9,23 @@ a target-robot run, then, in this one run:
     (p50, p99 over 10,000 calls) and batch throughput.
 
     python benchmarks/train.py [--seeds 1] [--epochs 30]
+
+With ``--memory`` it instead reports the peak resident memory of ``contactlab train`` (a child
+process; its own ``ru_maxrss`` from ``wait4``) on datasets of 5,000, 20,000 and 80,000 labelled
+windows. Those are cheap to make: a few simulated runs are ingested and labelled once, and each
+size is a dataset version whose runs repeat those real windows under new run ids.
+
+    python benchmarks/train.py --memory [--sizes 5000,20000,80000] [--epochs 1]
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import shutil
 import statistics
+import subprocess
 import sys
 import tempfile
 import time
@@ -33,7 +42,7 @@ from api.services.sweep import grid, run_sweep  # noqa: E402
 from api.services.training import evaluate_model, registry_for  # noqa: E402
 from api.settings import Settings  # noqa: E402
 from api.workspace import Workspace  # noqa: E402
-from dataset.versions import BuildRequest  # noqa: E402
+from dataset.versions import BuildRequest, get_manifest  # noqa: E402
 from ingest.simulate import simulate_run, write_log  # noqa: E402
 from labeling import import_labels  # noqa: E402
 from trainer.export import load  # noqa: E402
@@ -98,11 +107,88 @@ def latency(artifact: Path) -> dict[str, float]:
     }
 
 
+def tiled_dataset(ws: Workspace, source: str, name: str, windows: int) -> dict:
+    """A dataset version of ``windows`` rows: ``source``'s rows repeated under new run ids
+    (runs of the source's size), the last fifth of the runs as the test split."""
+    import pyarrow as pa
+
+    from dataset.storage import atomic_write
+    from dataset.versions import MANIFEST_KEY, content_digest, dataset_schema, read_version
+
+    base = read_version(ws.tables, source, get_manifest(ws.tables, source)["version"])
+    copies = -(-windows // base.num_rows)
+    tables = []
+    for i in range(copies):
+        runs = pa.array([f"{r}-copy{i:03d}" for r in base.column("run_id").to_pylist()])
+        split = pa.array(["test" if i >= copies - max(1, copies // 5) else "train"] * len(runs))
+        tables.append(base.set_column(0, "run_id", runs).set_column(6, "split", split))
+    data = pa.concat_tables(tables).slice(0, windows)
+    labels = data.column("label").to_pylist()
+    splits = data.column("split").to_pylist()
+    manifest = get_manifest(ws.tables, source) | {
+        "name": name,
+        "version": 1,
+        "windows": data.num_rows,
+        "splits": {s: splits.count(s) for s in ("train", "test")},
+        "counts": {label: labels.count(label) for label in sorted(set(labels))},
+        "digest": content_digest(data),
+    }
+    schema = dataset_schema(fixed_size=False)
+    atomic_write(
+        ws.tables,
+        ("datasets", name),
+        data.cast(schema).to_batches(),
+        schema,
+        mode="overwrite",
+        metadata={MANIFEST_KEY: json.dumps(manifest, sort_keys=True)},
+    )
+    return manifest
+
+
+def peak_rss_mb(command: list[str], env: dict[str, str]) -> tuple[float, float, int]:
+    """(peak resident MB, seconds, exit status) of one child process, from its own rusage."""
+    started = time.perf_counter()
+    child = subprocess.Popen(command, env=env, stdout=subprocess.DEVNULL)
+    _, status, usage = os.wait4(child.pid, 0)
+    child.returncode = os.waitstatus_to_exitcode(status)
+    return usage.ru_maxrss / 1024, time.perf_counter() - started, child.returncode
+
+
+def memory(sizes: list[int], epochs: int) -> None:
+    root = Path(tempfile.mkdtemp(prefix="contactlab-train-mem-"))
+    ws = Workspace(Settings(data_dir=root / "data"))
+    try:
+        make_datasets(ws, root)
+        for n in sizes:
+            tiled_dataset(ws, "source", f"mem-{n}", n)
+    finally:
+        ws.close()
+    env = os.environ | {"OMP_NUM_THREADS": os.environ.get("OMP_NUM_THREADS", "1")}
+    contactlab = str(Path(sys.executable).with_name("contactlab"))  # the installed command
+    print(f"\n{'windows':>8s} {'peak RSS MB':>12s} {'MB per 1k windows':>18s} {'seconds':>8s}")
+    try:
+        for n in sizes:
+            command = [
+                contactlab, "train", "--data-dir", str(root / "data"),
+                "--dataset", f"mem-{n}", "--epochs", str(epochs), "--json",
+            ]  # fmt: skip
+            rss, seconds, status = peak_rss_mb(command, env)
+            note = "" if status == 0 else f"  (exit status {status})"
+            print(f"{n:8d} {rss:12.0f} {rss / n * 1000:18.1f} {seconds:8.1f}{note}", flush=True)
+    finally:
+        shutil.rmtree(root, ignore_errors=True)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=int, default=1)
-    parser.add_argument("--epochs", type=int, default=30)
+    parser.add_argument("--epochs", type=int, help="default: 30, or 1 with --memory")
+    parser.add_argument("--memory", action="store_true", help="peak RSS of contactlab train")
+    parser.add_argument("--sizes", default="5000,20000,80000")
     args = parser.parse_args()
+    if args.memory:
+        memory([int(n) for n in args.sizes.split(",")], args.epochs or 1)
+        return
     root = Path(tempfile.mkdtemp(prefix="contactlab-train-bench-"))
     ws = Workspace(Settings(data_dir=root / "data"))
     try:
@@ -112,7 +198,7 @@ def main() -> None:
             ["triplet", "pairwise", "magnet", "ce"],
             args.seeds,
             "3class",
-            args.epochs,
+            args.epochs or 30,
         )
         rows = []
 

@@ -41,10 +41,11 @@ def knn_predict(
     k: int = 5,
     batch: int = 1024,
 ) -> torch.Tensor:
-    """Majority vote of the k nearest reference embeddings (Euclidean), ``batch`` queries at a
-    time, so memory is batch × references, never queries × references. Ties go to the lower
-    class index."""
+    """Majority vote of the k nearest reference embeddings (Euclidean), at most ``batch``
+    queries at a time and never a distance block over 2**24 entries (64 MB), so memory stays
+    flat however many queries and references there are. Ties go to the lower class index."""
     k = min(k, len(reference))
+    batch = max(1, min(batch, 2**24 // max(len(reference), 1)))
     out = []
     for i in range(0, len(query), batch):
         distances = torch.cdist(query[i : i + batch], reference)

@@ -18,6 +18,7 @@ from torch.utils._python_dispatch import TorchDispatchMode
 
 import trainer.train as train_module
 from trainer.data import Windows, carve_validation
+from trainer.errors import TrainerError
 from trainer.evaluate import knn_predict, macro_f1, predict
 from trainer.train import TrainConfig, knn_f1, train
 
@@ -141,7 +142,7 @@ def test_the_returned_model_is_the_best_on_validation(head):
 
 
 def test_unknown_head_is_refused():
-    with pytest.raises(Exception, match="unknown head 'partial'; choose frozen, finetune"):
+    with pytest.raises(TrainerError, match="unknown head 'partial'; choose frozen, finetune"):
         train(TrainConfig(head="partial"), windows({"a": 5, "b": 5, "c": 5}), CLASSES)
 
 
