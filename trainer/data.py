@@ -6,6 +6,7 @@ import hashlib
 from dataclasses import dataclass
 
 import numpy as np
+import pyarrow as pa
 
 from dataset.schema import CLASSES_3, LABEL_TO_CLASS_3, LABELS, N_CHANNELS, WINDOW_SAMPLES
 from dataset.storage import TableStore
@@ -41,12 +42,21 @@ def load_windows(
     classes = classes_for(target)
     table = read_version(tables_dir, name, version, split=split)
     n = table.num_rows
-    features = table.column("features").combine_chunks().flatten().to_numpy()
-    x = features.reshape(n, WINDOW_SAMPLES, N_CHANNELS).astype(np.float32, copy=False)
+    # Chunk by chunk into one numpy array: no combined copy of the column, and none of the
+    # table's Arrow memory outlives it (Arrow's pool keeps freed memory unless told).
+    x = np.empty((n, WINDOW_SAMPLES, N_CHANNELS), dtype=np.float32)
+    offset = 0
+    for chunk in table.column("features").chunks:
+        values = chunk.flatten().to_numpy().reshape(len(chunk), WINDOW_SAMPLES, N_CHANNELS)
+        x[offset : offset + len(chunk)] = values
+        offset += len(chunk)
     labels = table.column("label").to_pylist()
     names = [LABEL_TO_CLASS_3[label] for label in labels] if target == "3class" else labels
     y = np.array([classes.index(c) for c in names], dtype=np.int64)
-    return Windows(x, y, np.array(table.column("run_id").to_pylist(), dtype=object))
+    run_ids = np.array(table.column("run_id").to_pylist(), dtype=object)
+    del table
+    pa.default_memory_pool().release_unused()
+    return Windows(x, y, run_ids)
 
 
 @dataclass
@@ -62,8 +72,9 @@ class Normalizer:
         std = x.std(axis=(0, 1))
         return cls(mean.astype(np.float32), np.where(std > 1e-8, std, 1.0).astype(np.float32))
 
-    def apply(self, x: np.ndarray) -> np.ndarray:
-        out = np.subtract(x, self.mean, dtype=np.float32)  # one new array, scaled in place
+    def apply(self, x: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+        """Standardised ``x``, into ``out`` (which may be ``x`` itself) or one new array."""
+        out = np.subtract(x, self.mean, out=out, dtype=np.float32)
         out /= self.std
         return out
 

@@ -153,9 +153,10 @@ def _train(config, data, classes, progress, dev) -> TrainedModel:
     seed_everything(config.seed)
     fit, val = carve_validation(data)
     norm = Normalizer.fit(fit.x)
-    x_fit = torch.from_numpy(norm.apply(fit.x)).to(dev)
+    # The split made copies of the caller's windows: standardise those in place.
+    x_fit = torch.from_numpy(norm.apply(fit.x, out=fit.x)).to(dev)
     y_fit = torch.from_numpy(fit.y).to(dev)
-    x_val = torch.from_numpy(norm.apply(val.x)).to(dev)
+    x_val = torch.from_numpy(norm.apply(val.x, out=val.x)).to(dev)
     y_val = torch.from_numpy(val.y).to(dev)
     n_classes = len(classes)
 
