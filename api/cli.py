@@ -596,7 +596,7 @@ def _dataset_ref(text: str) -> tuple[str, int | None]:
 @click.option(
     "--head",
     type=click.Choice(["frozen", "finetune"]),
-    default="frozen",
+    default="finetune",
     show_default=True,
     help="DML: classifier on frozen embeddings, or then fine-tuned jointly.",
 )

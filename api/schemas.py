@@ -162,7 +162,7 @@ class TrainingRequest(BaseModel):
     target: Literal["3class", "5class"] = "3class"
     epochs: int = Field(30, ge=1, le=500)
     seed: int = 0
-    head: Literal["frozen", "finetune"] = "frozen"
+    head: Literal["frozen", "finetune"] = "finetune"
 
 
 class ModelVersionPublic(BaseModel):

@@ -51,7 +51,9 @@ class TrainConfig:
     patience: int = 8
     min_epochs: int = 10  # validation scores are noisy early on: never stop before this
     classifier_epochs: int = 40
-    head: str = "frozen"  # DML only: classifier on frozen embeddings, or then fine-tuned jointly
+    # DML only: classifier on frozen embeddings, or then fine-tuned jointly. Fine-tuned is the
+    # default: its validation macro-F1 was higher on the demo-size data (README, "Heads").
+    head: str = "finetune"
     finetune_lr: float = 1e-4
     finetune_epochs: int = 10
     margin: float = 1.0  # triplet: TF's TripletSemiHardLoss default
