@@ -11,7 +11,7 @@ a target-robot run, then, in this one run:
     python benchmarks/train.py [--seeds 1] [--epochs 30]
 
 With ``--memory`` it instead reports the peak resident memory of ``contactlab train`` (a child
-process; its own ``ru_maxrss`` from ``wait4``) on datasets of 5,000, 20,000 and 80,000 labelled
+process, measured by /usr/bin/time) on datasets of 5,000, 20,000 and 80,000 labelled
 windows. Those are cheap to make: a few simulated runs are ingested and labelled once, and each
 size is a dataset version whose runs repeat those real windows under new run ids.
 
@@ -146,12 +146,19 @@ def tiled_dataset(ws: Workspace, source: str, name: str, windows: int) -> dict:
 
 
 def peak_rss_mb(command: list[str], env: dict[str, str]) -> tuple[float, float, int]:
-    """(peak resident MB, seconds, exit status) of one child process, from its own rusage."""
-    started = time.perf_counter()
-    child = subprocess.Popen(command, env=env, stdout=subprocess.DEVNULL)
-    _, status, usage = os.wait4(child.pid, 0)
-    child.returncode = os.waitstatus_to_exitcode(status)
-    return usage.ru_maxrss / 1024, time.perf_counter() - started, child.returncode
+    """(peak resident MB, seconds, exit status) of one command, by /usr/bin/time's maximum
+    RSS. Not this process's ``wait4``: a child's ``ru_maxrss`` counts the pages it shared with
+    this (large) parent between fork and exec."""
+    with tempfile.NamedTemporaryFile("r", suffix=".rss") as out:
+        started = time.perf_counter()
+        status = subprocess.run(
+            ["/usr/bin/time", "-f", "%M", "-o", out.name, *command],
+            env=env,
+            stdout=subprocess.DEVNULL,
+        ).returncode
+        seconds = time.perf_counter() - started
+        kilobytes = int(out.read().split()[-1])
+    return kilobytes / 1024, seconds, status
 
 
 def memory(sizes: list[int], epochs: int) -> None:
