@@ -190,3 +190,20 @@ def test_two_trainings_with_one_seed_give_the_same_weights(tmp_path):
     )
     assert json.loads(done.stdout.splitlines()[-1]) == here
     assert fingerprint(data, "magnet") == fingerprint(data, "magnet")  # k-means seeded too
+
+
+def test_head_is_a_choice_on_the_cli_and_over_http(tmp_path):
+    from click.testing import CliRunner
+    from pydantic import ValidationError
+
+    from api.cli import main
+    from api.schemas import TrainingRequest
+
+    args = ["train", "--data-dir", str(tmp_path), "--dataset", "x", "--head", "partial"]
+    refused = CliRunner().invoke(main, args)
+    assert refused.exit_code == 2
+    assert refused.output == "contactlab: error: 'partial' is not one of 'frozen', 'finetune'.\n"
+    assert TrainingRequest(dataset="x").head == TrainConfig().head == "finetune"
+    assert TrainingRequest(dataset="x", head="frozen").head == "frozen"
+    with pytest.raises(ValidationError, match="Input should be 'frozen' or 'finetune'"):
+        TrainingRequest(dataset="x", head="partial")
