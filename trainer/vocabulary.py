@@ -7,4 +7,5 @@ name here; a test keeps them in step.
 ARCHITECTURES = ("conv1d", "conv2d", "facenet")  # the paper's embedding networks (II.E)
 OBJECTIVES = ("triplet", "pairwise", "magnet", "ce")  # three DML losses and the baseline
 TARGETS = ("3class", "5class")  # non-contact / intentional / collision, or the five labels
+HEADS = ("frozen", "finetune")  # DML: classifier on frozen embeddings, or then tuned jointly
 SPLITS = ("test", "train", "all")  # what `evaluate` may score

@@ -8,7 +8,7 @@ from typing import Any
 import click
 from tqdm import tqdm
 
-from trainer.vocabulary import ARCHITECTURES, OBJECTIVES, TARGETS
+from trainer.vocabulary import ARCHITECTURES, HEADS, OBJECTIVES, TARGETS
 
 from ..services.workspace import Workspace
 from .main import Output, choice, fraction_bar, main, with_workspace
@@ -26,6 +26,13 @@ EPOCHS = click.option("--epochs", type=click.IntRange(min=1), default=30, show_d
 @TARGET
 @EPOCHS
 @click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True)
+@click.option(
+    "--head",
+    type=choice(HEADS),
+    default="finetune",
+    show_default=True,
+    help="DML: classifier on frozen embeddings, or then fine-tuned jointly.",
+)
 @with_workspace
 def train(
     ws: Workspace,
@@ -36,6 +43,7 @@ def train(
     target: str,
     epochs: int,
     seed: int,
+    head: str,
 ) -> None:
     """Train on a dataset version, evaluate on its test split, register the model."""
     from trainer.train import TrainConfig
@@ -43,7 +51,7 @@ def train(
     from ..services.training import train_model
 
     name, version = parse_dataset_ref(dataset_ref)
-    config = TrainConfig(arch=arch, loss=loss, target=target, epochs=epochs, seed=seed)
+    config = TrainConfig(arch=arch, loss=loss, target=target, epochs=epochs, seed=seed, head=head)
     with fraction_bar(f"training {arch} + {loss}") as progress:
         result = train_model(ws, name, version, config, progress)
     m = result["metrics"]

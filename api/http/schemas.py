@@ -207,6 +207,7 @@ class TrainingRequest(Body):
     target: Literal["3class", "5class"] = "3class"
     epochs: int = Field(30, ge=1, le=500)
     seed: int = Field(0, ge=0, le=2**32 - 1)
+    head: Literal["frozen", "finetune"] = "finetune"
 
 
 class ModelVersionPublic(BaseModel):
