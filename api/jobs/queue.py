@@ -13,10 +13,11 @@ from sqlalchemy.orm import Session
 from labeling import Job
 
 from ..services.errors import NotCancellableError, UnknownJobError
+from .requests import REQUESTS, JobRequest
 
+KINDS = tuple(REQUESTS)
 INTERRUPTED = "interrupted: the server stopped while the job ran"
 STATES = ("queued", "running", "succeeded", "failed")
-KINDS = ("ingest", "dataset_build", "train", "retrain")
 # Kinds whose running work happens in a child process the worker can stop: the others (ingest,
 # dataset build) run in the worker's thread and can only be cancelled while queued.
 STOPPABLE = ("train", "retrain")
@@ -45,6 +46,11 @@ def submit(session: Session, kind: str, key: str, params: dict[str, Any]) -> Job
     session.add(job)
     session.flush()
     return job
+
+
+def enqueue(session: Session, request: JobRequest) -> Job:
+    """``submit`` for a typed request: its kind, its key and its params."""
+    return submit(session, request.kind, request.key(), request.params())
 
 
 def claim_next(session: Session, worker: str) -> Job | None:

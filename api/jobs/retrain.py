@@ -27,6 +27,7 @@ from labeling.models import RetrainEvent, RetrainPolicy
 
 from ..services.workspace import Workspace
 from . import queue
+from .requests import RetrainJob
 
 DEFAULT_POLICY: dict[str, Any] = {
     "enabled": True,
@@ -157,13 +158,12 @@ def evaluate_trigger(ws: Workspace, now: datetime | None = None) -> RetrainEvent
         )
     if new < policy["min_new_windows"]:
         return None
-    params = {k: policy[k] for k in ("dataset", "arch", "loss", "target", "epochs")}
+    recipe = {k: policy[k] for k in ("arch", "loss", "target", "epochs")}
+    request = RetrainJob(policy["dataset"], revision, recipe)
     with ws.session() as session:
         if _retrain_pending(session):  # another worker decided the same meanwhile
             return None
-        job = queue.submit(
-            session, "retrain", f"retrain:{revision}", params | {"label_revision": revision}
-        )
+        job = queue.enqueue(session, request)
         event = RetrainEvent(
             reason=(
                 f"{new} newly labelled windows since label revision {baseline} "

@@ -31,6 +31,7 @@ from ..services.ingest import ingest_path, run_summary
 from ..services.uploads import remove_partial_uploads
 from ..services.workspace import Workspace
 from . import queue
+from .requests import BuildJob, IngestJob, RetrainJob, TrainJob, job_request
 
 log = logging.getLogger("contactlab.worker")
 PROGRESS_EVERY_S = 0.5
@@ -84,7 +85,7 @@ class Worker:
         self.name = f"worker-{uuid.uuid4().hex[:8]}"
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._loop, name=self.name, daemon=True)
-        self.handlers: dict[str, Callable[[str, dict[str, Any]], dict[str, Any]]] = {
+        self.handlers: dict[str, Callable[[str, Any], dict[str, Any]]] = {
             "ingest": self._ingest,
             "dataset_build": self._dataset_build,
             "train": self._train,
@@ -129,7 +130,7 @@ class Worker:
                 return False
             job_id, kind, params = job.id, job.kind, dict(job.params)
         try:
-            result = self.handlers[kind](job_id, params)
+            result = self.handlers[kind](job_id, job_request(kind, params))
         except JobStoppedError as err:
             self._finish(job_id, error=str(err))
         except Exception as err:
@@ -172,18 +173,16 @@ class Worker:
 
         return update
 
-    def _ingest(self, job_id: str, params: dict[str, Any]) -> dict[str, Any]:
-        if params.get("log_uri") and not Path(params["log_entry"]).exists():
+    def _ingest(self, job_id: str, job: IngestJob) -> dict[str, Any]:
+        if job.log_uri and job.log_entry and not Path(job.log_entry).exists():
             from dataset.storage import fetch_from_store
 
-            fetch_from_store(
-                params["log_uri"], Path(params["log_entry"]), self.ws.tables.storage_options or {}
-            )
+            fetch_from_store(job.log_uri, Path(job.log_entry), self.ws.tables.storage_options or {})
         outcomes = ingest_path(
             self.ws,
-            Path(params["path"]),
-            topic=params.get("topic"),
-            robot=params.get("robot", "panda"),
+            Path(job.path),
+            topic=job.topic,
+            robot=job.robot,
             progress=self._progress(job_id),
         )
         return {
@@ -191,28 +190,16 @@ class Worker:
             "runs": [run_summary(o.run) | {"created": o.created} for o in outcomes],
         }
 
-    def _train(self, job_id: str, params: dict[str, Any]) -> dict[str, Any]:
-        from trainer.train import TrainConfig
+    def _train(self, job_id: str, job: TrainJob) -> dict[str, Any]:
+        return self._train_isolated(job_id, job.dataset, job.version, job.config())
 
-        config = TrainConfig(**{k: v for k, v in params.items() if k not in ("dataset", "version")})
-        return self._train_isolated(job_id, params["dataset"], params["version"], config)
-
-    def _retrain(self, job_id: str, params: dict[str, Any]) -> dict[str, Any]:
+    def _retrain(self, job_id: str, job: RetrainJob) -> dict[str, Any]:
         """Build the next version of the policy's dataset, train, register, maybe promote."""
-        from trainer.train import TrainConfig
-
-        manifest, created = build_dataset(self.ws, BuildRequest(params["dataset"]))
+        config = job.config()
+        manifest, created = build_dataset(self.ws, BuildRequest(job.dataset))
         with self.ws.session() as session:
             queue.set_progress(session, job_id, 0.1)
-        config = TrainConfig(
-            arch=params["arch"],
-            loss=params["loss"],
-            target=params["target"],
-            epochs=params["epochs"],
-        )
-        result = self._train_isolated(
-            job_id, params["dataset"], manifest["version"], config, start=0.1
-        )
+        result = self._train_isolated(job_id, job.dataset, manifest["version"], config, start=0.1)
         return result | {"dataset_created": created, "promoted": result["champion"]}
 
     def _train_isolated(
@@ -270,15 +257,6 @@ class Worker:
         if reason:
             raise JobStoppedError(reason)
 
-    def _dataset_build(self, job_id: str, params: dict[str, Any]) -> dict[str, Any]:
-        runs = params.get("runs")
-        request = BuildRequest(
-            name=params["name"],
-            runs=tuple(runs) if runs is not None else None,
-            policy=params["policy"],
-            split=params["split"],
-            test_fraction=params["test_fraction"],
-            seed=params["seed"],
-        )
-        manifest, created = build_dataset(self.ws, request)
+    def _dataset_build(self, job_id: str, job: BuildJob) -> dict[str, Any]:
+        manifest, created = build_dataset(self.ws, job.request)
         return manifest_summary(manifest) | {"created": created}

@@ -66,8 +66,8 @@ class Received:
     fields: dict[str, str] = field(default_factory=dict)
 
 
-def stored_for_ingest(ws: Workspace, received: Received) -> tuple[str, dict[str, Any]]:
-    """Store a received upload and return its ingest job's (key, params).
+def stored_for_ingest(ws: Workspace, received: Received) -> dict[str, Any]:
+    """Store a received upload and return what its ingest job needs to know.
 
     On S3 the raw log is copied beside the tables, for workers on other machines. A log that
     cannot be ingested raises IngestError, and the store is left as it was.
@@ -85,7 +85,7 @@ def stored_for_ingest(ws: Workspace, received: Received) -> tuple[str, dict[str,
         if stored.created:
             copy_to_store(stored.entry, uri, ws.tables.storage_options or {})
         params |= {"log_uri": uri, "log_entry": str(stored.entry)}
-    return f"{stored.digest}:{robot}:{topic}", params
+    return params
 
 
 def store_upload(

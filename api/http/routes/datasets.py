@@ -9,6 +9,7 @@ from dataset.versions import BuildRequest, get_manifest, list_datasets, list_ver
 from labeling import latest_revision
 
 from ...jobs import queue
+from ...jobs.requests import BuildJob
 from ..deps import Admin, SessionDep, Viewer, WorkspaceDep
 from ..payloads import WINDOW_RESPONSES, WindowFormat, windows_response
 from ..schemas import INT64_MAX, DatasetBuild, DatasetPublic, JobAccepted, Manifest, errors
@@ -26,11 +27,10 @@ def build(
     revision): asking again before anything changed returns the same job.
     """
     runs = tuple(body.runs) if body.runs is not None else None
-    BuildRequest(name, runs, body.policy, body.split, body.test_fraction, body.seed).validate()
-    params = body.model_dump() | {"name": name}
-    state = (ws.windows.version(), latest_revision(session))
-    key = f"{name}:{sorted(params.items())!r}:{state!r}"
-    return JobAccepted(job_id=queue.submit(session, "dataset_build", key, params).id)
+    request = BuildRequest(name, runs, body.policy, body.split, body.test_fraction, body.seed)
+    request.validate()
+    job = BuildJob(request, ws.windows.version(), latest_revision(session))
+    return JobAccepted(job_id=queue.enqueue(session, job).id)
 
 
 @router.get("", response_model=list[DatasetPublic])

@@ -12,6 +12,7 @@ from dataset.versions import get_manifest
 from labeling import require_run
 
 from ...jobs import queue
+from ...jobs.requests import RECIPE, TrainJob
 from ...services.training import registry_for
 from ..deps import Admin, ReaderDep, SessionDep, Viewer, WorkspaceDep
 from ..schemas import (
@@ -35,13 +36,10 @@ def start_training(
 
     The same recipe on the same dataset version is the same job: a retry gets its id.
     """
-    from trainer.train import TrainConfig
-
-    TrainConfig(**body.model_dump(exclude={"dataset", "version"})).validate()
     manifest = get_manifest(ws.tables, body.dataset, body.version)
-    params = body.model_dump() | {"version": manifest["version"]}
-    job = queue.submit(session, "train", f"train:{sorted(params.items())!r}", params)
-    return JobAccepted(job_id=job.id)
+    job = TrainJob(body.dataset, manifest["version"], body.model_dump(include=set(RECIPE)))
+    job.config()  # refused now, not when the worker gets to it
+    return JobAccepted(job_id=queue.enqueue(session, job).id)
 
 
 def _registry(ws):  # type: ignore[no-untyped-def]

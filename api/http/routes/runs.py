@@ -22,6 +22,7 @@ from labeling import (
 )
 
 from ...jobs import queue
+from ...jobs.requests import IngestJob
 from ...services.uploads import Received, stored_for_ingest
 from ...services.workspace import Workspace
 from ..deps import Labeler, ReaderDep, SessionDep, Viewer, WorkspaceDep
@@ -97,9 +98,9 @@ async def upload(request: Request, ws: WorkspaceDep, _: Labeler) -> JobAccepted:
 
 
 def _store_and_submit(ws: Workspace, received: Received) -> JobAccepted:
-    key, params = stored_for_ingest(ws, received)
+    job = IngestJob(**stored_for_ingest(ws, received))
     with ws.session() as session:  # only now: storing the log must not hold a write session
-        return JobAccepted(job_id=queue.submit(session, "ingest", key, params).id)
+        return JobAccepted(job_id=queue.enqueue(session, job).id)
 
 
 @router.get("/{run_id}/signals", response_model=Signals)

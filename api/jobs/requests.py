@@ -1,0 +1,143 @@
+"""One typed request per kind of job, built alike by HTTP routes and the retrain policy.
+
+A request is stored as its job's params and read back by the worker with ``job_request``;
+``key()`` says what makes two requests the same work, so a retried request finds the job the
+first one made instead of queueing it twice.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+from typing import TYPE_CHECKING, Any, ClassVar
+
+from dataset.versions import BuildRequest
+
+if TYPE_CHECKING:  # torch loads in the worker's training process, not at import
+    from trainer.train import TrainConfig
+
+# The recipe fields a training request may set; the rest of TrainConfig keeps its defaults.
+RECIPE = ("arch", "loss", "target", "epochs", "seed", "head")
+
+
+def _recipe(recipe: dict[str, Any]) -> TrainConfig:
+    from trainer.errors import TrainerError
+    from trainer.train import TrainConfig
+
+    if unknown := sorted(set(recipe) - set(RECIPE)):  # a typo in a policy, say
+        raise TrainerError(f"unknown recipe field(s) {', '.join(unknown)}")
+    config = TrainConfig(**recipe)
+    config.validate()
+    return config
+
+
+@dataclass(frozen=True)
+class IngestJob:
+    """An uploaded log, already stored and checked, to be ingested."""
+
+    kind: ClassVar[str] = "ingest"
+    path: str
+    digest: str
+    robot: str = "panda"
+    topic: str | None = None
+    log_uri: str | None = None  # on S3: where a worker on another machine fetches the log
+    log_entry: str | None = None
+
+    def key(self) -> str:
+        return f"{self.digest}:{self.robot}:{self.topic}"
+
+    def params(self) -> dict[str, Any]:
+        return asdict(self)
+
+    @classmethod
+    def from_params(cls, params: dict[str, Any]) -> IngestJob:
+        return cls(**params)
+
+
+@dataclass(frozen=True)
+class BuildJob:
+    """The next version of a dataset, from the windows table and labels as they stood."""
+
+    kind: ClassVar[str] = "dataset_build"
+    request: BuildRequest
+    # What the build reads: the same request on the same state is the same version.
+    windows_version: int | None = None
+    label_revision: int = 0
+
+    def key(self) -> str:
+        state = (self.windows_version, self.label_revision)
+        return f"{self.request.name}:{sorted(asdict(self.request).items())!r}:{state!r}"
+
+    def params(self) -> dict[str, Any]:
+        return asdict(self.request) | {
+            "windows_version": self.windows_version,
+            "label_revision": self.label_revision,
+        }
+
+    @classmethod
+    def from_params(cls, params: dict[str, Any]) -> BuildJob:
+        fields = dict(params)
+        state = fields.pop("windows_version", None), fields.pop("label_revision", 0)
+        runs = fields.pop("runs", None)
+        request = BuildRequest(**fields, runs=tuple(runs) if runs is not None else None)
+        return cls(request, *state)
+
+
+@dataclass(frozen=True)
+class TrainJob:
+    """One recipe trained on one dataset version, scored, registered, maybe promoted."""
+
+    kind: ClassVar[str] = "train"
+    dataset: str
+    version: int
+    recipe: dict[str, Any] = field(default_factory=dict)
+
+    def config(self) -> TrainConfig:
+        return _recipe(self.recipe)
+
+    def key(self) -> str:
+        return f"train:{self.dataset}@{self.version}:{sorted(self.recipe.items())!r}"
+
+    def params(self) -> dict[str, Any]:
+        return {"dataset": self.dataset, "version": self.version, "recipe": dict(self.recipe)}
+
+    @classmethod
+    def from_params(cls, params: dict[str, Any]) -> TrainJob:
+        return cls(params["dataset"], params["version"], params.get("recipe", {}))
+
+
+@dataclass(frozen=True)
+class RetrainJob:
+    """The retrain policy's job: build the next version of its dataset, then train on it."""
+
+    kind: ClassVar[str] = "retrain"
+    dataset: str
+    label_revision: int
+    recipe: dict[str, Any] = field(default_factory=dict)
+
+    def config(self) -> TrainConfig:
+        return _recipe(self.recipe)
+
+    def key(self) -> str:
+        return f"retrain:{self.label_revision}"
+
+    def params(self) -> dict[str, Any]:
+        return {
+            "dataset": self.dataset,
+            "label_revision": self.label_revision,
+            "recipe": dict(self.recipe),
+        }
+
+    @classmethod
+    def from_params(cls, params: dict[str, Any]) -> RetrainJob:
+        return cls(params["dataset"], params["label_revision"], params.get("recipe", {}))
+
+
+JobRequest = IngestJob | BuildJob | TrainJob | RetrainJob
+REQUESTS: dict[str, type[JobRequest]] = {
+    cls.kind: cls for cls in (IngestJob, BuildJob, TrainJob, RetrainJob)
+}
+
+
+def job_request(kind: str, params: dict[str, Any]) -> JobRequest:
+    """A stored job's request, typed again."""
+    return REQUESTS[kind].from_params(params)
