@@ -8,8 +8,23 @@ from typing import Annotated, Any, Literal
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field, field_validator
 
 from dataset.schema import LABELS
+from dataset.versions import POLICIES, SPLITS
+from labeling.tokens import ROLES
+from trainer.vocabulary import ARCHITECTURES, HEADS, OBJECTIVES, TARGETS
 
+from ..jobs.queue import STATES
+
+# Literals made from the vocabularies, so the schema offers exactly what the code accepts.
+# (mypy cannot see through a tuple variable in Literal; pydantic and the OpenAPI spec do.)
 LabelName = Literal[LABELS]  # type: ignore[valid-type]
+Architecture = Literal[ARCHITECTURES]  # type: ignore[valid-type]
+Objective = Literal[OBJECTIVES]  # type: ignore[valid-type]
+Target = Literal[TARGETS]  # type: ignore[valid-type]
+Head = Literal[HEADS]  # type: ignore[valid-type]
+Policy = Literal[POLICIES]  # type: ignore[valid-type]
+Split = Literal[SPLITS]  # type: ignore[valid-type]
+Role = Literal[ROLES]  # type: ignore[valid-type]
+JobState = Literal[STATES]  # type: ignore[valid-type]
 
 INT64_MIN, INT64_MAX = -(2**63), 2**63 - 1
 # Nanosecond times are stored as 64-bit integers (Arrow, SQLite, PostgreSQL BIGINT).
@@ -88,7 +103,7 @@ class JobPublic(BaseModel):
 
     id: str
     kind: str
-    state: Literal["queued", "running", "succeeded", "failed"]
+    state: JobState
     progress: float
     error: str | None
     result: dict[str, Any] | None
@@ -150,8 +165,8 @@ class Signals(BaseModel):
 
 class DatasetBuild(Body):
     runs: list[str] | None = Field(None, min_length=1, description="default: every run")
-    policy: Literal["majority", "causal"] = "majority"
-    split: Literal["run", "random"] = "run"
+    policy: Policy = "majority"
+    split: Split = "run"
     test_fraction: float = Field(0.2, gt=0.0, lt=1.0)
     seed: int = Field(0, ge=0, le=2**32 - 1)
 
@@ -175,7 +190,7 @@ class DatasetPublic(BaseModel):
 
 
 class TokenCreate(Body):
-    role: Literal["admin", "labeler", "viewer"]
+    role: Role
     name: str = Field("", max_length=128)
     expires: str | None = Field(
         None, max_length=16, description="lifetime, like 30d, 12h, 45m or 2w; none: never"
@@ -202,12 +217,12 @@ class TokenCreated(TokenPublic):
 class TrainingRequest(Body):
     dataset: str
     version: int | None = None
-    arch: Literal["conv1d", "conv2d", "facenet"] = "conv1d"
-    loss: Literal["triplet", "pairwise", "magnet", "ce"] = "triplet"
-    target: Literal["3class", "5class"] = "3class"
+    arch: Architecture = "conv1d"
+    loss: Objective = "triplet"
+    target: Target = "3class"
     epochs: int = Field(30, ge=1, le=500)
     seed: int = Field(0, ge=0, le=2**32 - 1)
-    head: Literal["frozen", "finetune"] = "finetune"
+    head: Head = "finetune"
 
 
 class ModelVersionPublic(BaseModel):
@@ -248,9 +263,9 @@ class RetrainPolicyPublic(BaseModel):
     debounce_minutes: float
     check_every_s: float
     dataset: str
-    arch: Literal["conv1d", "conv2d", "facenet"]
-    loss: Literal["triplet", "pairwise", "magnet", "ce"]
-    target: Literal["3class", "5class"]
+    arch: Architecture
+    loss: Objective
+    target: Target
     epochs: int
 
 
@@ -261,9 +276,9 @@ class RetrainPolicyUpdate(Body):
     # At most an hour between checks: a huge interval would silently turn retraining off.
     check_every_s: float | None = Field(None, ge=0.1, le=3600)
     dataset: str | None = Field(None, pattern=r"^[a-z0-9][a-z0-9._-]{0,63}$")
-    arch: Literal["conv1d", "conv2d", "facenet"] | None = None
-    loss: Literal["triplet", "pairwise", "magnet", "ce"] | None = None
-    target: Literal["3class", "5class"] | None = None
+    arch: Architecture | None = None
+    loss: Objective | None = None
+    target: Target | None = None
     epochs: int | None = Field(None, ge=1, le=500)
 
 

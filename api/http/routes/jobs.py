@@ -1,14 +1,12 @@
 """Job status and progress; the queue, and cancelling what is in it."""
 
-from typing import Literal
-
 from fastapi import APIRouter, Query
 
 from labeling import Job
 
 from ...jobs import queue
 from ..deps import Admin, ReaderDep, SessionDep, Viewer
-from ..schemas import JobPublic, errors
+from ..schemas import JobPublic, JobState, errors
 
 router = APIRouter(prefix="/jobs", tags=["jobs"], responses=errors(401, 403, 422, 404))
 
@@ -17,7 +15,7 @@ router = APIRouter(prefix="/jobs", tags=["jobs"], responses=errors(401, 403, 422
 def list_jobs(
     session: ReaderDep,
     _: Viewer,
-    state: Literal["queued", "running", "succeeded", "failed"] | None = None,
+    state: JobState | None = None,
     kind: str | None = Query(None, max_length=32),
     limit: int = Query(100, ge=1, le=1000),
 ) -> list[Job]:
