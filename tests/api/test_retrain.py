@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import math
 import time
 from datetime import datetime, timedelta
 from pathlib import Path
 
 import httpx
+import pytest
 
 from api.jobs.retrain import evaluate_trigger
 from api.services.ingest import ingest_path
@@ -91,6 +93,14 @@ def test_labels_arriving_retrain_and_promote_only_better_models(live_server, tmp
     assert comparison["champion_version"] == 1 and comparison["promote"] == second["promoted"]
     assert comparison["reason"] == second["champion_reason"]
     assert f"McNemar b={comparison['new_only_correct']}" in second["champion_reason"]
+    # The decision is the one the recorded counts call for, worked out here independently:
+    # an exact two-sided binomial test on the disagreements, and the false-alarm veto.
+    b, c = comparison["new_only_correct"], comparison["champion_only_correct"]
+    tail = sum(math.comb(b + c, k) for k in range(min(b, c) + 1)) / 2 ** (b + c)
+    p = min(1.0, 2 * tail) if b + c else 1.0
+    assert comparison["p_value"] == pytest.approx(p)
+    fewer_alarms = comparison["false_alarms"] <= comparison["champion_false_alarms"]
+    assert second["promoted"] == (b > c and p < 0.05 and fewer_alarms)
     assert events[1]["comparison"] == comparison
     v2 = api.get("/models/contact-3class/versions").json()[1]
     assert v2["version"] == 2 and v2["comparison"] == comparison

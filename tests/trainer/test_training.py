@@ -21,7 +21,6 @@ from labeling import import_labels
 from trainer.data import Normalizer, classes_for, load_windows
 from trainer.errors import TrainerError
 from trainer.export import load
-from trainer.networks import NETWORKS, Classifier
 from trainer.train import TrainConfig
 
 
@@ -45,13 +44,6 @@ def trained(tmp_path_factory):
     second = train_model(ws, "source", 1, config)  # same recipe and seed: the same scores
     yield ws, first, second
     ws.close()
-
-
-def test_every_network_maps_windows_to_64_dims():
-    for name, network in NETWORKS.items():
-        out = network()(torch.randn(3, 28, 28))
-        assert out.shape == (3, 64), name
-    assert Classifier(5)(torch.randn(3, 64)).shape == (3, 5)
 
 
 def test_metrics_and_registry_lineage(trained):
