@@ -27,7 +27,10 @@ def train_linear(objective, x, y, steps=60, out_dim=8):
     net = torch.nn.Linear(x.shape[1], out_dim)
     opt = torch.optim.Adam([*net.parameters(), *objective.parameters()], lr=0.05)
     losses = []
-    for _ in range(steps):
+    for step in range(steps):
+        if objective.needs_refresh and step % 10 == 0:  # magnet: clusters of the embeddings
+            with torch.no_grad():
+                objective.refresh(net(x), y)
         loss = objective(net(x), y)
         opt.zero_grad()
         loss.backward()
@@ -59,8 +62,6 @@ def test_loss_decreases_on_separable_toy_data(make):
     if isinstance(objective, CrossEntropyObjective):
         losses = train_linear(objective, x, y, out_dim=3)
     else:
-        if isinstance(objective, MagnetObjective):
-            objective.refresh(x[:, :8], y)
         losses = train_linear(objective, x, y)
     assert losses[-1] < 0.5 * losses[0]
 
