@@ -44,10 +44,14 @@ def serve(settings: Settings, output: Output, host: str, port: int, worker: bool
 @with_workspace
 def worker_command(ws: Workspace, output: Output) -> None:
     """Run only the background worker: jobs and automatic retraining, no HTTP."""
+    import logging
     import signal
     import threading
 
     from ..jobs.worker import Worker, start_up
+
+    # A worker runs unattended: what it claims and why a job failed go to stderr.
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
 
     start_up(ws)
     stop = threading.Event()

@@ -129,6 +129,7 @@ class Worker:
             if job is None:
                 return False
             job_id, kind, params = job.id, job.kind, dict(job.params)
+        log.info("%s claimed job %s (%s)", self.name, job_id, kind)
         try:
             result = self.handlers[kind](job_id, job_request(kind, params))
         except JobStoppedError as err:

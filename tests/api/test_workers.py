@@ -15,7 +15,7 @@ from ingest.simulate import simulate_run, write_log
 from tests.conftest import free_port, make_tokens
 
 
-def spawn(settings, *args: str) -> subprocess.Popen:
+def spawn(settings, *args: str, log: Path | None = None) -> subprocess.Popen:
     env = dict(os.environ)
     if settings.database_url:
         env["CONTACTLAB_DATABASE_URL"] = settings.database_url
@@ -23,7 +23,7 @@ def spawn(settings, *args: str) -> subprocess.Popen:
         [sys.executable, "-m", "api", *args, "--data-dir", str(settings.data_dir)],
         env=env,
         stdout=subprocess.DEVNULL,
-        stderr=subprocess.DEVNULL,
+        stderr=log.open("w") if log else subprocess.DEVNULL,
     )
 
 
@@ -53,7 +53,8 @@ def test_separate_workers_share_the_jobs_and_never_run_one_twice(api_settings, t
         assert {
             httpx.get(f"{base}/jobs/{j}", headers=headers).json()["state"] for j in job_ids
         } == {"queued"}
-        procs += [spawn(api_settings, "worker"), spawn(api_settings, "worker")]
+        logs = [tmp_path / "worker-a.log", tmp_path / "worker-b.log"]
+        procs += [spawn(api_settings, "worker", log=log) for log in logs]
         deadline = time.monotonic() + 120
         while time.monotonic() < deadline:
             states = [
@@ -77,6 +78,12 @@ def test_separate_workers_share_the_jobs_and_never_run_one_twice(api_settings, t
     with ws.reader() as session:
         claimed = {job.id: job.worker for job in session.query(Job).all()}
     ws.close()
-    assert all(
-        claimed[j] and claimed[j].startswith("worker-") for j in job_ids
-    )  # one claimant each
+    assert all(claimed[j] and claimed[j].startswith("worker-") for j in job_ids)
+    # Each worker logs every job it claims: across both logs, every job appears exactly once.
+    claims = [
+        line.split(" claimed job ")[1].split()[0]
+        for log in logs
+        for line in log.read_text().splitlines()
+        if " claimed job " in line
+    ]
+    assert sorted(claims) == sorted(job_ids)
