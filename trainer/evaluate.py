@@ -3,14 +3,20 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch
 
+if TYPE_CHECKING:
+    from .export import Deployable
+
 BATCH = 4096
 
 
-def predict(model: torch.nn.Module, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def predict(
+    model: Deployable | torch.jit.ScriptModule, x: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
     """(probabilities (n, classes), embeddings (n, 64)) from a Deployable or its TorchScript."""
     probs, embs = [], []
     with torch.no_grad():
@@ -55,7 +61,7 @@ def knn_predict(
     return torch.cat(out) if out else reference_y[:0]
 
 
-def metrics(y_true: np.ndarray, y_pred: np.ndarray, classes: tuple[str, ...]) -> dict:
+def metrics(y_true: np.ndarray, y_pred: np.ndarray, classes: tuple[str, ...]) -> dict[str, Any]:
     """Accuracy, contact-vs-no-contact accuracy, per-class precision/recall, detection
     failures (missed) and false alarms per class, and the confusion matrix (rows: true)."""
     k = len(classes)
@@ -85,7 +91,7 @@ def metrics(y_true: np.ndarray, y_pred: np.ndarray, classes: tuple[str, ...]) ->
     }
 
 
-def plot_confusion(result: dict, path: Path, title: str) -> Path:
+def plot_confusion(result: dict[str, Any], path: Path, title: str) -> Path:
     import matplotlib
 
     matplotlib.use("Agg")

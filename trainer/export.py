@@ -9,7 +9,9 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
+import numpy as np
 import torch
 from torch import nn
 
@@ -17,7 +19,15 @@ META = "contactlab.json"
 
 
 class Deployable(nn.Module):
-    def __init__(self, embedder: nn.Module, classifier: nn.Module, mean, std) -> None:
+    # The buffers, declared for mypy (a Module's attributes are untyped to it). Only for mypy:
+    # TorchScript cannot resolve string annotations on a class; it infers buffers' types.
+    if TYPE_CHECKING:
+        mean: torch.Tensor
+        std: torch.Tensor
+
+    def __init__(
+        self, embedder: nn.Module, classifier: nn.Module, mean: np.ndarray, std: np.ndarray
+    ) -> None:
         super().__init__()
         self.embedder = embedder
         self.classifier = classifier
@@ -26,19 +36,20 @@ class Deployable(nn.Module):
 
     @torch.jit.export
     def embed(self, x: torch.Tensor) -> torch.Tensor:
-        return self.embedder((x - self.mean) / self.std)
+        embedding: torch.Tensor = self.embedder((x - self.mean) / self.std)
+        return embedding
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return torch.softmax(self.classifier(self.embed(x)), dim=1)
 
 
-def export(model: Deployable, path: Path, metadata: dict) -> Path:
+def export(model: Deployable, path: Path, metadata: dict[str, Any]) -> Path:
     scripted = torch.jit.script(model.cpu().eval())
     torch.jit.save(scripted, str(path), _extra_files={META: json.dumps(metadata, sort_keys=True)})
     return path
 
 
-def load(path: Path) -> tuple[torch.jit.ScriptModule, dict]:
+def load(path: Path) -> tuple[torch.jit.ScriptModule, dict[str, Any]]:
     extra = {META: ""}
     module = torch.jit.load(str(path), map_location="cpu", _extra_files=extra)
     return module.eval(), json.loads(extra[META] or "{}")

@@ -13,21 +13,27 @@ import tempfile
 import time
 from collections.abc import Callable
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 from dataset.storage import TableStore
 from dataset.versions import dataset_path, get_manifest
 
 from .registry import Registry
 
+if TYPE_CHECKING:
+    import numpy as np
+
+    from .train import TrainConfig
+
 
 def fit_and_score(
     tables_dir: TableStore,
     dataset: str,
     version: int,
-    config,
+    config: TrainConfig,
     progress: Callable[[float, str], None] | None = None,
     champion: tuple[int, Path] | None = None,
-) -> dict:
+) -> dict[str, Any]:
     """Train one recipe and score it on the test split: pure computation, no registry, so it
     can run anywhere the dataset is readable (a local process, the worker's child, a Ray task).
 
@@ -97,7 +103,7 @@ def fit_and_score(
         }
 
 
-def _predictions(artifact: Path, x, classes: tuple[str, ...]):  # type: ignore[no-untyped-def]
+def _predictions(artifact: Path, x: np.ndarray, classes: tuple[str, ...]) -> np.ndarray:
     """A registered model's classes for windows ``x``; it must have the same classes."""
     from .errors import TrainerError
     from .evaluate import predict
@@ -106,7 +112,8 @@ def _predictions(artifact: Path, x, classes: tuple[str, ...]):  # type: ignore[n
     module, meta = load(artifact)
     if tuple(meta["classes"]) != tuple(classes):
         raise TrainerError(f"the champion's classes {meta['classes']} are not {list(classes)}")
-    return predict(module, x)[0].argmax(axis=1)
+    predicted: np.ndarray = predict(module, x)[0].argmax(axis=1)
+    return predicted
 
 
 def champion_for(registry: Registry, target: str) -> tuple[int, Path] | None:
@@ -119,8 +126,8 @@ def champion_for(registry: Registry, target: str) -> tuple[int, Path] | None:
 
 
 def register(
-    tables: TableStore, registry: Registry, dataset: str, version: int, fitted: dict
-) -> dict:
+    tables: TableStore, registry: Registry, dataset: str, version: int, fitted: dict[str, Any]
+) -> dict[str, Any]:
     """Log a fitted model to the registry, with the champion gate's verdict on the same test
     windows stored on the version; move ``champion`` to it if the gate says so.
 
@@ -196,9 +203,9 @@ def train_model(
     registry: Registry,
     dataset: str,
     version: int | None,
-    config,  # trainer.train.TrainConfig
+    config: TrainConfig,
     progress: Callable[[float, str], None] | None = None,
-) -> dict:
+) -> dict[str, Any]:
     """Train on ``dataset@version``'s train split, score its test split, register the model,
     and move ``champion`` to it if the gate finds it better on that same test split."""
     config.validate()
@@ -215,7 +222,7 @@ def evaluate_model(
     dataset: str,
     version: int | None,
     split: str = "test",
-) -> dict:
+) -> dict[str, Any]:
     """Score a registered model on any dataset version (e.g. another robot's) as it is."""
     from .data import load_windows
     from .errors import TrainerError

@@ -11,23 +11,24 @@ import json
 
 import mlflow
 import numpy as np
-import pandas as pd  # type: ignore[import-untyped]
+import pandas as pd
 import torch
-from mlflow.pyfunc.model import PythonModel
+from mlflow.pyfunc.model import PythonModel, PythonModelContext
 
 META = "contactlab.json"  # the TorchScript extra file (trainer.export.META)
 
 
 class ContactModel(PythonModel):
-    def load_context(self, context):  # type: ignore[no-untyped-def]
+    def load_context(self, context: PythonModelContext) -> None:
         extra = {META: ""}
         path = context.artifacts["torchscript"]
-        self.module = torch.jit.load(path, map_location="cpu", _extra_files=extra).eval()  # type: ignore[no-untyped-call]
+        self.module = torch.jit.load(path, map_location="cpu", _extra_files=extra).eval()
         meta = json.loads(extra[META])
         self.classes = list(meta["classes"])
         self.samples = int(meta["window"]["samples"])
 
-    # No type hints: MLflow would read them as an input schema; the signature is the schema.
+    # No type hints, hence the ignore: MLflow would read them as an input schema; the
+    # signature is the schema.
     def predict(self, context, model_input, params=None):  # type: ignore[no-untyped-def]
         x = np.asarray(model_input, dtype=np.float32)
         with torch.no_grad():

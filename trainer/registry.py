@@ -24,9 +24,12 @@ import os
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from .errors import TrainerError, UnknownModelError
+
+if TYPE_CHECKING:
+    from mlflow.entities.model_registry import ModelVersion
 
 CHAMPION = "champion"
 COMPARISON = "comparison"  # model-version tag: the champion gate's verdict, as JSON
@@ -93,15 +96,15 @@ class Registry:
     def log(
         self,
         *,
-        params: dict,
-        metrics: dict,
-        manifest: dict,
-        dataset_path: Path,
+        params: dict[str, Any],
+        metrics: dict[str, Any],
+        manifest: dict[str, Any],
+        dataset_path: str,
         artifact: Path,
         plots: list[Path],
-        history: dict,
+        history: dict[str, list[float]],
         target: str,
-        comparison: dict | None = None,
+        comparison: dict[str, Any] | None = None,
     ) -> tuple[str, int, str]:
         """Log one trained model; returns (registered name, version, run id).
 
@@ -165,7 +168,7 @@ class Registry:
             self.client.create_registered_model(name, description="contactlab contact classifier")
         return name
 
-    def version(self, ref: ModelRef) -> tuple[int, object]:
+    def version(self, ref: ModelRef) -> tuple[int, ModelVersion]:
         """(version number, MLflow ModelVersion) for a reference; TrainerError if unknown."""
         from mlflow.exceptions import MlflowException
 
@@ -195,6 +198,7 @@ class Registry:
             raise TrainerError(f"unknown format {fmt!r}; choose {', '.join(ARTIFACTS)}")
         if fmt != "torchscript":  # versions registered before ONNX have only TorchScript
             _, mv = self.version(ModelRef(name, version))
+            assert mv.run_id is not None  # every version here is registered from a run (log)
             stored = {a.path for a in self.client.list_artifacts(mv.run_id, "deploy")}
             if ARTIFACTS[fmt] not in stored:
                 raise UnknownModelError(f"{name} v{version} has no {fmt} file")
@@ -206,6 +210,7 @@ class Registry:
     def artifact_uri(self, name: str, version: int) -> str:
         """Where the version's run keeps its artifacts (plots/, deploy/), for people to open."""
         _, mv = self.version(ModelRef(name, version))
+        assert mv.run_id is not None  # every version here is registered from a run (log)
         return str(self.client.get_run(mv.run_id).info.artifact_uri)
 
     def _cached(self, name: str, version: int, artifact_path: str) -> Path:
@@ -222,7 +227,7 @@ class Registry:
             Path(local).replace(cached)  # atomic: readers never see half a file
         return cached
 
-    def versions(self, name: str) -> list[dict]:
+    def versions(self, name: str) -> list[dict[str, Any]]:
         from mlflow.exceptions import MlflowException
 
         try:
@@ -324,7 +329,9 @@ def _log_dataset(
         else:
             columns.append(TensorSpec(np.dtype(field.type.to_pandas_dtype()), (-1,), field.name))
     delta_version = manifest["version"] - 1  # as dataset.versions.read_version reads it
-    dataset = MetaDataset(
+    # MLflow's MetaDataset leaves Dataset's abstract ``profile`` unimplemented; Dataset is no
+    # ABC at run time, so it instantiates: only the stub says abstract.
+    dataset = MetaDataset(  # type: ignore[abstract]
         Source(path=str(dataset_path), delta_table_version=delta_version),
         name=f"{manifest['name']}@{manifest['version']}",
         digest=manifest["digest"][:36],
@@ -335,7 +342,7 @@ def _log_dataset(
     return dataset
 
 
-def _flat_metrics(metrics: dict) -> dict[str, float]:
+def _flat_metrics(metrics: dict[str, Any]) -> dict[str, float]:
     flat = {"accuracy": metrics["accuracy"], "contact_accuracy": metrics["contact_accuracy"]}
     for cls, row in metrics["per_class"].items():
         for key in ("precision", "recall", "detection_failures", "false_alarms"):

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import statistics
 from collections.abc import Callable, Iterator
+from typing import Any
 
 from dataset.storage import TableStore
 from dataset.versions import get_manifest
@@ -36,8 +37,8 @@ def run_sweep(
     dataset: str,
     version: int | None,
     configs: list[TrainConfig],
-    on_result: Callable[[dict], None] | None = None,
-) -> tuple[list[dict], list[dict]]:
+    on_result: Callable[[dict[str, Any]], None] | None = None,
+) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
     """Train every config; returns (registered results, summary table rows)."""
     for config in configs:
         config.validate()
@@ -53,7 +54,7 @@ def run_sweep(
 
 def _fitted(
     address: str | None, tables: TableStore, dataset: str, version: int, configs: list[TrainConfig]
-) -> Iterator[dict]:
+) -> Iterator[dict[str, Any]]:
     if not address:
         for config in configs:
             yield fit_and_score(tables, dataset, version, config)
@@ -68,9 +69,9 @@ def _fitted(
         yield ray.get(done[0])
 
 
-def summarise(results: list[dict]) -> list[dict]:
+def summarise(results: list[dict[str, Any]]) -> list[dict[str, Any]]:
     """Mean ± std of test accuracy per (arch, loss), like the paper's Table I."""
-    cells: dict[tuple[str, str], list[dict]] = {}
+    cells: dict[tuple[str, str], list[dict[str, Any]]] = {}
     for r in results:
         cells.setdefault((r["recipe"]["arch"], r["recipe"]["loss"]), []).append(r)
     table = []

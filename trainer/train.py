@@ -20,6 +20,7 @@ import random
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field
+from typing import Any, cast
 
 import numpy as np
 import torch
@@ -30,7 +31,7 @@ from .errors import TrainerError
 from .evaluate import knn_predict, macro_f1
 from .export import Deployable
 from .networks import NETWORKS, Classifier
-from .objectives import LOSSES, make_objective
+from .objectives import LOSSES, Objective, make_objective
 from .vocabulary import HEADS
 
 Progress = Callable[[float, str], None]  # fraction done, what is happening
@@ -73,7 +74,7 @@ class TrainConfig:
         if self.threads < 1:
             raise TrainerError("threads must be at least 1")
 
-    def params(self) -> dict:
+    def params(self) -> dict[str, Any]:
         return asdict(self)
 
 
@@ -110,7 +111,9 @@ def deterministic(threads: int, dev: torch.device) -> Iterator[None]:
         torch.use_deterministic_algorithms(before[1])
 
 
-def balanced_batches(y: np.ndarray, batch_size: int, rng: np.random.Generator) -> list:
+def balanced_batches(
+    y: np.ndarray, batch_size: int, rng: np.random.Generator
+) -> list[torch.Tensor]:
     """About one pass over ``y`` in batches holding m windows of every class present (as
     pytorch-metric-learning's MPerClassSampler, but drawn from ``rng``, not numpy's global
     state, so a concurrent caller cannot change the order)."""
@@ -151,7 +154,13 @@ def train(
         return _train(config, data, classes, progress, dev)
 
 
-def _train(config, data, classes, progress, dev) -> TrainedModel:
+def _train(
+    config: TrainConfig,
+    data: Windows,
+    classes: tuple[str, ...],
+    progress: Progress | None,
+    dev: torch.device,
+) -> TrainedModel:
     seed_everything(config.seed)
     fit, val = carve_validation(data)
     norm = Normalizer.fit(fit.x)
@@ -209,6 +218,7 @@ def _train(config, data, classes, progress, dev) -> TrainedModel:
             waited += 1
             if waited >= config.patience and epoch + 1 >= config.min_epochs:
                 break
+    assert best is not None  # epochs ≥ 1 (validated), and the first F1 (≥ 0) beats -1
     embedder.load_state_dict(best[0])
     classifier.load_state_dict(best[1])
     if not joint:
@@ -222,13 +232,22 @@ def _train(config, data, classes, progress, dev) -> TrainedModel:
     return TrainedModel(model, classes, config, history, runs)
 
 
-def knn_f1(e_fit, y_fit, e_val, y_val, n_classes: int, batch: int | None = None) -> float:
+def knn_f1(
+    e_fit: torch.Tensor,
+    y_fit: torch.Tensor,
+    e_val: torch.Tensor,
+    y_val: torch.Tensor,
+    n_classes: int,
+    batch: int | None = None,
+) -> float:
     """Validation macro-F1 of a k-NN vote of validation embeddings among the fit embeddings."""
     predicted = knn_predict(e_fit, y_fit, e_val, n_classes, NEIGHBOURS, batch or EVAL_BATCH)
     return macro_f1(y_val.cpu().numpy(), predicted.cpu().numpy())
 
 
-def _batched_objective(objective, out: torch.Tensor, y: torch.Tensor, config) -> float:
+def _batched_objective(
+    objective: Objective, out: torch.Tensor, y: torch.Tensor, config: TrainConfig
+) -> float:
     """The objective on validation batches, for the training curves only (not selection)."""
     with torch.no_grad():
         values = [
@@ -238,7 +257,13 @@ def _batched_objective(objective, out: torch.Tensor, y: torch.Tensor, config) ->
     return float(np.mean(values)) if values else float("nan")
 
 
-def _head_f1(embedder, classifier, x_or_e, y, on_embeddings: bool) -> float:
+def _head_f1(
+    embedder: nn.Module,
+    classifier: Classifier,
+    x_or_e: torch.Tensor,
+    y: torch.Tensor,
+    on_embeddings: bool,
+) -> float:
     net = classifier if on_embeddings else nn.Sequential(embedder, classifier)
     predicted = embed(net, x_or_e).argmax(1)
     return macro_f1(y.cpu().numpy(), predicted.cpu().numpy())
@@ -250,10 +275,19 @@ def _class_weighted_ce(y_fit: torch.Tensor, n_classes: int) -> nn.CrossEntropyLo
     return nn.CrossEntropyLoss(weight=weight / weight.sum() * (counts > 0).sum())
 
 
-def _train_classifier(embedder, classifier, x_fit, y_fit, x_val, y_val, config, history) -> None:
+def _train_classifier(
+    embedder: nn.Module,
+    classifier: Classifier,
+    x_fit: torch.Tensor,
+    y_fit: torch.Tensor,
+    x_val: torch.Tensor,
+    y_val: torch.Tensor,
+    config: TrainConfig,
+    history: dict[str, list[float]],
+) -> None:
     """The dense classifier on frozen embeddings, selected by validation macro-F1."""
     e_fit, e_val = embed(embedder, x_fit), embed(embedder, x_val)
-    loss_fn = _class_weighted_ce(y_fit, classifier.layers[-1].out_features)
+    loss_fn = _class_weighted_ce(y_fit, cast(nn.Linear, classifier.layers[-1]).out_features)
     optimizer = torch.optim.Adam(classifier.parameters(), lr=3e-3)
     generator = torch.Generator().manual_seed(config.seed)
     best, best_f1, waited = None, -1.0, 0
@@ -275,14 +309,25 @@ def _train_classifier(embedder, classifier, x_fit, y_fit, x_val, y_val, config, 
             waited += 1
             if waited >= 2 * config.patience:
                 break
+    # classifier_epochs ≥ 1 (not validated: 0 fails here as it always did); F1 ≥ 0 beats -1.
+    assert best is not None
     classifier.load_state_dict(best)
 
 
-def _finetune(embedder, classifier, x_fit, y_fit, x_val, y_val, config, history) -> None:
+def _finetune(
+    embedder: nn.Module,
+    classifier: Classifier,
+    x_fit: torch.Tensor,
+    y_fit: torch.Tensor,
+    x_val: torch.Tensor,
+    y_val: torch.Tensor,
+    config: TrainConfig,
+    history: dict[str, list[float]],
+) -> None:
     """Network and classifier trained jointly with cross-entropy at a small learning rate,
     starting from the frozen result and keeping it unless validation macro-F1 improves."""
     net = nn.Sequential(embedder, classifier)
-    loss_fn = _class_weighted_ce(y_fit, classifier.layers[-1].out_features)
+    loss_fn = _class_weighted_ce(y_fit, cast(nn.Linear, classifier.layers[-1]).out_features)
     optimizer = torch.optim.Adam(net.parameters(), lr=config.finetune_lr)
     generator = torch.Generator().manual_seed(config.seed + 1)
     best_f1 = max(history["classifier_val_f1"])

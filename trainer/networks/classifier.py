@@ -14,4 +14,5 @@ class Classifier(nn.Module):
         )
 
     def forward(self, embedding: torch.Tensor) -> torch.Tensor:
-        return self.layers(embedding)
+        scores: torch.Tensor = self.layers(embedding)  # a Module's call is Any to mypy
+        return scores

@@ -26,4 +26,5 @@ class Conv1DNet(nn.Module):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         # (batch, time, channel) → (batch, channel, time): convolve along time.
-        return self.head(self.features(x.transpose(1, 2)))
+        embedding: torch.Tensor = self.head(self.features(x.transpose(1, 2)))
+        return embedding

@@ -30,4 +30,5 @@ class Conv2DNet(nn.Module):
         )
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return self.head(self.features(x.unsqueeze(1)))
+        embedding: torch.Tensor = self.head(self.features(x.unsqueeze(1)))
+        return embedding

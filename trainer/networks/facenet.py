@@ -23,4 +23,5 @@ class FaceNet(nn.Module):
         )
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return self.layers(x)
+        embedding: torch.Tensor = self.layers(x)  # a Module's call is Any to mypy
+        return embedding

@@ -18,7 +18,8 @@ class PairwiseObjective(Objective):
         self.head = nn.Linear(dim, 1)
 
     def same_probability_logits(self, a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
-        return self.head(torch.abs(a - b)).squeeze(-1)
+        logits: torch.Tensor = self.head(torch.abs(a - b))  # a Module's call is Any to mypy
+        return logits.squeeze(-1)
 
     def compute(self, embeddings: torch.Tensor, labels: torch.Tensor) -> torch.Tensor:
         i, j = torch.triu_indices(len(labels), len(labels), offset=1, device=labels.device)
