@@ -17,7 +17,7 @@ from collections.abc import Iterable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Literal
+from typing import Any, Literal
 from urllib.parse import unquote
 
 import pyarrow as pa
@@ -130,7 +130,8 @@ class TableStore:
         return sorted(names)
 
 
-def _s3_filesystem(uri: str, options: dict[str, str]):  # type: ignore[no-untyped-def]
+def _s3_filesystem(uri: str, options: dict[str, str]) -> tuple[Any, str]:
+    # (a pyarrow S3FileSystem, the path in it); Any: pyarrow ships no type stubs.
     from pyarrow import fs
 
     endpoint = options.get("AWS_ENDPOINT_URL", "")

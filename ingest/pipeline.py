@@ -129,6 +129,7 @@ class RunIngest:
         self.topic = topic
         self.info = info
         self.spec = spec
+        # Never None: panda_topics hands on only the topics whose shape shape_for knows.
         self.shape: PandaShape = shape_for(topic.msgtype)  # type: ignore[assignment]
         self.source_bytes = log_size(reader.path)
 

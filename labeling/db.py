@@ -5,9 +5,11 @@ from __future__ import annotations
 import sqlite3
 from pathlib import Path
 
-from sqlalchemy import Engine, create_engine, event, inspect, text
+from sqlalchemy import Connection, Engine, create_engine, event, inspect, text
+from sqlalchemy.engine.interfaces import DBAPIConnection
 from sqlalchemy.exc import DBAPIError
 from sqlalchemy.orm import Session, sessionmaker
+from sqlalchemy.pool import ConnectionPoolEntry
 
 MIGRATIONS = Path(__file__).with_name("migrations")
 READONLY = "contactlab_readonly"
@@ -27,7 +29,7 @@ def make_engine(url: str, *, pool_size: int = 5, wait_s: float = 30.0) -> Engine
         engine = create_engine(url, connect_args={"timeout": wait_s}, **pool)
 
         @event.listens_for(engine, "connect")
-        def _sqlite_pragmas(dbapi_conn, _record):  # type: ignore[no-untyped-def]
+        def _sqlite_pragmas(dbapi_conn: sqlite3.Connection, _record: ConnectionPoolEntry) -> None:
             # Let SQLAlchemy, not the driver, open transactions, so "begin" below decides how.
             dbapi_conn.isolation_level = None
             cursor = dbapi_conn.cursor()
@@ -36,7 +38,7 @@ def make_engine(url: str, *, pool_size: int = 5, wait_s: float = 30.0) -> Engine
             cursor.close()
 
         @event.listens_for(engine, "begin")
-        def _begin(conn):  # type: ignore[no-untyped-def]
+        def _begin(conn: Connection) -> None:
             # Writers take the write lock up front: a read-then-write transaction (check
             # overlaps, then insert) cannot then lose a race to another writer mid-way.
             # Readers (see ``readonly``) begin deferred and never wait for writers (WAL).
@@ -47,7 +49,7 @@ def make_engine(url: str, *, pool_size: int = 5, wait_s: float = 30.0) -> Engine
     engine = create_engine(url, pool_pre_ping=True, **pool)
 
     @event.listens_for(engine, "connect")
-    def _lock_timeout(dbapi_conn, _record):  # type: ignore[no-untyped-def]
+    def _lock_timeout(dbapi_conn: DBAPIConnection, _record: ConnectionPoolEntry) -> None:
         # A row lock (``lock_run``'s FOR UPDATE) held elsewhere fails the wait, not hangs it.
         cursor = dbapi_conn.cursor()
         cursor.execute(f"SET lock_timeout = {max(int(wait_s * 1000), 1)}")

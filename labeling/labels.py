@@ -157,6 +157,7 @@ def import_labels(
     added = []
     for i, item in enumerate(intervals):
         try:
+            # Untrusted values: int() of a wrong type raises the TypeError caught below.
             start, end, label = int(item["start_ns"]), int(item["end_ns"]), str(item["label"])  # type: ignore[call-overload]
         except (KeyError, TypeError, ValueError) as err:
             raise InvalidLabelError(

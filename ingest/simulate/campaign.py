@@ -99,4 +99,5 @@ def write_campaign(out: Path, spec: CampaignSpec) -> Iterator[dict[str, object]]
 
 def read_manifest(out: Path) -> dict[str, object]:
     """The manifest of a finished campaign."""
-    return json.loads((out / MANIFEST).read_text())  # type: ignore[no-any-return]
+    manifest: dict[str, object] = json.loads((out / MANIFEST).read_text())
+    return manifest
