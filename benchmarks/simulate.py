@@ -29,7 +29,7 @@ from pathlib import Path
 from rosbags.rosbag1 import Writer
 from ingest.shapes import bundled_typestore
 from ingest.simulate import plan_run
-from ingest.simulate.writers import FRANKA_STATE, serialized_messages
+from ingest.simulate.messages import FRANKA_STATE, serialized_messages
 
 run = plan_run(float(sys.argv[1]), seed=1).collect()
 with Writer(Path(sys.argv[2])) as writer:

@@ -12,8 +12,7 @@ from click.testing import CliRunner, Result
 from api.cli import main
 from api.services.settings import Settings
 from api.services.workspace import Workspace
-from ingest.simulate import simulate_run, write_log
-from ingest.simulate.scenario import SimulatedRun
+from ingest.simulate import SimulatedRun, simulate_run, write_log
 
 SUFFIX = {"rosbag1": ".bag", "mcap": ".mcap", "rosbag2": ""}
 

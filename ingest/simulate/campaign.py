@@ -20,7 +20,8 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 
 from .errors import CampaignError
-from .scenario import PROFILES, plan_run
+from .profiles import PROFILES
+from .scenario import plan_run
 from .writers import FORMATS, write_log, write_truth
 
 DEFAULT_RUNS = {"source": 10, "target": 8}

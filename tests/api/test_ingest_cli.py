@@ -12,7 +12,7 @@ from rosbags.typesys import Stores, get_typestore
 
 from ingest.shapes import bundled_typestore
 from ingest.simulate import simulate_run, write_log
-from ingest.simulate.writers import FRANKA_STATE
+from ingest.simulate.messages import FRANKA_STATE
 
 
 def state(cli, data_dir: Path) -> tuple:

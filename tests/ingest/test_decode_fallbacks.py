@@ -11,7 +11,7 @@ from mcap.writer import CompressionType, Writer
 from ingest.decode import BulkDecoder, reference_decode
 from ingest.readers.base import RawBatch
 from ingest.shapes import bundled_typestore, shape_for
-from ingest.simulate.writers import FRANKA_ROBOT_STATE, serialized_messages
+from ingest.simulate.messages import FRANKA_ROBOT_STATE, serialized_messages
 
 
 def _messages(run, count: int) -> list[tuple[int, bytes]]:

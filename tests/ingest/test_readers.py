@@ -12,7 +12,7 @@ from rosbags.typesys import Stores, get_typestore
 from ingest.errors import ReaderNotOpenError
 from ingest.readers import Rosbag1Reader, open_log
 from ingest.shapes import bundled_typestore
-from ingest.simulate.writers import FRANKA_STATE, serialized_messages
+from ingest.simulate.messages import FRANKA_STATE, serialized_messages
 from tests.conftest import write_variant
 
 
@@ -78,7 +78,7 @@ def test_mcap_chunk_reader_matches_the_mcap_library(interleaved, tmp_path: Path,
     from mcap.reader import make_reader
     from mcap.writer import Writer as McapWriter
 
-    from ingest.simulate.writers import FRANKA_ROBOT_STATE
+    from ingest.simulate.messages import FRANKA_ROBOT_STATE
 
     path = tmp_path / "log.mcap"
     msgdef, _ = bundled_typestore(2).generate_msgdef(FRANKA_ROBOT_STATE.msgtype, ros_version=2)

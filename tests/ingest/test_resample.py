@@ -14,8 +14,7 @@ from ingest import pipeline
 from ingest.errors import InvalidLogError
 from ingest.pipeline import plan_log
 from ingest.resample import Timeline, Windower
-from ingest.simulate import write_log
-from ingest.simulate.scenario import SimulatedRun
+from ingest.simulate import SimulatedRun, write_log
 
 SPEC = WindowSpec()
 P = SPEC.period_ns

@@ -22,8 +22,8 @@ from rosbags.rosbag1 import Writer
 from dataset.schema import LABELS
 from ingest.shapes import bundled_typestore
 from ingest.simulate import panda, plan_run, simulate_run, write_log
-from ingest.simulate.scenario import trajectory
-from ingest.simulate.writers import FRANKA_STATE, serialized_messages
+from ingest.simulate.messages import FRANKA_STATE, serialized_messages
+from ingest.simulate.motion import trajectory
 
 # Real Panda statistics (200 Hz, tau_ext_hat_filtered, holding pose, hand contacts).
 REAL_QUIET_STD = {"joints 1-3": (0.18, 0.45), "joints 5-7": (0.002, 0.06)}  # Nm

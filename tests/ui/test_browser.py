@@ -160,7 +160,7 @@ def bag_on_topic(path: Path, seconds: float, topic: str) -> None:
     from rosbags.rosbag1 import Writer
 
     from ingest.shapes import bundled_typestore
-    from ingest.simulate.writers import FRANKA_STATE, serialized_messages
+    from ingest.simulate.messages import FRANKA_STATE, serialized_messages
 
     with Writer(path) as writer:
         conn = writer.add_connection(topic, FRANKA_STATE.msgtype, typestore=bundled_typestore(1))
