@@ -20,7 +20,8 @@ from .schema import (
     WindowSpec,
     window_schema,
 )
-from .storage import DataLayout, WindowsTable
+from .storage import DataLayout
+from .windows import WindowsTable
 
 __all__ = [
     "CHANNELS",

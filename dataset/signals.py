@@ -14,7 +14,7 @@ import pyarrow as pa
 
 from .errors import DatasetError
 from .schema import CHANNELS, N_CHANNELS, WindowSpec
-from .storage import WindowsTable
+from .windows import WindowsTable
 
 
 def run_signals(

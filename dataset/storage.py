@@ -1,32 +1,38 @@
-"""Where things live in the data directory, and the windows Delta table.
+"""Where things live: the data directory's layout, the table store (a folder or S3), reading.
 
 Layout of a data dir::
 
     contactlab.db            runs, labels, jobs, tokens (SQLite, unless a database URL is set)
     logs/<sha256>[.ext]      content-addressed raw logs (uploads)
     tables/windows/          Delta table of all windows, one atomic commit per ingest
+
+Writing a table is ``commits``' job; the windows table is ``windows.WindowsTable``.
 """
 
 from __future__ import annotations
 
-import fcntl
-import json
-import os
 import re
-from collections.abc import Iterable, Iterator
+from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Literal
-from urllib.parse import unquote
 
 import pyarrow as pa
 import pyarrow.compute as pc
-from deltalake import CommitProperties, DeltaTable, write_deltalake
+from deltalake import DeltaTable
 from deltalake.exceptions import DeltaError, TableNotFoundError
 
-from .errors import CorruptTableError, StorageError
-from .schema import WindowSpec, window_schema
+from .errors import CorruptTableError
+
+__all__ = [
+    "DataLayout",
+    "TableStore",
+    "copy_to_store",
+    "fetch_from_store",
+    "in_order",
+    "reading",
+    "s3_options_from_env",
+]
 
 
 @contextmanager
@@ -163,14 +169,9 @@ def copy_to_store(local: Path, uri: str, options: dict[str, str]) -> None:
     from pyarrow import fs as pafs
 
     s3, base = _s3_filesystem(uri, options)
-    if local.is_dir():
-        pafs.copy_files(
-            str(local), base, source_filesystem=pafs.LocalFileSystem(), destination_filesystem=s3
-        )
-    else:
-        pafs.copy_files(
-            str(local), base, source_filesystem=pafs.LocalFileSystem(), destination_filesystem=s3
-        )
+    pafs.copy_files(
+        str(local), base, source_filesystem=pafs.LocalFileSystem(), destination_filesystem=s3
+    )
 
 
 def fetch_from_store(uri: str, local: Path, options: dict[str, str]) -> None:
@@ -184,187 +185,6 @@ def fetch_from_store(uri: str, local: Path, options: dict[str, str]) -> None:
     )
 
 
-class WindowsTable:
-    """The Delta table holding every ingested window.
-
-    Writers take an exclusive lock on the table directory, so a failed append can delete the
-    data files it wrote before they were committed without touching another writer's files.
-    """
-
-    def __init__(self, store: TableStore, spec: WindowSpec = WindowSpec()) -> None:
-        self.store = store
-        self.uri = store.uri("windows")
-        self.spec = spec
-
-    def _table(self) -> DeltaTable | None:
-        try:
-            return self.store.table("windows")
-        except TableNotFoundError:
-            return None
-
-    def version(self) -> int | None:
-        """The current table version, or None before the first ingest."""
-        table = self._table()
-        return None if table is None else table.version()
-
-    def append(self, batches: Iterable[pa.RecordBatch], *, run_id: str) -> int:
-        """Append windows in one commit and return the new version.
-
-        ``batches`` may be a lazy generator (the ingest pipeline streams through here); if it
-        raises, nothing is committed and the files written so far are removed.
-        """
-        return atomic_write(
-            self.store,
-            ("windows",),
-            batches,
-            window_schema(self.spec, fixed_size=False),
-            mode="append",
-            description=json.dumps({"window": json.loads(self.spec.to_json())}),
-        )
-
-    def delete_run(self, run_id: str) -> None:
-        """Remove a run's windows (a compensating commit after a failed run record)."""
-        table = self._table()
-        if table is not None:
-            with write_lock(self.store.lock_path("windows")):
-                table.delete(f"run_id = '{_quote(run_id)}'")
-
-    def run_window_count(self, run_id: str) -> int:
-        table = self._table()
-        if table is None:
-            return 0
-        with reading("windows"):
-            rows: int = table.to_pyarrow_dataset().count_rows(filter=pc.field("run_id") == run_id)
-            return rows
-
-    def read_range(self, run_id: str, start_ns: int, end_ns: int) -> pa.Table:
-        """Windows of a run with any sample in [start_ns, end_ns), by time."""
-        table = self._table()
-        schema = window_schema(self.spec)
-        if table is None:
-            return schema.empty_table()
-        where = (
-            (pc.field("run_id") == run_id)
-            & (pc.field("t_end_ns") > start_ns)
-            & (pc.field("t_start_ns") < end_ns)
-        )
-        with reading("windows"):
-            data = table.to_pyarrow_dataset().to_table(filter=where)
-        return in_order(data, ["t_start_ns"]).select(schema.names).cast(schema)
-
-    def read_run(self, run_id: str, *, version: int | None = None) -> pa.Table:
-        """A run's windows sorted by time, with fixed-size features and the schema metadata."""
-        table = self._table()
-        schema = window_schema(self.spec)
-        if table is None:
-            return schema.empty_table()
-        with reading("windows"):
-            if version is not None:
-                table.load_as_version(version)
-            data = table.to_pyarrow_dataset().to_table(filter=pc.field("run_id") == run_id)
-        data = in_order(data, ["segment", "t_start_ns"])
-        return data.select(schema.names).cast(schema)
-
-
-@contextmanager
-def write_lock(lock_path: Path) -> Iterator[None]:
-    """One writer per table at a time (across processes on this machine)."""
-    lock_path.parent.mkdir(parents=True, exist_ok=True)
-    with lock_path.open("w") as lock:
-        fcntl.flock(lock, fcntl.LOCK_EX)
-        try:
-            yield
-        finally:
-            fcntl.flock(lock, fcntl.LOCK_UN)
-
-
-def atomic_write(
-    store: TableStore,
-    parts: tuple[str, ...],
-    batches: Iterable[pa.RecordBatch],
-    schema: pa.Schema,
-    *,
-    mode: Literal["append", "overwrite"],
-    description: str | None = None,
-    metadata: dict[str, str] | None = None,
-) -> int:
-    """Write ``batches`` as one Delta commit and return the table's new version.
-
-    If ``batches`` raises, or the write fails, nothing is committed, the data files written so
-    far are deleted, and the batches' own exception is re-raised (delta-rs would wrap it).
-    """
-    source_errors: list[BaseException] = []
-
-    def guarded() -> Iterator[pa.RecordBatch]:
-        try:
-            for batch in batches:
-                yield _to_table_batch(batch, schema)
-        except BaseException as err:
-            source_errors.append(err)
-            raise
-
-    reader = pa.RecordBatchReader.from_batches(schema, guarded())
-    uri = store.uri(*parts)
-    local = Path(uri) if store.is_local else None
-    with write_lock(store.lock_path(*parts)):
-        if local:
-            remove_orphans(local)
-        before = _data_files(local) if local else set()
-        try:
-            write_deltalake(
-                uri,
-                reader,
-                mode=mode,
-                description=description,
-                commit_properties=CommitProperties(custom_metadata=metadata) if metadata else None,
-                storage_options=store.storage_options,
-            )
-        except BaseException:
-            if local:  # on S3 the unreferenced files stay until a vacuum; the log never names them
-                _remove_uncommitted(local, before)
-            if source_errors:
-                raise source_errors[0] from None
-            raise
-        return store.table(*parts).version()
-
-
-def _remove_uncommitted(path: Path, before: set[str]) -> None:
-    try:
-        committed = {
-            os.path.normpath(p.removeprefix("file://")) for p in DeltaTable(str(path)).file_uris()
-        }
-    except TableNotFoundError:
-        committed = set()
-    for file in _data_files(path) - before:
-        if os.path.normpath(file) not in committed:
-            Path(file).unlink(missing_ok=True)
-
-
-def remove_orphans(path: Path) -> list[Path]:
-    """Delete data files a killed writer left: named by no commit and newer than the last one.
-
-    Only a writer holding the table's lock may call this. Files of old versions stay (every
-    commit still in the log names its files), so time travel is untouched.
-    """
-    log = path / "_delta_log"
-    commits = sorted(log.glob("*.json")) if log.is_dir() else []
-    named: set[str] = set()
-    for commit in commits:
-        for line in commit.read_text().splitlines():
-            action = json.loads(line) if line.strip() else {}
-            if "add" in action:
-                named.add(os.path.normpath(path / unquote(action["add"]["path"])))
-    last_commit = commits[-1].stat().st_mtime if commits else 0.0
-    orphans = [
-        Path(f)
-        for f in _data_files(path)
-        if os.path.normpath(f) not in named and Path(f).stat().st_mtime >= last_commit
-    ]
-    for orphan in orphans:
-        orphan.unlink(missing_ok=True)
-    return orphans
-
-
 def in_order(table: pa.Table, keys: list[str]) -> pa.Table:
     """``table`` sorted by ``keys``; free when it already is (tables are written in order).
 
@@ -375,23 +195,3 @@ def in_order(table: pa.Table, keys: list[str]) -> pa.Table:
     if pc.all(pc.equal(order, pa.array(range(len(order)), order.type))).as_py() in (True, None):
         return table
     return table.take(order)
-
-
-def _to_table_batch(batch: pa.RecordBatch, schema: pa.Schema) -> pa.RecordBatch:
-    if batch.schema.equals(schema):
-        return batch
-    try:
-        return batch.select(schema.names).cast(schema)
-    except (pa.ArrowInvalid, KeyError) as err:
-        raise StorageError(f"window batch does not match the table schema: {err}") from err
-
-
-def _data_files(path: Path) -> set[str]:
-    if not path.exists():
-        return set()
-    log = path / "_delta_log"  # checkpoints are Parquet too, and never data
-    return {str(p) for p in path.rglob("*.parquet") if log not in p.parents}
-
-
-def _quote(value: str) -> str:
-    return value.replace("'", "''")

@@ -23,9 +23,11 @@ import pyarrow as pa
 import pyarrow.compute as pc
 from deltalake.exceptions import TableNotFoundError
 
+from .commits import atomic_write
 from .errors import DatasetError, UnknownDatasetError
 from .schema import LABELS, WindowSpec, window_schema
-from .storage import TableStore, WindowsTable, atomic_write, in_order, reading
+from .storage import TableStore, in_order, reading
+from .windows import WindowsTable
 
 MANIFEST_KEY = "contactlab.manifest"
 ORDER = ["run_id", "segment", "t_start_ns"]  # the row order of every dataset version

@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 from deltalake import DeltaTable
 
-from dataset.storage import remove_orphans
+from dataset.commits import remove_orphans
 
 
 @pytest.fixture
