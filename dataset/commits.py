@@ -16,13 +16,17 @@ from typing import Literal
 from urllib.parse import unquote
 
 import pyarrow as pa
-from deltalake import CommitProperties, DeltaTable, write_deltalake
+from deltalake import CommitProperties, DeltaTable, WriterProperties, write_deltalake
 from deltalake.exceptions import TableNotFoundError
 
 from .errors import StorageError
 from .storage import TableStore
 
 __all__ = ["atomic_write", "remove_orphans", "write_lock"]
+
+# Readers decode a Parquet row group whole: a window's features are 3 KB, so 4,096 rows keep
+# one row group near 13 MB (decoded, a few times that) however large the table grows.
+ROW_GROUP_ROWS = 4096
 
 
 @contextmanager
@@ -77,6 +81,7 @@ def atomic_write(
                 description=description,
                 commit_properties=CommitProperties(custom_metadata=metadata) if metadata else None,
                 storage_options=store.storage_options,
+                writer_properties=WriterProperties(max_row_group_size=ROW_GROUP_ROWS),
             )
         except BaseException:
             if local:  # on S3 the unreferenced files stay until a vacuum; the log never names them

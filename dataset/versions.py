@@ -13,7 +13,7 @@ import hashlib
 import itertools
 import json
 import re
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from datetime import UTC, datetime
 from typing import Any
@@ -133,6 +133,34 @@ def read_version(
     data = data.slice(offset, None if end is None else max(end - offset, 0))
     schema = dataset_schema()
     return data.select(schema.names).cast(schema)
+
+
+def version_batches(
+    tables_dir: TableStore,
+    name: str,
+    version: int,
+    *,
+    split: str | None = None,
+    columns: list[str] | None = None,
+) -> Iterator[pa.RecordBatch]:
+    """The rows of one version as stored, a record batch at a time: memory is one batch.
+
+    Builds write every version in ``ORDER``, so the stored order is normally ``read_version``'s;
+    a reader that needs that order checks the keys (see ``trainer.data.load_windows``).
+    """
+    get_manifest(tables_dir, name, version)
+    table = tables_dir.table("datasets", name, version=version - 1)
+    with reading(f"datasets/{name}"):
+        data = table.to_pyarrow_dataset()
+        where = pc.field("split") == split if split else None
+        # No read-ahead: memory is one batch, not the scanner's queue of them.
+        yield from data.to_batches(
+            columns=columns,
+            filter=where,
+            use_threads=False,
+            batch_readahead=0,
+            fragment_readahead=0,
+        )
 
 
 def build_version(

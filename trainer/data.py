@@ -10,7 +10,7 @@ import pyarrow as pa
 
 from dataset.schema import CLASSES_3, LABEL_TO_CLASS_3, LABELS, N_CHANNELS, WINDOW_SAMPLES
 from dataset.storage import TableStore
-from dataset.versions import read_version
+from dataset.versions import ORDER, version_batches
 
 from .errors import TrainerError
 
@@ -39,24 +39,45 @@ def classes_for(target: str) -> tuple[str, ...]:
 def load_windows(
     tables_dir: TableStore, name: str, version: int, split: str | None, target: str
 ) -> Windows:
+    """A split's windows, streamed batch by batch into one array: the features are held once.
+
+    Rows come in the version's stable order (run, segment, start time); a version stored out
+    of that order is put in it here, at the cost of one copy of the features.
+    """
     classes = classes_for(target)
-    table = read_version(tables_dir, name, version, split=split)
-    n = table.num_rows
-    # Chunk by chunk into one numpy array: no combined copy of the column, and none of the
-    # table's Arrow memory outlives it (Arrow's pool keeps freed memory unless told).
+    # First the small key columns (how many rows, in what order), then the features, batch
+    # by batch straight into their place: both passes scan the same files in the same order.
+    keys: dict[str, list[np.ndarray]] = {key: [] for key in (*ORDER, "label")}
+    for batch in version_batches(tables_dir, name, version, split=split, columns=list(keys)):
+        for key in keys:
+            keys[key].append(batch.column(key).to_numpy(zero_copy_only=False))
+    columns = {k: np.concatenate(v) if v else np.empty(0, object) for k, v in keys.items()}
+    n = len(columns["label"])
     x = np.empty((n, WINDOW_SAMPLES, N_CHANNELS), dtype=np.float32)
     offset = 0
-    for chunk in table.column("features").chunks:
-        values = chunk.flatten().to_numpy().reshape(len(chunk), WINDOW_SAMPLES, N_CHANNELS)
-        x[offset : offset + len(chunk)] = values
-        offset += len(chunk)
-    labels = table.column("label").to_pylist()
+    for batch in version_batches(tables_dir, name, version, split=split, columns=["features"]):
+        values = batch.column("features").flatten().to_numpy(zero_copy_only=False)
+        x[offset : offset + batch.num_rows] = values.reshape(-1, WINDOW_SAMPLES, N_CHANNELS)
+        offset += batch.num_rows
+    if offset != n:
+        raise TrainerError(f"{name}@{version} changed while it was read ({offset} vs {n} rows)")
+    order = stable_order(columns["run_id"], columns["segment"], columns["t_start_ns"])
+    if order is not None:
+        x = x[order]
+        columns = {k: v[order] for k, v in columns.items()}
+    labels = columns["label"].tolist()
     names = [LABEL_TO_CLASS_3[label] for label in labels] if target == "3class" else labels
     y = np.array([classes.index(c) for c in names], dtype=np.int64)
-    run_ids = np.array(table.column("run_id").to_pylist(), dtype=object)
-    del table
-    pa.default_memory_pool().release_unused()
-    return Windows(x, y, run_ids)
+    pa.default_memory_pool().release_unused()  # Arrow's pool keeps freed memory unless told
+    return Windows(x, y, columns["run_id"].astype(object))
+
+
+def stable_order(
+    run_ids: np.ndarray, segments: np.ndarray, starts: np.ndarray
+) -> np.ndarray | None:
+    """The permutation that sorts rows by (run, segment, start); None if they already are."""
+    order = np.lexsort((starts, segments, run_ids.astype(str)))
+    return None if np.array_equal(order, np.arange(len(order))) else order
 
 
 @dataclass
