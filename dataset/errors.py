@@ -5,7 +5,7 @@ class BadInputError(Exception):
     """The caller's input cannot be used; the message says why in one line.
 
     Every package's own error base derives from it, so the CLI exits 2 and the HTTP API
-    answers 4xx for all of them (the table is ``api.services.errors.STATUS``).
+    answers 4xx for all of them (the table is ``api.services.errors.ERRORS``).
     """
 
 

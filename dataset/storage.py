@@ -12,6 +12,8 @@ Writing a table is ``commits``' job; the windows table is ``windows.WindowsTable
 from __future__ import annotations
 
 import re
+import shutil
+import uuid
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
@@ -182,9 +184,17 @@ def fetch_from_store(uri: str, local: Path, options: dict[str, str]) -> None:
 
     s3, base = _s3_filesystem(uri, options)
     local.parent.mkdir(parents=True, exist_ok=True)
-    pafs.copy_files(
-        base, str(local), source_filesystem=s3, destination_filesystem=pafs.LocalFileSystem()
-    )
+    # Into a hidden name first, then one rename: a worker killed mid-copy leaves no entry that
+    # looks whole (start-up removes the ``.incoming-`` leftovers).
+    partial = local.with_name(f".incoming-fetch-{uuid.uuid4().hex}-{local.name}")
+    try:
+        pafs.copy_files(
+            base, str(partial), source_filesystem=s3, destination_filesystem=pafs.LocalFileSystem()
+        )
+        partial.rename(local)
+    except BaseException:
+        shutil.rmtree(partial) if partial.is_dir() else partial.unlink(missing_ok=True)
+        raise
 
 
 def in_order(table: pa.Table, keys: list[str]) -> pa.Table:

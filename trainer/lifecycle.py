@@ -27,7 +27,7 @@ if TYPE_CHECKING:
 
 
 def fit_and_score(
-    tables_dir: TableStore,
+    tables: TableStore,
     dataset: str,
     version: int,
     config: TrainConfig,
@@ -48,10 +48,10 @@ def fit_and_score(
     from .train import train
 
     config.validate()
-    manifest = get_manifest(tables_dir, dataset, version)
+    manifest = get_manifest(tables, dataset, version)
     classes = classes_for(config.target)
-    train_windows = load_windows(tables_dir, dataset, version, "train", config.target)
-    test_windows = load_windows(tables_dir, dataset, version, "test", config.target)
+    train_windows = load_windows(tables, dataset, version, "train", config.target)
+    test_windows = load_windows(tables, dataset, version, "test", config.target)
     if len(test_windows) == 0:
         raise TrainerError(
             f"{dataset}@{version} has no test windows: build it from more runs "
@@ -253,3 +253,18 @@ def evaluate_model(
     }
     result["run_id"] = registry.log_evaluation(result, manifest, dataset_path(tables, dataset))
     return result
+
+
+def predict_registered(
+    registry: Registry, name: str, version: int | None, x: np.ndarray
+) -> tuple[int, tuple[str, ...], np.ndarray]:
+    """A registered version's (default: the champion's) class probabilities for windows
+    ``x`` of shape (n, 28, 28): (version number, class names, probabilities)."""
+    from .evaluate import predict
+    from .export import load
+    from .registry import ModelRef
+
+    number, _ = registry.version(ModelRef(name, version, None if version else "champion"))
+    module, meta = load(registry.artifact(name, number))
+    probs, _ = predict(module, x)
+    return number, tuple(meta["classes"]), probs

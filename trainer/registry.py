@@ -181,6 +181,10 @@ class Registry:
             raise UnknownModelError(f"no model {ref.name}@{ref.alias or ref.version}") from err
         return int(mv.version), mv
 
+    def names(self) -> list[str]:
+        """The registered models' names, sorted."""
+        return sorted(m.name for m in self.client.search_registered_models())
+
     def champion(self, name: str) -> int | None:
         try:
             return self.version(ModelRef(name, None, CHAMPION))[0]

@@ -16,8 +16,8 @@ from ..services.settings import Settings
 from ..services.workspace import Workspace
 from .main import Output, common, main, progress_bar, with_workspace
 
-FORMATS = ("rosbag1", "rosbag2", "mcap")
-ROBOTS = ("source", "target")
+FORMATS = ("rosbag1", "rosbag2", "mcap")  # as ingest.simulate names them (not imported: numpy
+ROBOTS = ("source", "target")  # and scipy would load for every command); a test keeps them equal
 
 
 @main.command()

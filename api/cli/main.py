@@ -21,6 +21,7 @@ from tqdm import tqdm
 from ingest import RunIngest
 
 from ..services.errors import exit_code
+from ..services.errors import one_line as error_line
 from ..services.settings import Settings
 from ..services.workspace import Workspace
 
@@ -44,8 +45,10 @@ class ContactlabGroup(click.Group):
 
 
 def one_line(err: BaseException) -> str:
-    text = str(err.message if isinstance(err, click.BadParameter) else err)
-    return " ".join(text.split()) or type(err).__name__
+    """The error's reason on one line (click's own message for a bad option)."""
+    return error_line(
+        click.ClickException(err.message) if isinstance(err, click.BadParameter) else err
+    )
 
 
 class Output:

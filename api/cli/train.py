@@ -8,7 +8,7 @@ from typing import Any
 import click
 from tqdm import tqdm
 
-from trainer.vocabulary import ARCHITECTURES, HEADS, OBJECTIVES, TARGETS
+from trainer.vocabulary import ARCHITECTURES, HEADS, OBJECTIVES, SPLITS, TARGETS
 
 from ..services.workspace import Workspace
 from .main import Output, choice, fraction_bar, main, with_workspace
@@ -67,7 +67,7 @@ def train(
 @main.command()
 @click.option("--model", "model_ref", required=True, help="NAME, NAME@VERSION or NAME@champion.")
 @DATASET
-@click.option("--split", type=click.Choice(["test", "all"]), default="test", show_default=True)
+@click.option("--split", type=choice(SPLITS), default="test", show_default=True)
 @with_workspace
 def evaluate(ws: Workspace, output: Output, model_ref: str, dataset_ref: str, split: str) -> None:
     """Score a registered model on a dataset version without retraining."""

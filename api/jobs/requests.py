@@ -19,6 +19,12 @@ if TYPE_CHECKING:  # torch loads in the worker's training process, not at import
 RECIPE = ("arch", "loss", "target", "epochs", "seed", "head")
 
 
+def _stored_recipe(params: dict[str, Any]) -> dict[str, Any]:
+    """A stored job's recipe; jobs queued before recipes were nested kept it flat."""
+    recipe = params.get("recipe")
+    return dict(recipe) if recipe is not None else {k: params[k] for k in RECIPE if k in params}
+
+
 def _recipe(recipe: dict[str, Any]) -> TrainConfig:
     from trainer.errors import TrainerError
     from trainer.train import TrainConfig
@@ -55,7 +61,9 @@ class IngestJob:
 
 @dataclass(frozen=True)
 class BuildJob:
-    """The next version of a dataset, from the windows table and labels as they stood."""
+    """The next version of a dataset. The build reads the windows table and labels current when
+    it runs; the state at submit time only keys the job, so asking again before anything
+    changed finds the same job."""
 
     kind: ClassVar[str] = "dataset_build"
     request: BuildRequest
@@ -102,7 +110,7 @@ class TrainJob:
 
     @classmethod
     def from_params(cls, params: dict[str, Any]) -> TrainJob:
-        return cls(params["dataset"], params["version"], params.get("recipe", {}))
+        return cls(params["dataset"], params["version"], _stored_recipe(params))
 
 
 @dataclass(frozen=True)
@@ -129,7 +137,7 @@ class RetrainJob:
 
     @classmethod
     def from_params(cls, params: dict[str, Any]) -> RetrainJob:
-        return cls(params["dataset"], params["label_revision"], params.get("recipe", {}))
+        return cls(params["dataset"], params["label_revision"], _stored_recipe(params))
 
 
 JobRequest = IngestJob | BuildJob | TrainJob | RetrainJob

@@ -133,7 +133,7 @@ class Worker:
         try:
             result = self.handlers[kind](job_id, job_request(kind, params))
         except JobStoppedError as err:
-            self._finish(job_id, error=str(err))
+            self._finish(job_id, error=self.ws.settings.without_paths(str(err)))
         except Exception as err:
             if status_for(err) is None:
                 log.error("job %s failed:\n%s", job_id, traceback.format_exc())

@@ -10,7 +10,7 @@ from api.jobs.retrain import DEFAULT_POLICY
 from trainer.data import TARGETS as TARGET_CLASSES
 from trainer.networks import NETWORKS
 from trainer.objectives import LOSSES, make_objective
-from trainer.vocabulary import ARCHITECTURES, HEADS, OBJECTIVES, TARGETS
+from trainer.vocabulary import ARCHITECTURES, HEADS, OBJECTIVES, SPLITS, TARGETS
 
 
 def choices(command: str, option: str) -> list[str]:
@@ -36,3 +36,11 @@ def test_the_cli_and_the_http_schema_offer_exactly_the_vocabulary() -> None:
     assert choices("train", "head") == list(HEADS) == enum("head")
     assert DEFAULT_POLICY["arch"] in ARCHITECTURES and DEFAULT_POLICY["loss"] in OBJECTIVES
     assert DEFAULT_POLICY["target"] in TARGETS
+
+
+def test_the_simulate_command_offers_the_simulators_formats_and_robots() -> None:
+    from ingest.simulate import FORMATS, PROFILES
+
+    assert choices("simulate", "fmt") == list(FORMATS)
+    assert choices("simulate", "robot") == list(PROFILES)
+    assert choices("evaluate", "split") == list(SPLITS)
