@@ -23,8 +23,7 @@ def create_app(settings: Settings, *, run_worker: bool = True) -> FastAPI:
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         ws = Workspace(settings)
-        if run_worker:  # a --no-worker API must not fail the jobs a live worker is running
-            start_up(ws)
+        start_up(ws)
         app.state.workspace = ws
         worker = Worker(ws) if run_worker else None
         app.state.worker = worker
@@ -45,10 +44,9 @@ def create_app(settings: Settings, *, run_worker: bool = True) -> FastAPI:
         docs_url=None,  # served by the UI from local files (see api.http.ui)
         redoc_url=None,
     )
-    # Middleware added last runs first: the headers wrap everything, the body limit's 413 too.
-    app.add_middleware(BodyLimit, settings=settings)  # bodies bounded before any route reads
     app.add_middleware(SecurityHeaders)
     errors.install(app)
+    app.add_middleware(BodyLimit, settings=settings)  # bodies bounded before any route reads
     app.include_router(api_router)
     app.include_router(ui_router)
     return app

@@ -237,11 +237,8 @@ class ModelVersionPublic(BaseModel):
     )
 
 
-Window = Annotated[list[float], Field(min_length=784, max_length=784)]  # row-major 28 × 28
-
-
 class PredictRequest(Body):
-    windows: list[Window] = Field(min_length=1, max_length=4096)
+    windows: list[list[float]] = Field(min_length=1, max_length=4096)
     version: int | None = Field(None, description="default: the champion")
 
 

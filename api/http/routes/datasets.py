@@ -10,7 +10,7 @@ from labeling import latest_revision
 
 from ...jobs import queue
 from ...jobs.requests import BuildJob
-from ..deps import Admin, Viewer, WorkspaceDep
+from ..deps import Admin, SessionDep, Viewer, WorkspaceDep
 from ..payloads import WINDOW_RESPONSES, WindowFormat, windows_response
 from ..schemas import INT64_MAX, DatasetBuild, DatasetPublic, JobAccepted, Manifest, errors
 
@@ -18,22 +18,19 @@ router = APIRouter(prefix="/datasets", tags=["datasets"], responses=errors(401, 
 
 
 @router.post("/{name}/versions", response_model=JobAccepted, status_code=202)
-def build(name: str, body: DatasetBuild, ws: WorkspaceDep, _: Admin) -> JobAccepted:
+def build(
+    name: str, body: DatasetBuild, ws: WorkspaceDep, session: SessionDep, _: Admin
+) -> JobAccepted:
     """Build the next version in a background job.
 
     The job is keyed by the request and the state it reads (windows table version, label
-    revision): asking again before anything changed returns the same job. The state is read
-    before the write turn is taken; only the submit holds it.
+    revision): asking again before anything changed returns the same job.
     """
     runs = tuple(body.runs) if body.runs is not None else None
     request = BuildRequest(name, runs, body.policy, body.split, body.test_fraction, body.seed)
     request.validate()
-    windows_version = ws.windows.version()
-    with ws.reader() as session:
-        revision = latest_revision(session)
-    with ws.session() as session:
-        job = queue.enqueue(session, BuildJob(request, windows_version, revision))
-        return JobAccepted(job_id=job.id)
+    job = BuildJob(request, ws.windows.version(), latest_revision(session))
+    return JobAccepted(job_id=queue.enqueue(session, job).id)
 
 
 @router.get("", response_model=list[DatasetPublic])

@@ -5,18 +5,16 @@ from __future__ import annotations
 from typing import Any, Literal
 
 import numpy as np
-from fastapi import APIRouter
+from fastapi import APIRouter, HTTPException
 from fastapi.responses import FileResponse
 
 from dataset.versions import get_manifest
 from labeling import require_run
-from trainer.errors import UnknownModelError
-from trainer.registry import ModelRef
 
 from ...jobs import queue
 from ...jobs.requests import RECIPE, TrainJob
 from ...services.training import registry_for
-from ..deps import Admin, ReaderDep, Viewer, WorkspaceDep
+from ..deps import Admin, ReaderDep, SessionDep, Viewer, WorkspaceDep
 from ..schemas import (
     JobAccepted,
     ModelVersionPublic,
@@ -31,37 +29,42 @@ router = APIRouter(tags=["models"], responses=errors(401, 403, 422, 404))
 
 
 @router.post("/training-jobs", response_model=JobAccepted, status_code=202)
-def start_training(body: TrainingRequest, ws: WorkspaceDep, _: Admin) -> JobAccepted:
+def start_training(
+    body: TrainingRequest, ws: WorkspaceDep, session: SessionDep, _: Admin
+) -> JobAccepted:
     """Train, evaluate and register a model in a background job (progress per epoch).
 
-    The same recipe on the same dataset version is the same job: a retry gets its id. The
-    dataset is looked up before the write turn is taken, and only the submit holds it.
+    The same recipe on the same dataset version is the same job: a retry gets its id.
     """
     manifest = get_manifest(ws.tables, body.dataset, body.version)
     job = TrainJob(body.dataset, manifest["version"], body.model_dump(include=set(RECIPE)))
-    with ws.session() as session:
-        return JobAccepted(job_id=queue.enqueue(session, job).id)
+    job.config()  # refused now, not when the worker gets to it
+    return JobAccepted(job_id=queue.enqueue(session, job).id)
+
+
+def _registry(ws):  # type: ignore[no-untyped-def]
+    return registry_for(ws.settings)
 
 
 @router.get("/models", response_model=list[str])
 def models(ws: WorkspaceDep, _: Viewer) -> list[str]:
-    return registry_for(ws.settings).names()
+    return sorted(m.name for m in _registry(ws).client.search_registered_models())
 
 
 @router.get("/models/{name}/versions", response_model=list[ModelVersionPublic])
 def versions(name: str, ws: WorkspaceDep, _: Viewer) -> list[dict[str, Any]]:
-    rows = registry_for(ws.settings).versions(name)
+    rows = _registry(ws).versions(name)
     if not rows:
-        raise UnknownModelError(f"no model {name}")
+        raise HTTPException(404, f"no model {name}")
     return rows
 
 
 @router.get("/models/{name}/champion", response_model=ModelVersionPublic)
 def champion(name: str, ws: WorkspaceDep, _: Viewer) -> dict[str, Any]:
-    for row in registry_for(ws.settings).versions(name):
+    for row in _registry(ws).versions(name):
         if row["champion"]:
             return row
-    raise UnknownModelError(f"model {name} has no champion")
+    raise HTTPException(404, f"model {name} has no champion")
 
 
 @router.get(
@@ -82,7 +85,7 @@ def artifact(
     _: Viewer,
     format: Literal["torchscript", "onnx"] = "torchscript",
 ) -> FileResponse:
-    path = registry_for(ws.settings).artifact(name, version, format)
+    path = _registry(ws).artifact(name, version, format)
     suffix = ".onnx" if format == "onnx" else ".pt"
     return FileResponse(
         path, media_type="application/octet-stream", filename=f"{name}-v{version}{suffix}"
@@ -92,17 +95,25 @@ def artifact(
 @router.post("/models/{name}/predict", response_model=Prediction)
 def predict(name: str, body: PredictRequest, ws: WorkspaceDep, _: Viewer) -> Prediction:
     """Windows (row-major 28 × 28 = 784 values each) in, class probabilities out."""
-    from trainer.lifecycle import predict_registered
+    from trainer.evaluate import predict as run_model
+    from trainer.export import load
+    from trainer.registry import ModelRef
 
-    x = np.asarray(body.windows, dtype=np.float32).reshape(-1, 28, 28)  # the schema: 784 each
-    registry = registry_for(ws.settings)
-    number, classes, probs = predict_registered(registry, name, body.version, x)
+    registry = _registry(ws)
+    number, _mv = registry.version(
+        ModelRef(name, body.version, None if body.version else "champion")
+    )
+    module, meta = load(registry.artifact(name, number))
+    x = np.asarray(body.windows, dtype=np.float32)
+    if x.ndim != 2 or x.shape[1] != 784 or not np.isfinite(x).all():
+        raise HTTPException(422, "windows must be finite lists of 784 values (28 × 28, row-major)")
+    probs, _ = run_model(module, x.reshape(-1, 28, 28))
     return Prediction(
         model=name,
         version=number,
-        classes=list(classes),
+        classes=meta["classes"],
         probabilities=probs.round(6).tolist(),
-        predicted=[classes[i] for i in probs.argmax(axis=1)],
+        predicted=[meta["classes"][i] for i in probs.argmax(axis=1)],
     )
 
 
@@ -116,8 +127,8 @@ PLOTS = ("confusion_matrix.png", "embedding_pca.png", "training_curves.png")
 )
 def plot(name: str, version: int, plot: str, ws: WorkspaceDep, _: Viewer) -> FileResponse:
     if plot not in PLOTS:
-        raise UnknownModelError(f"no plot {plot}; plots are {', '.join(PLOTS)}")
-    return FileResponse(registry_for(ws.settings).plot(name, version, plot), media_type="image/png")
+        raise HTTPException(404, f"no plot {plot}; plots are {', '.join(PLOTS)}")
+    return FileResponse(_registry(ws).plot(name, version, plot), media_type="image/png")
 
 
 @router.get("/runs/{run_id}/predictions", response_model=list[WindowPrediction])
@@ -131,17 +142,22 @@ def run_predictions(
     end_ns: int | None = None,
 ) -> list[WindowPrediction]:
     """The champion's class for each window of a run in a time range (pre-labelling)."""
-    from trainer.lifecycle import predict_registered
+    from trainer.evaluate import predict as run_model
+    from trainer.export import load
+    from trainer.registry import ModelRef
 
     found = require_run(session, run_id)
     start = found.t_start_ns if start_ns is None else start_ns
     end = found.t_end_ns + 1 if end_ns is None else end_ns
+    registry = _registry(ws)
+    number, _mv = registry.version(ModelRef(model, None, "champion"))
+    module, meta = load(registry.artifact(model, number))
     table = ws.windows.read_range(run_id, start, end)
     if table.num_rows == 0:
-        registry_for(ws.settings).version(ModelRef(model, None, "champion"))  # 404 if none
         return []
     x = table.column("features").combine_chunks().flatten().to_numpy().reshape(-1, 28, 28)
-    _, classes, probs = predict_registered(registry_for(ws.settings), model, None, x)
+    probs, _ = run_model(module, x)
+    classes = meta["classes"]
     return [
         WindowPrediction(t_start_ns=s, t_end_ns=e, predicted=classes[i], probability=float(p.max()))
         for s, e, i, p in zip(
