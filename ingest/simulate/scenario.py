@@ -16,6 +16,7 @@ recorded logs show.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import TypedDict, Unpack
 
 import numpy as np
 
@@ -24,7 +25,7 @@ from .motion import plan_segments
 from .profiles import PROFILES
 from .simulation import SimulatedRun, Simulation
 
-__all__ = ["TASKS", "plan_run", "simulate_run"]
+__all__ = ["TASKS", "RunOptions", "plan_run", "simulate_run"]
 
 TASKS = ("pick_place", "hold")
 
@@ -78,27 +79,19 @@ def plan_run(
     )
 
 
-def simulate_run(
-    duration_s: float,
-    *,
-    seed: int = 0,
-    robot: str = "source",
-    rate_hz: float = 1000.0,
-    start_ns: int | None = None,
-    pauses: Sequence[tuple[float, float]] = (),
-    task: str = "pick_place",
-    held: bool = False,
-    payload_error_kg: float = 0.0,
-) -> SimulatedRun:
+class RunOptions(TypedDict, total=False):
+    """``plan_run``'s keyword options, shared by ``simulate_run``."""
+
+    seed: int
+    robot: str
+    rate_hz: float
+    start_ns: int | None
+    pauses: Sequence[tuple[float, float]]
+    task: str
+    held: bool
+    payload_error_kg: float
+
+
+def simulate_run(duration_s: float, **options: Unpack[RunOptions]) -> SimulatedRun:
     """Simulate ``duration_s`` seconds in memory (for long runs, ``plan_run(...).chunks()``)."""
-    return plan_run(
-        duration_s,
-        seed=seed,
-        robot=robot,
-        rate_hz=rate_hz,
-        start_ns=start_ns,
-        pauses=pauses,
-        task=task,
-        held=held,
-        payload_error_kg=payload_error_kg,
-    ).collect()
+    return plan_run(duration_s, **options).collect()

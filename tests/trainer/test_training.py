@@ -10,35 +10,22 @@ import numpy as np
 import pytest
 import torch
 
-from api.services.datasets import build_dataset
-from api.services.ingest import ingest_path
 from api.services.settings import Settings
 from api.services.training import evaluate_model, registry_for, train_model
 from api.services.workspace import Workspace
-from dataset.versions import BuildRequest
-from ingest.simulate import simulate_run, write_log
-from labeling import import_labels
 from trainer.data import Normalizer, classes_for, load_windows
 from trainer.errors import TrainerError
 from trainer.export import load
 from trainer.train import TrainConfig
+
+from .simulated import build_source_and_target
 
 
 @pytest.fixture(scope="module")
 def trained(tmp_path_factory):
     root = tmp_path_factory.mktemp("train")
     ws = Workspace(Settings(data_dir=root / "data"))
-    for robot, seeds in (("source", (1, 2, 3)), ("target", (7,))):
-        ids = []
-        for seed in seeds:
-            sim = simulate_run(25.0, seed=seed, robot=robot)
-            path = root / f"{robot}{seed}.bag"
-            write_log(sim, path, "rosbag1")
-            (outcome,) = ingest_path(ws, path, robot=robot)
-            with ws.session() as session:
-                import_labels(session, outcome.run.run_id, sim.truth, "truth")
-            ids.append(outcome.run.run_id)
-        build_dataset(ws, BuildRequest(robot, tuple(ids)))
+    build_source_and_target(ws, root, 25.0)
     config = TrainConfig(arch="conv1d", loss="triplet", epochs=3, seed=0)
     first = train_model(ws, "source", None, config)
     second = train_model(ws, "source", 1, config)  # same recipe and seed: the same scores
