@@ -1,5 +1,8 @@
 """Errors raised by the dataset package, and the base of every "your input" error."""
 
+import difflib
+from collections.abc import Iterable
+
 
 class BadInputError(Exception):
     """The caller's input cannot be used; the message says why in one line.
@@ -23,3 +26,11 @@ class UnknownDatasetError(DatasetError):
 
 class CorruptTableError(StorageError):
     """A stored table is damaged (a data file missing, its log unreadable): not the user's fault."""
+
+
+def did_you_mean(name: str, known: Iterable[str]) -> str:
+    """``"; did you mean 'x'?"`` for the closest known names, or "" when none is close."""
+    close = difflib.get_close_matches(name, list(known), n=3, cutoff=0.6)
+    if not close:
+        return ""
+    return "; did you mean " + " or ".join(repr(c) for c in close) + "?"

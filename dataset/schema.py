@@ -1,4 +1,5 @@
-"""Window layout, channel names and the label vocabulary (paper, section II.C).
+"""Window layout, channel names and units, the label vocabulary (paper, section II.C), and
+the metadata that lets a table describe itself to any Arrow, Delta or Parquet reader.
 
 A window is 28 consecutive samples of 28 channels on a uniform 200 Hz grid, stored row-major
 as (time, channel): ``features[k * 28 + c]`` is channel ``c`` at sample ``k``.
@@ -19,6 +20,8 @@ N_JOINTS = 7
 # with e = q_d - q and e_dot = dq_d - dq.
 CHANNEL_GROUPS = ("tau_J", "tau_ext", "e", "e_dot")
 CHANNELS = tuple(f"{group}_{j}" for group in CHANNEL_GROUPS for j in range(1, N_JOINTS + 1))
+GROUP_UNITS = {"tau_J": "N*m", "tau_ext": "N*m", "e": "rad", "e_dot": "rad/s"}
+UNITS = tuple(GROUP_UNITS[group] for group in CHANNEL_GROUPS for _ in range(N_JOINTS))
 N_CHANNELS = len(CHANNELS)
 WINDOW_FEATURES = WINDOW_SAMPLES * N_CHANNELS
 
@@ -69,18 +72,65 @@ class WindowSpec:
         return json.dumps(asdict(self), sort_keys=True)
 
 
-def window_schema(spec: WindowSpec = WindowSpec(), *, fixed_size: bool = True) -> pa.Schema:
-    """Arrow schema of a windows payload.
+# The version of the tables' layout and metadata, written into every table, field and export.
+# Version 1 is every table from before it (no field metadata, no label vocabulary): those read
+# as before, and new appends to them keep their old Delta schema.
+SCHEMA_VERSION = 2
 
-    ``fixed_size`` gives ``FixedSizeList<float32, 784>`` (exports, HTTP); Delta Lake has no
-    fixed-size list type, so the table itself stores a plain list of the same values.
+
+def layout(spec: WindowSpec = WindowSpec()) -> str:
+    return f"row-major (time {spec.samples}, channel {N_CHANNELS})"
+
+
+def features_metadata(spec: WindowSpec = WindowSpec()) -> dict[str, str]:
+    """What a reader needs to turn the 784 numbers back into a window, on the field itself.
+
+    Only what is fixed for a table: Delta refuses an append whose field metadata differs from
+    the table's, and the stride may differ between ingests (each commit records its own).
+    """
+    return {
+        "contactlab.schema_version": str(SCHEMA_VERSION),
+        "contactlab.shape": json.dumps([spec.samples, N_CHANNELS]),
+        "contactlab.layout": layout(spec),
+        "contactlab.channels": json.dumps(list(CHANNELS)),
+        "contactlab.units": json.dumps(list(UNITS)),
+        "contactlab.rate_hz": str(spec.rate_hz),
+    }
+
+
+def features_field(spec: WindowSpec = WindowSpec(), *, fixed_size: bool = True) -> pa.Field:
+    """``features``: ``FixedSizeList<float32, 784>`` in exports and over HTTP.
+
+    In a Delta table it is a plain list of the same values: Delta's type system has no
+    fixed-size array (``ArrayType`` only). delta-rs 1.7 accepts a fixed-size list on write,
+    logs it as ``ArrayType`` and keeps the fixed size only in each Parquet file's own Arrow
+    schema, and polars' ``read_delta`` then refuses the table ("data type mismatch for column
+    features: incoming: Array(Float32, 784) != target: List(Float32)"). The field metadata
+    carries the shape, and contactlab's readers and exports hand out the fixed-size list.
     """
     n = spec.samples * N_CHANNELS
-    features = pa.list_(pa.float32(), n) if fixed_size else pa.list_(pa.float32())
+    kind = pa.list_(pa.float32(), n) if fixed_size else pa.list_(pa.float32())
+    return pa.field("features", kind, nullable=False, metadata=features_metadata(spec))
+
+
+def label_field() -> pa.Field:
+    """``label``, with the vocabulary (in 5-class index order) and the 3-class mapping."""
     metadata = {
+        "contactlab.labels": json.dumps(list(LABELS)),
+        "contactlab.classes_3": json.dumps(list(CLASSES_3)),
+        "contactlab.label_to_class_3": json.dumps(LABEL_TO_CLASS_3),
+    }
+    return pa.field("label", pa.string(), nullable=False, metadata=metadata)
+
+
+def window_schema(spec: WindowSpec = WindowSpec(), *, fixed_size: bool = True) -> pa.Schema:
+    """Arrow schema of a windows payload (``fixed_size``: exports, HTTP; else the Delta table)."""
+    metadata = {
+        "contactlab.schema_version": str(SCHEMA_VERSION),
         "contactlab.channels": json.dumps(list(CHANNELS)),
+        "contactlab.units": json.dumps(list(UNITS)),
         "contactlab.window": spec.to_json(),
-        "contactlab.layout": "row-major (time, channel)",
+        "contactlab.layout": layout(spec),
     }
     return pa.schema(
         [
@@ -88,7 +138,33 @@ def window_schema(spec: WindowSpec = WindowSpec(), *, fixed_size: bool = True) -
             pa.field("segment", pa.int32(), nullable=False),
             pa.field("t_start_ns", pa.int64(), nullable=False),
             pa.field("t_end_ns", pa.int64(), nullable=False),
-            pa.field("features", features, nullable=False),
+            features_field(spec, fixed_size=fixed_size),
         ],
         metadata=metadata,
     )
+
+
+def describe_table(what: str, spec: WindowSpec = WindowSpec(), *, labelled: bool) -> str:
+    """A table's Delta description: JSON saying what it holds, for people and programs alike.
+
+    Written when the table is created (Delta keeps the first description); delta-rs refuses
+    custom keys in a table's ``configuration`` on write, so this is the table-level record.
+    """
+    about: dict[str, object] = {
+        "contactlab_schema_version": SCHEMA_VERSION,
+        "table": what,
+        "window": json.loads(spec.to_json()),
+        "features": f"float32[{spec.samples * N_CHANNELS}], {layout(spec)}",
+        "channels": list(CHANNELS),
+        "units": list(UNITS),
+        "times": "t_start_ns inclusive, t_end_ns exclusive, nanoseconds of the log's clock",
+    }
+    if labelled:
+        about |= {
+            "labels": list(LABELS),
+            "splits": ["train", "test"],
+            "commits": "contactlab.manifest: the dataset version (Delta version + 1) it holds",
+        }
+    else:
+        about["commits"] = "contactlab.window: the window spec of the run it appended"
+    return json.dumps(about)

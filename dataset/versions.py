@@ -24,8 +24,8 @@ import pyarrow.compute as pc
 from deltalake.exceptions import TableNotFoundError
 
 from .commits import atomic_write
-from .errors import DatasetError, UnknownDatasetError
-from .schema import LABELS, WindowSpec, window_schema
+from .errors import DatasetError, UnknownDatasetError, did_you_mean
+from .schema import LABELS, SCHEMA_VERSION, WindowSpec, describe_table, label_field, window_schema
 from .storage import TableStore, in_order, reading
 from .windows import WindowsTable
 
@@ -77,10 +77,11 @@ def dataset_path(tables_dir: TableStore, name: str) -> str:
 
 
 def dataset_schema(spec: WindowSpec = WindowSpec(), *, fixed_size: bool = True) -> pa.Schema:
-    base = window_schema(spec, fixed_size=fixed_size)
-    return base.append(pa.field("label", pa.string(), nullable=False)).append(
-        pa.field("split", pa.string(), nullable=False)
+    """The windows' schema plus ``label`` (with its vocabulary) and ``split``."""
+    split = pa.field(
+        "split", pa.string(), nullable=False, metadata={"contactlab.splits": '["train", "test"]'}
     )
+    return window_schema(spec, fixed_size=fixed_size).append(label_field()).append(split)
 
 
 def list_versions(tables_dir: TableStore, name: str) -> list[dict[str, Any]]:
@@ -102,7 +103,9 @@ def list_datasets(tables_dir: TableStore) -> list[str]:
 def get_manifest(tables_dir: TableStore, name: str, version: int | None = None) -> dict[str, Any]:
     versions = list_versions(tables_dir, name)
     if not versions:
-        raise UnknownDatasetError(f"no dataset {name}")
+        raise UnknownDatasetError(
+            f"no dataset {name}{did_you_mean(name, list_datasets(tables_dir))}"
+        )
     if version is None:
         return versions[-1]
     for manifest in versions:
@@ -111,6 +114,11 @@ def get_manifest(tables_dir: TableStore, name: str, version: int | None = None) 
     raise UnknownDatasetError(
         f"dataset {name} has no version {version} (latest is {versions[-1]['version']})"
     )
+
+
+def delta_version(manifest: dict[str, Any]) -> int:
+    """The Delta version holding a dataset version (recorded since schema 2; before, v - 1)."""
+    return int(manifest.get("delta_version", manifest["version"] - 1))
 
 
 def read_version(
@@ -123,8 +131,8 @@ def read_version(
     limit: int | None = None,
 ) -> pa.Table:
     """The labelled windows of one version, in a stable order, with fixed-size features."""
-    get_manifest(tables_dir, name, version)
-    table = tables_dir.table("datasets", name, version=version - 1)
+    manifest = get_manifest(tables_dir, name, version)
+    table = tables_dir.table("datasets", name, version=delta_version(manifest))
     with reading(f"datasets/{name}"):
         data = table.to_pyarrow_dataset()
         data = data.to_table(filter=pc.field("split") == split) if split else data.to_table()
@@ -148,8 +156,8 @@ def version_batches(
     Builds write every version in ``ORDER``, so the stored order is normally ``read_version``'s;
     a reader that needs that order checks the keys (see ``trainer.data.load_windows``).
     """
-    get_manifest(tables_dir, name, version)
-    table = tables_dir.table("datasets", name, version=version - 1)
+    manifest = get_manifest(tables_dir, name, version)
+    table = tables_dir.table("datasets", name, version=delta_version(manifest))
     with reading(f"datasets/{name}"):
         data = table.to_pyarrow_dataset()
         where = pc.field("split") == split if split else None
@@ -219,6 +227,8 @@ def build_version(
     manifest = {
         "name": request.name,
         "version": version,
+        "delta_version": version - 1,  # the Delta table's version that holds it
+        "schema_version": SCHEMA_VERSION,
         "inputs": inputs,
         "window": json.loads(windows.spec.to_json()),
         "windows": data.num_rows,
@@ -246,6 +256,7 @@ def build_version(
         data.select(schema.names).cast(schema).to_batches(),
         schema,
         mode="overwrite",
+        description=describe_table(f"dataset {request.name}", windows.spec, labelled=True),
         metadata={MANIFEST_KEY: json.dumps(manifest, sort_keys=True)},
     )
     return manifest, True

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 from collections.abc import Iterable
 
 import pyarrow as pa
@@ -11,7 +10,7 @@ from deltalake import DeltaTable
 from deltalake.exceptions import TableNotFoundError
 
 from .commits import atomic_write, write_lock
-from .schema import WindowSpec, window_schema
+from .schema import SCHEMA_VERSION, WindowSpec, describe_table, window_schema
 from .storage import TableStore, in_order, reading
 
 __all__ = ["WindowsTable"]
@@ -40,19 +39,29 @@ class WindowsTable:
         table = self._table()
         return None if table is None else table.version()
 
-    def append(self, batches: Iterable[pa.RecordBatch], *, run_id: str) -> int:
+    def append(
+        self, batches: Iterable[pa.RecordBatch], *, run_id: str, spec: WindowSpec | None = None
+    ) -> int:
         """Append windows in one commit and return the new version.
 
         ``batches`` may be a lazy generator (the ingest pipeline streams through here); if it
-        raises, nothing is committed and the files written so far are removed.
+        raises, nothing is committed and the files written so far are removed. The commit
+        records the run and the spec its windows were cut with (``spec``, default the
+        table's): the stride may differ between runs.
         """
+        cut = spec or self.spec
         return atomic_write(
             self.store,
             ("windows",),
             batches,
             window_schema(self.spec, fixed_size=False),
             mode="append",
-            description=json.dumps({"window": json.loads(self.spec.to_json())}),
+            description=describe_table("windows", self.spec, labelled=False),
+            metadata={
+                "contactlab.schema_version": str(SCHEMA_VERSION),
+                "contactlab.run_id": run_id,
+                "contactlab.window": cut.to_json(),
+            },
         )
 
     def delete_run(self, run_id: str) -> None:

@@ -74,7 +74,7 @@ def _ingest_run(
     if ws.windows.run_window_count(info.run_id):
         ws.windows.delete_run(info.run_id)
     batches = (_with_run_id(b, info.run_id) for b in chain(ahead, windows))
-    version = ws.windows.append(batches, run_id=info.run_id)
+    version = ws.windows.append(batches, run_id=info.run_id, spec=job.spec)
     try:
         with ws.session() as session:
             run = add_run(session, _run_row(ws, job, robot, version))
