@@ -10,7 +10,7 @@ from __future__ import annotations
 import json
 import shutil
 import uuid
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -30,12 +30,17 @@ SPLIT_NAMES = ("train", "test")
 
 
 def export_version(
-    tables: TableStore, name: str, version: int | None, fmt: str, out: Path
+    tables: TableStore,
+    name: str,
+    version: int | None,
+    fmt: str,
+    out: Path,
+    progress: Callable[[int], None] | None = None,
 ) -> dict[str, Any]:
     """Write version ``version`` (None: the latest) of ``name`` to the new folder ``out``.
 
     ``out`` must not exist or be an empty folder; it appears whole or not at all (everything
-    is written into a hidden sibling first, then renamed).
+    is written into a hidden sibling first, then renamed). ``progress`` hears the rows read.
     """
     if fmt not in EXPORT_FORMATS:
         raise DatasetError(f"unknown export format {fmt!r}; choose {', '.join(EXPORT_FORMATS)}")
@@ -46,7 +51,7 @@ def export_version(
     partial = out.with_name(f".{out.name}.partial-{uuid.uuid4().hex}")
     partial.mkdir(parents=True)
     try:
-        batches = version_batches(tables, name, manifest["version"])
+        batches = _counted(version_batches(tables, name, manifest["version"]), progress)
         if fmt == "parquet":
             files = [_write_parquet(batches, manifest, spec, partial)]
         else:
@@ -148,3 +153,12 @@ def _hf_rows(rows: pa.RecordBatch, spec: WindowSpec, schema: pa.Schema) -> pa.Re
     label = pc.index_in(rows.column("label"), value_set=pa.array(LABELS))
     columns = [rows.column(n) for n in ("run_id", "segment", "t_start_ns", "t_end_ns")]
     return pa.RecordBatch.from_arrays([*columns, nested, label], schema=schema).cast(schema)
+
+
+def _counted(
+    batches: Iterator[pa.RecordBatch], progress: Callable[[int], None] | None
+) -> Iterator[pa.RecordBatch]:
+    for batch in batches:
+        yield batch
+        if progress:
+            progress(batch.num_rows)

@@ -13,7 +13,7 @@ import hashlib
 import itertools
 import json
 import re
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from datetime import UTC, datetime
 from typing import Any
@@ -177,8 +177,13 @@ def build_version(
     request: BuildRequest,
     labels: Sequence[LabelInterval],
     label_revision: int,
+    progress: Callable[[float, str], None] | None = None,
 ) -> tuple[dict[str, Any], bool]:
-    """Build (or find) the version for these inputs; returns (manifest, created)."""
+    """Build (or find) the version for these inputs; returns (manifest, created).
+
+    ``progress`` hears (fraction done, what): reading, labelling, then writing row by row.
+    """
+    report = progress or (lambda fraction, what: None)
     request.validate()
     windows_version = windows.version()
     if windows_version is None:
@@ -199,6 +204,7 @@ def build_version(
         if manifest["inputs"] == inputs:
             return manifest, False
 
+    report(0.0, "reading windows")
     source = windows.store.table("windows", version=windows_version).to_pyarrow_dataset()
     run_filter = pc.field("run_id").isin(list(request.runs)) if request.runs is not None else None
     with reading("windows"):
@@ -208,6 +214,7 @@ def build_version(
         raise DatasetError(f"no windows for run(s) {', '.join(missing)}")
     data = in_order(data, ORDER)
 
+    report(0.3, "labelling windows")
     window_labels, ambiguous = label_windows(data, labels, request.policy, windows.spec)
     keep = window_labels != ""
     unlabelled = int((~keep).sum()) - ambiguous
@@ -253,13 +260,25 @@ def build_version(
     atomic_write(
         tables_dir,
         ("datasets", request.name),
-        data.select(schema.names).cast(schema).to_batches(),
+        _reporting(data.select(schema.names).cast(schema).to_batches(), report),
         schema,
         mode="overwrite",
         description=describe_table(f"dataset {request.name}", windows.spec, labelled=True),
         metadata={MANIFEST_KEY: json.dumps(manifest, sort_keys=True)},
     )
+    report(1.0, "committed")
     return manifest, True
+
+
+def _reporting(
+    batches: list[pa.RecordBatch], report: Callable[[float, str], None]
+) -> Iterator[pa.RecordBatch]:
+    total = sum(b.num_rows for b in batches) or 1
+    done = 0
+    for batch in batches:
+        yield batch
+        done += batch.num_rows
+        report(0.4 + 0.6 * done / total, "writing")
 
 
 def label_windows(

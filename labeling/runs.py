@@ -7,6 +7,8 @@ from collections.abc import Sequence
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
+from dataset.errors import did_you_mean
+
 from .errors import UnknownRunError
 from .models import Run
 
@@ -18,8 +20,14 @@ def get_run(session: Session, run_id: str) -> Run | None:
 def require_run(session: Session, run_id: str) -> Run:
     run = session.get(Run, run_id)
     if run is None:
-        raise UnknownRunError(f"no run {run_id}")
+        raise unknown_run(session, run_id)
     return run
+
+
+def unknown_run(session: Session, run_id: str) -> UnknownRunError:
+    """The "no run X" error, naming the closest run ids where one is close (a typo)."""
+    known = session.scalars(select(Run.run_id)).all()
+    return UnknownRunError(f"no run {run_id}{did_you_mean(run_id, known)}")
 
 
 def lock_run(session: Session, run_id: str) -> Run:
@@ -30,7 +38,7 @@ def lock_run(session: Session, run_id: str) -> Run:
     """
     run = session.scalar(select(Run).where(Run.run_id == run_id).with_for_update())
     if run is None:
-        raise UnknownRunError(f"no run {run_id}")
+        raise unknown_run(session, run_id)
     return run
 
 

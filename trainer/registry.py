@@ -26,6 +26,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from dataset.errors import did_you_mean
+
 from .errors import TrainerError, UnknownModelError
 
 if TYPE_CHECKING:
@@ -178,7 +180,11 @@ class Registry:
             else:
                 mv = self.client.get_model_version(ref.name, str(ref.version))
         except MlflowException as err:
-            raise UnknownModelError(f"no model {ref.name}@{ref.alias or ref.version}") from err
+            names = self.names()
+            hint = "" if ref.name in names else did_you_mean(ref.name, names)
+            raise UnknownModelError(
+                f"no model {ref.name}@{ref.alias or ref.version}{hint}"
+            ) from err
         return int(mv.version), mv
 
     def names(self) -> list[str]:

@@ -14,7 +14,7 @@ from labeling import list_runs, require_run
 from ..services.ingest import ingest_path, run_summary
 from ..services.settings import Settings
 from ..services.workspace import Workspace
-from .main import Output, common, main, progress_bar, with_workspace
+from .main import Output, common, main, with_workspace
 
 FORMATS = ("rosbag1", "rosbag2", "mcap")  # as ingest.simulate names them (not imported: numpy
 ROBOTS = ("source", "target")  # and scipy would load for every command); a test keeps them equal
@@ -77,15 +77,17 @@ def simulate(settings: Settings, output: Output, **opts: Any) -> None:
         raise click.BadParameter(f"{path} exists already; not overwriting")
     # Planned, then generated and written chunk by chunk: memory stays flat in the duration.
     run = plan_run(opts["duration"], seed=opts["seed"], robot=opts["robot"], rate_hz=opts["rate"])
-    messages = write_log(
-        run,
-        path,
-        opts["fmt"],
-        storage=opts["storage"],
-        encoding=opts["encoding"],
-        compression=opts["compression"],
-        msgtype=opts["msgtype"],
-    )
+    with output.count_bar(run.samples, "msg", f"simulating {path.name}") as progress:
+        messages = write_log(
+            run,
+            path,
+            opts["fmt"],
+            storage=opts["storage"],
+            encoding=opts["encoding"],
+            compression=opts["compression"],
+            msgtype=opts["msgtype"],
+            progress=progress,
+        )
     truth = path.with_name(path.name + ".truth.json")
     write_truth(run, truth)
     output.emit(
@@ -120,14 +122,16 @@ def simulate_campaign(settings: Settings, output: Output, **opts: Any) -> None:
         held=opts["held"],
     )
     totals = {"intentional": 0, "incidental": 0}
-    for entry in write_campaign(opts["out"], spec):
-        events: dict[str, int] = entry["events"]  # type: ignore[assignment]
-        totals = {k: totals[k] + events[k] for k in totals}
-        output.emit(
-            entry,
-            f"wrote {entry['path']} ({entry['format']}, seed {entry['seed']}, "
-            f"{events['intentional']} intentional, {events['incidental']} incidental)",
-        )
+    messages = spec.runs * spec.duration_s * spec.rate_hz  # before the simulated drops
+    with output.count_bar(messages, "msg", f"{spec.runs} logs") as progress:
+        for entry in write_campaign(opts["out"], spec, progress):
+            events: dict[str, int] = entry["events"]  # type: ignore[assignment]
+            totals = {k: totals[k] + events[k] for k in totals}
+            output.emit(
+                entry,
+                f"wrote {entry['path']} ({entry['format']}, seed {entry['seed']}, "
+                f"{events['intentional']} intentional, {events['incidental']} incidental)",
+            )
     summary = {"manifest": str(opts["out"] / "manifest.json"), "runs": spec.runs, "events": totals}
     output.emit(summary, f"{spec.runs} logs, events {totals}; manifest {summary['manifest']}")
 
@@ -172,7 +176,7 @@ def ingest(
             topic=topic,
             robot=robot,
             spec=WindowSpec(stride=stride),
-            progress=progress_bar,
+            progress=output.ingest_bar,
         ):
             summary = run_summary(outcome.run) | {"created": outcome.created}
             verb = "ingested" if outcome.created else "already ingested"

@@ -13,7 +13,7 @@ from labeling import import_labels
 from ..services.datasets import build_dataset, manifest_summary
 from ..services.ingest import ingest_path, run_summary
 from ..services.workspace import Workspace
-from .main import Output, fraction_bar, main, progress_bar, with_workspace
+from .main import Output, main, with_workspace
 
 # (robot, log format, simulation seeds): three source runs to train on, one target run.
 CAMPAIGN = (("source", "rosbag1", (1, 2, 3)), ("target", "mcap", (4,)))
@@ -35,7 +35,9 @@ def demo(ws: Workspace, output: Output, epochs: int) -> None:
     logs.mkdir(parents=True, exist_ok=True)
     for robot, fmt, seeds in CAMPAIGN:
         run_ids = [_ingest_and_label(ws, output, logs, robot, fmt, seed) for seed in seeds]
-        manifest, _ = build_dataset(ws, BuildRequest(f"demo-{robot}", tuple(run_ids)))
+        with output.fraction_bar(f"building demo-{robot}") as progress:
+            request = BuildRequest(f"demo-{robot}", tuple(run_ids))
+            manifest, _ = build_dataset(ws, request, progress)
         summary = manifest_summary(manifest)
         output.emit(
             summary,
@@ -45,7 +47,7 @@ def demo(ws: Workspace, output: Output, epochs: int) -> None:
         )
 
     config = TrainConfig(arch="conv1d", loss="triplet", target="3class", epochs=epochs)
-    with fraction_bar("training conv1d + triplet") as progress:
+    with output.fraction_bar("training conv1d + triplet") as progress:
         trained = train_model(ws, "demo-source", None, config, progress)
     model, version = trained["model"], trained["version"]
     target = evaluate_model(ws, f"{model}@{version}", "demo-target", None, split="all")
@@ -74,9 +76,10 @@ def _ingest_and_label(
     truth = path.with_name(path.name + ".truth.json")
     if not path.exists():
         run = simulate_run(RUN_SECONDS, seed=seed, robot=robot)
-        write_log(run, path, fmt)
+        with output.count_bar(len(run.stamp_ns), "msg", f"writing {path.name}") as progress:
+            write_log(run, path, fmt, progress=progress)
         write_truth(run, truth)
-    (outcome,) = ingest_path(ws, path, robot=robot, progress=progress_bar)
+    (outcome,) = ingest_path(ws, path, robot=robot, progress=output.ingest_bar)
     row = outcome.run
     with ws.session() as session:
         added = import_labels(session, row.run_id, json.loads(truth.read_text()), "demo")

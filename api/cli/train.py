@@ -2,16 +2,14 @@
 
 from __future__ import annotations
 
-import sys
 from typing import Any
 
 import click
-from tqdm import tqdm
 
 from trainer.vocabulary import ARCHITECTURES, HEADS, OBJECTIVES, SPLITS, TARGETS
 
 from ..services.workspace import Workspace
-from .main import Output, choice, fraction_bar, main, with_workspace
+from .main import Output, choice, main, with_workspace
 from .main import dataset_ref as parse_dataset_ref
 
 DATASET = click.option("--dataset", "dataset_ref", required=True, help="NAME or NAME@VERSION.")
@@ -52,7 +50,7 @@ def train(
 
     name, version = parse_dataset_ref(dataset_ref)
     config = TrainConfig(arch=arch, loss=loss, target=target, epochs=epochs, seed=seed, head=head)
-    with fraction_bar(f"training {arch} + {loss}") as progress:
+    with output.fraction_bar(f"training {arch} + {loss}") as progress:
         result = train_model(ws, name, version, config, progress)
     m = result["metrics"]
     output.emit(
@@ -74,7 +72,9 @@ def evaluate(ws: Workspace, output: Output, model_ref: str, dataset_ref: str, sp
     from ..services.training import evaluate_model
 
     name, version = parse_dataset_ref(dataset_ref)
-    result = evaluate_model(ws, model_ref, name, version, split)
+    with output.fraction_bar(f"evaluating {model_ref}") as progress:
+        progress(0.0, f"scoring {dataset_ref} ({split})")  # one step: the bar shows time spent
+        result = evaluate_model(ws, model_ref, name, version, split)
     m = result["metrics"]
     output.emit(
         result,
@@ -109,13 +109,7 @@ def sweep(
 
     name, version = parse_dataset_ref(dataset_ref)
     configs = grid(_names(archs, ARCHITECTURES), _names(losses, OBJECTIVES), seeds, target, epochs)
-    bar = tqdm(
-        total=len(configs),
-        unit="model",
-        file=sys.stderr,
-        disable=not sys.stderr.isatty(),
-        leave=False,
-    )
+    bar = output.bar(len(configs), "model", "sweep")
 
     def show(result: dict[str, Any]) -> None:
         bar.update(1)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 from dataset.schema import LABELS
 from dataset.versions import BuildRequest, LabelInterval, build_version
 from labeling import current_labels, latest_revision
@@ -9,7 +11,9 @@ from labeling import current_labels, latest_revision
 from .workspace import Workspace
 
 
-def build_dataset(ws: Workspace, request: BuildRequest) -> tuple[dict, bool]:
+def build_dataset(
+    ws: Workspace, request: BuildRequest, progress: Callable[[float, str], None] | None = None
+) -> tuple[dict, bool]:
     """Build the next version of a dataset from the current labels; (manifest, created)."""
     with ws.session() as session:
         revision = latest_revision(session)
@@ -17,7 +21,7 @@ def build_dataset(ws: Workspace, request: BuildRequest) -> tuple[dict, bool]:
             LabelInterval(i.run_id, i.start_ns, i.end_ns, i.label)
             for i in current_labels(session, at_revision=revision)
         ]
-    return build_version(ws.windows, ws.tables, request, labels, revision)
+    return build_version(ws.windows, ws.tables, request, labels, revision, progress)
 
 
 def manifest_summary(manifest: dict) -> dict:

@@ -15,7 +15,7 @@ from __future__ import annotations
 import json
 import shutil
 from collections import Counter
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -56,8 +56,11 @@ class CampaignSpec:
             raise CampaignError(f"unknown format {unknown or '(none)'!r}; choose from {choices}")
 
 
-def write_campaign(out: Path, spec: CampaignSpec) -> Iterator[dict[str, object]]:
-    """Write the campaign's logs into ``out`` (new or empty), yielding each log's entry."""
+def write_campaign(
+    out: Path, spec: CampaignSpec, progress: Callable[[int], None] | None = None
+) -> Iterator[dict[str, object]]:
+    """Write the campaign's logs into ``out`` (new or empty), yielding each log's entry;
+    ``progress`` hears the messages written, as ``write_log``'s does."""
     spec.validate()
     if out.exists() and (not out.is_dir() or any(out.iterdir())):
         raise CampaignError(f"{out} exists and is not an empty folder; not overwriting")
@@ -72,7 +75,7 @@ def write_campaign(out: Path, spec: CampaignSpec) -> Iterator[dict[str, object]]
         partial = out / f".{name}.partial"
         shutil.rmtree(partial, ignore_errors=True)
         partial.unlink(missing_ok=True)
-        messages = write_log(sim, partial, fmt)
+        messages = write_log(sim, partial, fmt, progress=progress)
         write_truth(sim, out / f"{name}.truth.json")
         partial.rename(out / name)
         counts = Counter(ev.kind for ev in sim.events)

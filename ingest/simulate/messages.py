@@ -8,7 +8,7 @@ reads them back field by field in tests.
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
 from typing import Any
 
@@ -165,9 +165,13 @@ def _parts(run: SimulatedRun | Simulation) -> Iterable[SimulatedRun]:
 
 
 def serialized_batches(
-    kind: MessageKind, run: SimulatedRun | Simulation, encoding: str
+    kind: MessageKind,
+    run: SimulatedRun | Simulation,
+    encoding: str,
+    progress: Callable[[int], None] | None = None,
 ) -> Iterator[tuple[np.ndarray, np.ndarray]]:
-    """(log times ns, (n, size) uint8 messages) for ``run``, batch by batch, in log order."""
+    """(log times ns, (n, size) uint8 messages) for ``run``, batch by batch, in log order;
+    ``progress`` hears each batch's message count once the batch has been consumed."""
     store = bundled_typestore(kind.ros_version)
     msg = _template(kind, store)
     if encoding == "ros1":
@@ -188,12 +192,17 @@ def serialized_batches(
                 width = typed.shape[1] * typed.itemsize
                 matrix[:, slot.offset : slot.offset + width] = typed.view(np.uint8)
             yield part.log_ns[rows], matrix
+            if progress:
+                progress(n)
 
 
 def serialized_messages(
-    kind: MessageKind, run: SimulatedRun | Simulation, encoding: str
+    kind: MessageKind,
+    run: SimulatedRun | Simulation,
+    encoding: str,
+    progress: Callable[[int], None] | None = None,
 ) -> Iterator[tuple[int, bytes]]:
     """(log time ns, bytes) for every message of ``run``, in log order."""
-    for log_ns, matrix in serialized_batches(kind, run, encoding):
+    for log_ns, matrix in serialized_batches(kind, run, encoding, progress):
         for t, row in zip(log_ns.tolist(), matrix, strict=True):
             yield t, row.tobytes()

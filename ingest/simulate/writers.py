@@ -8,6 +8,7 @@ records at once (``rosbag1_bulk``).
 from __future__ import annotations
 
 import json
+from collections.abc import Callable
 from pathlib import Path
 
 from ..shapes import bundled_typestore
@@ -25,6 +26,7 @@ from .simulation import SimulatedRun, Simulation
 __all__ = ["FORMATS", "write_log", "write_truth"]
 
 FORMATS = ("rosbag1", "rosbag2", "mcap")
+Progress = Callable[[int], None] | None
 
 
 def write_log(
@@ -36,16 +38,18 @@ def write_log(
     encoding: str | None = None,
     compression: str = "zstd",
     msgtype: str = "franka",
+    progress: Callable[[int], None] | None = None,
 ) -> int:
     """Write ``run`` at ``out`` in ``fmt``; returns the number of messages written.
 
     A ``Simulation`` is generated and written chunk by chunk; a ``SimulatedRun`` in one go.
+    ``progress`` hears the messages written, a batch at a time (for a progress bar).
     """
     if fmt == "rosbag1":
         kind = FRANKAPY_STATE if msgtype == "frankapy" else FRANKA_STATE
-        written = _write_rosbag1(run, out, kind)
+        written = _write_rosbag1(run, out, kind, progress)
     elif fmt == "rosbag2":
-        written = _write_rosbag2(run, out, FRANKA_ROBOT_STATE, storage)
+        written = _write_rosbag2(run, out, FRANKA_ROBOT_STATE, storage, progress)
     elif fmt == "mcap":
         ros1 = (encoding or "cdr") == "ros1"
         kind = (
@@ -53,13 +57,15 @@ def write_log(
             if ros1
             else FRANKA_ROBOT_STATE
         )
-        written = _write_mcap(run, out, kind, "ros1" if ros1 else "cdr", compression)
+        written = _write_mcap(run, out, kind, "ros1" if ros1 else "cdr", compression, progress)
     else:
         raise ValueError(f"unknown format {fmt!r}; choose from {', '.join(FORMATS)}")
     return written
 
 
-def _write_rosbag1(run: SimulatedRun | Simulation, out: Path, kind: MessageKind) -> int:
+def _write_rosbag1(
+    run: SimulatedRun | Simulation, out: Path, kind: MessageKind, progress: Progress
+) -> int:
     from rosbags.rosbag1 import Writer
 
     store = bundled_typestore(1)
@@ -67,7 +73,7 @@ def _write_rosbag1(run: SimulatedRun | Simulation, out: Path, kind: MessageKind)
     with Writer(out) as writer:
         conn = writer.add_connection(kind.topic, kind.msgtype, typestore=store)
         bulk = Rosbag1Batches(writer, conn)
-        for log_ns, matrix in serialized_batches(kind, run, "ros1"):
+        for log_ns, matrix in serialized_batches(kind, run, "ros1", progress):
             bulk.write(log_ns, matrix)
             written += len(log_ns)
         bulk.finish()
@@ -75,7 +81,7 @@ def _write_rosbag1(run: SimulatedRun | Simulation, out: Path, kind: MessageKind)
 
 
 def _write_rosbag2(
-    run: SimulatedRun | Simulation, out: Path, kind: MessageKind, storage: str
+    run: SimulatedRun | Simulation, out: Path, kind: MessageKind, storage: str, progress: Progress
 ) -> int:
     from rosbags.rosbag2 import StoragePlugin, Writer
 
@@ -86,14 +92,19 @@ def _write_rosbag2(
     written = 0
     with Writer(out, version=9, storage_plugin=plugins[storage]) as writer:
         conn = writer.add_connection(kind.topic, kind.msgtype, typestore=store)
-        for log_ns, raw in serialized_messages(kind, run, "cdr"):
+        for log_ns, raw in serialized_messages(kind, run, "cdr", progress):
             writer.write(conn, log_ns, raw)
             written += 1
     return written
 
 
 def _write_mcap(
-    run: SimulatedRun | Simulation, out: Path, kind: MessageKind, encoding: str, compression: str
+    run: SimulatedRun | Simulation,
+    out: Path,
+    kind: MessageKind,
+    encoding: str,
+    compression: str,
+    progress: Progress,
 ) -> int:
     from mcap.writer import CompressionType, Writer
 
@@ -112,7 +123,7 @@ def _write_mcap(
         )
         channel_id = writer.register_channel(kind.topic, "ros1" if ros1 else "cdr", schema_id)
         seq = 0
-        for seq, (log_ns, raw) in enumerate(serialized_messages(kind, run, encoding), 1):
+        for seq, (log_ns, raw) in enumerate(serialized_messages(kind, run, encoding, progress), 1):
             writer.add_message(channel_id, log_ns, raw, log_ns, sequence=seq - 1)
         writer.finish()  # type: ignore[no-untyped-call]  # mcap 1.6 leaves finish() unannotated
     return seq

@@ -101,7 +101,9 @@ def test_token_create_prints_its_shape(built) -> None:
         (("dataset", "build", "Bad Name"), r"bad dataset name 'Bad Name'"),
         (("dataset", "build", "e", "--runs", "nope"), r"no windows for run\(s\) nope"),
         (("dataset", "build", "e", "--policy", "vote"), r"'vote' is not one of"),
-        (("train", "--dataset", "missing"), r"no dataset missing"),
+        (("train", "--dataset", "missing"), r"no dataset missing$"),
+        (("train", "--dataset", "dd"), r"no dataset dd; did you mean 'd'\?"),
+        (("label", "import", "{typo}", "{truth}"), r"no run \w+; did you mean '{run}'\?"),
         (("train", "--dataset", "d@x"), r"bad dataset version in 'd@x'"),
         (("train", "--dataset", "d", "--arch", "resnet"), r"'resnet' is not one of"),
         (("evaluate", "--model", "contact-3class@99", "--dataset", "d"), r"no model"),
@@ -123,10 +125,73 @@ def test_bad_input_exits_2_with_the_reason(built, tmp_path: Path, args, reason) 
         "{not_json}": str(root / "not_json.json"),
         "{not_list}": str(root / "not_list.json"),
         "{run}": run_ids[0],
+        "{typo}": run_ids[0][:-1] + ("0" if run_ids[0][-1] != "0" else "1"),
         "{out}": str(tmp_path / "w.parquet"),
     }
+    reason = reason.replace("{run}", run_ids[0])
     before = [r["windows"] for r in cli.json("runs")]
     message = refused(cli, *(fill.get(a, a) for a in args))
     assert re.search(reason, message), message
     assert [r["windows"] for r in cli.json("runs")] == before  # nothing stored
     assert not (tmp_path / "w.parquet").exists()
+
+
+def test_dataset_list_and_export_as_parquet_and_hugging_face(built, tmp_path: Path) -> None:
+    import datasets
+    import pyarrow.parquet as pq
+
+    cli, _, _ = built
+    (listed,) = cli.json("dataset", "list")
+    assert (listed["name"], listed["versions"]) == ("d", [1])
+    assert listed["windows"] == sum(listed["counts"].values())
+    (flat,) = cli.json(
+        "dataset", "export", "d@1", "--format", "parquet", "--out", str(tmp_path / "p")
+    )
+    table = pq.read_table(flat["files"][0])
+    assert table.num_rows == listed["windows"] and str(table.schema.field("features").type) == (
+        "fixed_size_list<element: float>[784]"
+    )
+    (hf,) = cli.json("dataset", "export", "d", "--format", "hf", "--out", str(tmp_path / "hf"))
+    assert hf["version"] == 1
+    loaded = datasets.load_from_disk(str(tmp_path / "hf"))
+    assert sum(split.num_rows for split in loaded.values()) == listed["windows"]
+    assert refused(cli, "dataset", "export", "d@1", "--format", "hf", "--out", str(tmp_path / "p"))
+    assert refused(cli, "dataset", "export", "d@7", "--format", "hf", "--out", str(tmp_path / "x"))
+    assert not (tmp_path / "x").exists()
+
+
+def test_models_list_and_a_mistyped_model_name(built) -> None:
+    cli, _, _ = built
+    (trained,) = cli.json(
+        "train", "--dataset", "d", "--arch", "facenet", "--loss", "ce", "--epochs", "1"
+    )
+    rows = cli.json("models", "list")
+    mine = [r for r in rows if r["version"] == trained["version"]]
+    assert [(r["model"], r["dataset"], r["dataset_version"]) for r in mine] == [
+        (trained["model"], "d", 1)
+    ]
+    assert mine[0]["accuracy"] == trained["metrics"]["accuracy"]
+    assert sum(r["champion"] for r in rows if r["model"] == trained["model"]) == 1
+    typo = trained["model"][:-1]
+    reason = refused(cli, "evaluate", "--model", f"{typo}@champion", "--dataset", "d")
+    assert reason == f"no model {typo}@champion; did you mean '{trained['model']}'?"
+
+
+@pytest.mark.parametrize(
+    ("args", "kind"),
+    [
+        (("train", "--dataset", "missing"), "UnknownDatasetError"),
+        (("train", "--dataset", "d", "--arch", "resnet"), "BadParameter"),
+        (("dataset", "export", "d@1", "--out", "x"), "MissingParameter"),
+        (("dataset", "build", "Bad Name"), "DatasetError"),
+    ],
+)
+def test_with_json_an_error_is_one_json_object_on_stderr(built, args, kind) -> None:
+    cli, _, _ = built
+    result = cli(*args, "--json")
+    assert result.exit_code == 2 and result.stdout == ""
+    (line,) = result.stderr.strip().splitlines()
+    error = json.loads(line)
+    assert error["kind"] == kind and error["error"] and "\n" not in error["error"]
+    plain = cli(*args)
+    assert plain.exit_code == 2 and not plain.stderr.lstrip().startswith("{")
