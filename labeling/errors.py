@@ -20,7 +20,12 @@ class InvalidLabelError(LabelingError):
 
 
 class LabelConflictError(LabelingError):
-    """The interval overlaps another one on the same run."""
+    """The interval overlaps another one on the same run; ``conflict`` is that one's
+    ``{"label_id", "start_ns", "end_ns", "label"}`` (for the HTTP 409 body)."""
+
+    def __init__(self, message: str, conflict: dict[str, object] | None = None) -> None:
+        super().__init__(message)
+        self.conflict = conflict
 
 
 class UnknownTokenError(LabelingError):

@@ -27,6 +27,7 @@ from .runs import lock_run
 # Label intervals may reach a window past the recorded samples: a person marks what they
 # saw, and the first and last samples are a stamp's jitter away from the recorder's clock.
 EDGE_SLACK_NS = WindowSpec().duration_ns
+CONFLICT_FIELDS = ("label_id", "start_ns", "end_ns", "label")  # of the interval in the way
 
 
 @dataclass(frozen=True)
@@ -165,8 +166,10 @@ def import_labels(
             ) from err
         try:
             interval, created = add_label(session, run_id, start, end, label, annotator)
-        except (InvalidLabelError, LabelConflictError) as err:
-            raise type(err)(f"interval {i}: {err}") from err
+        except InvalidLabelError as err:
+            raise InvalidLabelError(f"interval {i}: {err}") from err
+        except LabelConflictError as err:
+            raise LabelConflictError(f"interval {i}: {err}", err.conflict) from err
         if created:
             added.append(interval)
     return added
@@ -191,9 +194,11 @@ def _refuse_overlap(
     for other in standing:
         if other.label_id != ignore and other.start_ns < end_ns and start_ns < other.end_ns:
             same = " (same label: edit that interval instead)" if other.label == label else ""
+            conflict = {key: getattr(other, key) for key in CONFLICT_FIELDS}
             raise LabelConflictError(
                 f"[{start_ns}, {end_ns}) overlaps label {other.label_id} {other.label} "
-                f"[{other.start_ns}, {other.end_ns}){same}"
+                f"[{other.start_ns}, {other.end_ns}){same}",
+                conflict,
             )
 
 

@@ -10,7 +10,7 @@ from fastapi import FastAPI
 from ..jobs.worker import Worker, start_up
 from ..services.settings import Settings
 from ..services.workspace import Workspace
-from . import errors
+from . import errors, openapi
 from .body_limit import BodyLimit
 from .routes import api_router
 from .ui import SecurityHeaders
@@ -43,7 +43,9 @@ def create_app(settings: Settings, *, run_worker: bool = True) -> FastAPI:
         lifespan=lifespan,
         docs_url=None,  # served by the UI from local files (see api.http.ui)
         redoc_url=None,
+        generate_unique_id_function=openapi.operation_id,
     )
+    openapi.install(app)
     app.add_middleware(SecurityHeaders)
     errors.install(app)
     app.add_middleware(BodyLimit, settings=settings)  # bodies bounded before any route reads

@@ -94,6 +94,7 @@ def require(role: str):  # type: ignore[no-untyped-def]
             raise HTTPException(403, f"this needs the {role} role; the token has {token.role}")
         return token
 
+    check.role = role  # type: ignore[attr-defined]  # read by api.http.openapi (403 or not)
     return Depends(check)
 
 

@@ -28,7 +28,10 @@ async def _handle(request: Request, exc: Exception) -> JSONResponse:
         detail = ws.settings.without_paths(detail)
     retry_after = getattr(exc, "retry_after_s", None)
     headers = {"Retry-After": str(retry_after)} if retry_after else None
-    return JSONResponse({"detail": detail}, status_code=status, headers=headers)
+    body: dict[str, object] = {"detail": detail}
+    if conflict := getattr(exc, "conflict", None):  # a label conflict: the interval in the way
+        body["conflict"] = conflict
+    return JSONResponse(body, status_code=status, headers=headers)
 
 
 async def _invalid(request: Request, exc: RequestValidationError) -> JSONResponse:

@@ -57,8 +57,18 @@ class Body(BaseModel):
         return value
 
 
+class ConflictingLabel(BaseModel):
+    label_id: str
+    start_ns: int
+    end_ns: int
+    label: str
+
+
 class ErrorBody(BaseModel):
-    detail: str | list[Any]
+    detail: str | list[Any] = Field(description="why, in one line (422: the invalid fields)")
+    conflict: ConflictingLabel | None = Field(
+        None, description="409 on a label: the stored interval the request overlaps"
+    )
 
 
 def errors(*codes: int) -> dict[int | str, dict[str, Any]]:
@@ -68,7 +78,7 @@ def errors(*codes: int) -> dict[int | str, dict[str, Any]]:
         403: "the token's role may not do this",
         404: "no such object",
         409: "conflicts with what is stored",
-        413: "upload over the size limit",
+        413: "request body or upload over its size limit",
         422: "invalid input",
     }
     return {code: {"model": ErrorBody, "description": reasons[code]} for code in codes}

@@ -5,7 +5,8 @@ from typing import Annotated, Literal
 from fastapi import APIRouter, Query
 from fastapi.responses import Response
 
-from dataset.versions import BuildRequest, get_manifest, list_datasets, list_versions, read_version
+from dataset.versions import BuildRequest, get_manifest, list_versions, read_version
+from dataset.versions import list_datasets as stored_datasets
 from labeling import latest_revision
 
 from ...jobs import queue
@@ -14,11 +15,11 @@ from ..deps import Admin, SessionDep, Viewer, WorkspaceDep
 from ..payloads import WINDOW_RESPONSES, WindowFormat, windows_response
 from ..schemas import INT64_MAX, DatasetBuild, DatasetPublic, JobAccepted, Manifest, errors
 
-router = APIRouter(prefix="/datasets", tags=["datasets"], responses=errors(401, 403, 422, 404))
+router = APIRouter(prefix="/datasets", tags=["datasets"])
 
 
 @router.post("/{name}/versions", response_model=JobAccepted, status_code=202)
-def build(
+def create_dataset_version(
     name: str, body: DatasetBuild, ws: WorkspaceDep, session: SessionDep, _: Admin
 ) -> JobAccepted:
     """Build the next version in a background job.
@@ -34,31 +35,31 @@ def build(
 
 
 @router.get("", response_model=list[DatasetPublic])
-def datasets(ws: WorkspaceDep, _: Viewer) -> list[DatasetPublic]:
+def list_datasets(ws: WorkspaceDep, _: Viewer) -> list[DatasetPublic]:
     tables = ws.tables
     return [
         DatasetPublic(name=n, latest=Manifest(**get_manifest(tables, n)))
-        for n in list_datasets(tables)
+        for n in stored_datasets(tables)
     ]
 
 
-@router.get("/{name}/versions", response_model=list[Manifest])
-def versions(name: str, ws: WorkspaceDep, _: Viewer) -> list[dict]:
+@router.get("/{name}/versions", response_model=list[Manifest], responses=errors(404))
+def list_dataset_versions(name: str, ws: WorkspaceDep, _: Viewer) -> list[dict]:
     get_manifest(ws.tables, name)  # 404 for an unknown dataset
     return list_versions(ws.tables, name)
 
 
-@router.get("/{name}/versions/{version}", response_model=Manifest)
-def manifest(name: str, version: int, ws: WorkspaceDep, _: Viewer) -> dict:
+@router.get("/{name}/versions/{version}", response_model=Manifest, responses=errors(404))
+def get_dataset_version(name: str, version: int, ws: WorkspaceDep, _: Viewer) -> dict:
     return get_manifest(ws.tables, name, version)
 
 
 @router.get(
     "/{name}/versions/{version}/windows",
     response_class=Response,
-    responses=WINDOW_RESPONSES,
+    responses=WINDOW_RESPONSES | errors(404),
 )
-def version_windows(
+def get_dataset_windows(
     name: str,
     version: int,
     ws: WorkspaceDep,

@@ -12,11 +12,11 @@ router = APIRouter(tags=["meta"])
 
 
 @router.get("/health", response_model=Health)
-def health() -> Health:
+def get_health() -> Health:
     return Health(status="ok", version=version("contactlab"))
 
 
 @router.get("/labels", response_model=list[str])
-def labels() -> list[str]:
+def list_label_names() -> list[str]:
     """The five labels, in the order of DESIGN.md (their 5-class index)."""
     return list(LABELS)

@@ -8,7 +8,7 @@ from ...jobs import queue
 from ..deps import Admin, ReaderDep, SessionDep, Viewer
 from ..schemas import JobPublic, JobState, errors
 
-router = APIRouter(prefix="/jobs", tags=["jobs"], responses=errors(401, 403, 422, 404))
+router = APIRouter(prefix="/jobs", tags=["jobs"])
 
 
 @router.get("", response_model=list[JobPublic])
@@ -23,12 +23,12 @@ def list_jobs(
     return queue.list_jobs(session, state, kind, limit)
 
 
-@router.get("/{job_id}", response_model=JobPublic)
+@router.get("/{job_id}", response_model=JobPublic, responses=errors(404))
 def get_job(job_id: str, session: ReaderDep, _: Viewer) -> Job:
     return queue.require_job(session, job_id)
 
 
-@router.post("/{job_id}/cancel", response_model=JobPublic, responses=errors(409))
+@router.post("/{job_id}/cancel", response_model=JobPublic, responses=errors(404, 409))
 def cancel_job(job_id: str, session: SessionDep, token: Admin) -> Job:
     """A queued job fails at once; a running training is stopped by the worker within a poll
     (its training process is killed) and registers nothing. Its error: "cancelled by NAME"."""

@@ -25,11 +25,11 @@ from ..schemas import (
     errors,
 )
 
-router = APIRouter(tags=["models"], responses=errors(401, 403, 422, 404))
+router = APIRouter(tags=["models"])
 
 
-@router.post("/training-jobs", response_model=JobAccepted, status_code=202)
-def start_training(
+@router.post("/training-jobs", response_model=JobAccepted, status_code=202, responses=errors(404))
+def create_training_job(
     body: TrainingRequest, ws: WorkspaceDep, session: SessionDep, _: Admin
 ) -> JobAccepted:
     """Train, evaluate and register a model in a background job (progress per epoch).
@@ -47,20 +47,22 @@ def _registry(ws):  # type: ignore[no-untyped-def]
 
 
 @router.get("/models", response_model=list[str])
-def models(ws: WorkspaceDep, _: Viewer) -> list[str]:
+def list_models(ws: WorkspaceDep, _: Viewer) -> list[str]:
     return sorted(m.name for m in _registry(ws).client.search_registered_models())
 
 
-@router.get("/models/{name}/versions", response_model=list[ModelVersionPublic])
-def versions(name: str, ws: WorkspaceDep, _: Viewer) -> list[dict[str, Any]]:
+@router.get(
+    "/models/{name}/versions", response_model=list[ModelVersionPublic], responses=errors(404)
+)
+def list_model_versions(name: str, ws: WorkspaceDep, _: Viewer) -> list[dict[str, Any]]:
     rows = _registry(ws).versions(name)
     if not rows:
         raise HTTPException(404, f"no model {name}")
     return rows
 
 
-@router.get("/models/{name}/champion", response_model=ModelVersionPublic)
-def champion(name: str, ws: WorkspaceDep, _: Viewer) -> dict[str, Any]:
+@router.get("/models/{name}/champion", response_model=ModelVersionPublic, responses=errors(404))
+def get_champion(name: str, ws: WorkspaceDep, _: Viewer) -> dict[str, Any]:
     for row in _registry(ws).versions(name):
         if row["champion"]:
             return row
@@ -70,7 +72,8 @@ def champion(name: str, ws: WorkspaceDep, _: Viewer) -> dict[str, Any]:
 @router.get(
     "/models/{name}/versions/{version}/artifact",
     response_class=FileResponse,
-    responses={
+    responses=errors(404)
+    | {
         200: {
             "content": {"application/octet-stream": {}},
             "description": "TorchScript file: torch.jit.load(f)(x) → probabilities; or ONNX "
@@ -78,7 +81,7 @@ def champion(name: str, ws: WorkspaceDep, _: Viewer) -> dict[str, Any]:
         }
     },
 )
-def artifact(
+def get_artifact(
     name: str,
     version: int,
     ws: WorkspaceDep,
@@ -92,7 +95,7 @@ def artifact(
     )
 
 
-@router.post("/models/{name}/predict", response_model=Prediction)
+@router.post("/models/{name}/predict", response_model=Prediction, responses=errors(404))
 def predict(name: str, body: PredictRequest, ws: WorkspaceDep, _: Viewer) -> Prediction:
     """Windows (row-major 28 × 28 = 784 values each) in, class probabilities out."""
     from trainer.evaluate import predict as run_model
@@ -123,16 +126,19 @@ PLOTS = ("confusion_matrix.png", "embedding_pca.png", "training_curves.png")
 @router.get(
     "/models/{name}/versions/{version}/plots/{plot}",
     response_class=FileResponse,
-    responses={200: {"content": {"image/png": {}}, "description": "A plot of the version"}},
+    responses=errors(404)
+    | {200: {"content": {"image/png": {}}, "description": "A plot of the version (PNG)"}},
 )
-def plot(name: str, version: int, plot: str, ws: WorkspaceDep, _: Viewer) -> FileResponse:
+def get_plot(name: str, version: int, plot: str, ws: WorkspaceDep, _: Viewer) -> FileResponse:
     if plot not in PLOTS:
         raise HTTPException(404, f"no plot {plot}; plots are {', '.join(PLOTS)}")
     return FileResponse(_registry(ws).plot(name, version, plot), media_type="image/png")
 
 
-@router.get("/runs/{run_id}/predictions", response_model=list[WindowPrediction])
-def run_predictions(
+@router.get(
+    "/runs/{run_id}/predictions", response_model=list[WindowPrediction], responses=errors(404)
+)
+def list_run_predictions(
     run_id: str,
     ws: WorkspaceDep,
     session: ReaderDep,

@@ -4,18 +4,18 @@ from fastapi import APIRouter
 
 from ...jobs import retrain
 from ..deps import Admin, ReaderDep, SessionDep, Viewer, WorkspaceDep
-from ..schemas import RetrainEventPublic, RetrainPolicyPublic, RetrainPolicyUpdate, errors
+from ..schemas import RetrainEventPublic, RetrainPolicyPublic, RetrainPolicyUpdate
 
-router = APIRouter(prefix="/retrain", tags=["retrain"], responses=errors(401, 403, 422))
+router = APIRouter(prefix="/retrain", tags=["retrain"])
 
 
 @router.get("/policy", response_model=RetrainPolicyPublic)
-def policy(ws: WorkspaceDep, session: ReaderDep, _: Viewer) -> dict:
+def get_retrain_policy(ws: WorkspaceDep, session: ReaderDep, _: Viewer) -> dict:
     return retrain.get_policy(session, ws.settings.retrain_enabled)
 
 
 @router.put("/policy", response_model=RetrainPolicyPublic)
-def update_policy(
+def update_retrain_policy(
     body: RetrainPolicyUpdate, ws: WorkspaceDep, session: SessionDep, _: Admin
 ) -> dict:
     changes = body.model_dump(exclude_none=True)
@@ -23,5 +23,5 @@ def update_policy(
 
 
 @router.get("/history", response_model=list[RetrainEventPublic])
-def history(session: ReaderDep, _: Viewer) -> list[dict]:
+def list_retrains(session: ReaderDep, _: Viewer) -> list[dict]:
     return retrain.history(session)

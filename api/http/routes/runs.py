@@ -14,12 +14,12 @@ from labeling import (
     UnknownLabelError,
     add_label,
     current_labels,
-    delete_label,
     label_history,
-    list_runs,
     require_run,
-    update_label,
 )
+from labeling import delete_label as delete_interval
+from labeling import list_runs as stored_runs
+from labeling import update_label as update_interval
 
 from ...jobs import queue
 from ...jobs.requests import IngestJob
@@ -41,7 +41,7 @@ from ..schemas import (
 )
 from ..uploads import FIELDS, receive_upload
 
-router = APIRouter(prefix="/runs", tags=["runs"], responses=errors(401, 403, 422, 404, 409, 413))
+router = APIRouter(prefix="/runs", tags=["runs"])
 
 
 def _public(run: Run, labelled_ns: int) -> RunPublic:
@@ -52,17 +52,17 @@ def _public(run: Run, labelled_ns: int) -> RunPublic:
 
 
 @router.get("", response_model=list[RunPublic])
-def runs(session: ReaderDep, _: Viewer) -> list[RunPublic]:
+def list_runs(session: ReaderDep, _: Viewer) -> list[RunPublic]:
     covered: dict[str, int] = {}
     for interval in current_labels(session):
         covered[interval.run_id] = (
             covered.get(interval.run_id, 0) + interval.end_ns - interval.start_ns
         )
-    return [_public(r, covered.get(r.run_id, 0)) for r in list_runs(session)]
+    return [_public(r, covered.get(r.run_id, 0)) for r in stored_runs(session)]
 
 
-@router.get("/{run_id}", response_model=RunPublic)
-def run(run_id: str, session: ReaderDep, _: Viewer) -> RunPublic:
+@router.get("/{run_id}", response_model=RunPublic, responses=errors(404))
+def get_run(run_id: str, session: ReaderDep, _: Viewer) -> RunPublic:
     labelled = sum(i.end_ns - i.start_ns for i in current_labels(session, run_id))
     return _public(require_run(session, run_id), labelled)
 
@@ -86,8 +86,14 @@ UPLOAD_FORM = {
 }
 
 
-@router.post("", response_model=JobAccepted, status_code=202, openapi_extra=UPLOAD_FORM)
-async def upload(request: Request, ws: WorkspaceDep, _: Labeler) -> JobAccepted:
+@router.post(
+    "",
+    response_model=JobAccepted,
+    status_code=202,
+    openapi_extra=UPLOAD_FORM,
+    responses=errors(413, 422),
+)
+async def upload_run(request: Request, ws: WorkspaceDep, _: Labeler) -> JobAccepted:
     """Store the log (content-addressed, deduplicated) and ingest it in a background job.
 
     The token is checked before the body is read; the body streams to disk under the limit.
@@ -103,8 +109,8 @@ def _store_and_submit(ws: Workspace, received: Received) -> JobAccepted:
         return JobAccepted(job_id=queue.enqueue(session, job).id)
 
 
-@router.get("/{run_id}/signals", response_model=Signals)
-def signals(
+@router.get("/{run_id}/signals", response_model=Signals, responses=errors(404))
+def get_signals(
     run_id: str,
     ws: WorkspaceDep,
     session: ReaderDep,
@@ -120,23 +126,30 @@ def signals(
     return run_signals(ws.windows, run_id, start, end, max_points)
 
 
-@router.get("/{run_id}/labels", response_model=list[LabelPublic])
-def labels(run_id: str, session: ReaderDep, _: Viewer) -> list:
+@router.get("/{run_id}/labels", response_model=list[LabelPublic], responses=errors(404))
+def list_labels(run_id: str, session: ReaderDep, _: Viewer) -> list:
     require_run(session, run_id)
     return current_labels(session, run_id)
 
 
-@router.post("/{run_id}/labels", response_model=LabelPublic, status_code=201)
-def new_label(run_id: str, body: LabelCreate, session: SessionDep, token: Labeler):
+@router.post(
+    "/{run_id}/labels",
+    response_model=LabelPublic,
+    status_code=201,
+    responses=errors(404, 409),
+)
+def create_label(run_id: str, body: LabelCreate, session: SessionDep, token: Labeler):
     interval, _created = add_label(
         session, run_id, body.start_ns, body.end_ns, body.label, token.name
     )
     return interval
 
 
-@router.patch("/{run_id}/labels/{label_id}", response_model=LabelPublic)
-def edit_label(run_id: str, label_id: str, body: LabelUpdate, session: SessionDep, token: Labeler):
-    return update_label(
+@router.patch("/{run_id}/labels/{label_id}", response_model=LabelPublic, responses=errors(404, 409))
+def update_label(
+    run_id: str, label_id: str, body: LabelUpdate, session: SessionDep, token: Labeler
+):
+    return update_interval(
         session,
         run_id,
         label_id,
@@ -147,14 +160,18 @@ def edit_label(run_id: str, label_id: str, body: LabelUpdate, session: SessionDe
     )
 
 
-@router.delete("/{run_id}/labels/{label_id}", status_code=204)
-def remove_label(run_id: str, label_id: str, session: SessionDep, token: Labeler) -> Response:
-    delete_label(session, run_id, label_id, token.name)
+@router.delete("/{run_id}/labels/{label_id}", status_code=204, responses=errors(404))
+def delete_label(run_id: str, label_id: str, session: SessionDep, token: Labeler) -> Response:
+    delete_interval(session, run_id, label_id, token.name)
     return Response(status_code=204)
 
 
-@router.get("/{run_id}/labels/{label_id}/history", response_model=list[LabelRevisionPublic])
-def history(run_id: str, label_id: str, session: ReaderDep, _: Viewer) -> list:
+@router.get(
+    "/{run_id}/labels/{label_id}/history",
+    response_model=list[LabelRevisionPublic],
+    responses=errors(404),
+)
+def get_label_history(run_id: str, label_id: str, session: ReaderDep, _: Viewer) -> list:
     require_run(session, run_id)
     rows = [r for r in label_history(session, label_id) if r.run_id == run_id]
     if not rows:
@@ -165,9 +182,9 @@ def history(run_id: str, label_id: str, session: ReaderDep, _: Viewer) -> list:
 @router.get(
     "/{run_id}/windows",
     response_class=Response,
-    responses=WINDOW_RESPONSES,
+    responses=WINDOW_RESPONSES | errors(404),
 )
-def windows(
+def get_run_windows(
     run_id: str, ws: WorkspaceDep, session: ReaderDep, _: Viewer, format: WindowFormat = "arrow"
 ) -> Response:
     require_run(session, run_id)

@@ -7,7 +7,7 @@ from labeling import issue_token, list_tokens, revoke_token
 from ..deps import Admin, ReaderDep, SessionDep
 from ..schemas import TokenCreate, TokenCreated, TokenPublic, errors
 
-router = APIRouter(prefix="/tokens", tags=["tokens"], responses=errors(401, 403, 422))
+router = APIRouter(prefix="/tokens", tags=["tokens"])
 
 
 @router.post("", response_model=TokenCreated, status_code=201, operation_id="createToken")

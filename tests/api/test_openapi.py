@@ -1,0 +1,224 @@
+"""The spec as a generated client sees it: named operations, tags, content types, and per
+operation exactly the errors it can return, each one reached here by a real request.
+
+(The other direction, no status outside the spec, is Schemathesis' status-code check in
+``test_fuzz.py``.)
+"""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import pytest
+from fastapi.testclient import TestClient
+
+from api.http.app import create_app
+from api.services.settings import Settings
+from tests.conftest import Api, make_tokens
+
+# What INTERFACE.md and generated clients call each operation.
+OPERATIONS = {
+    ("get", "/health"): "getHealth",
+    ("get", "/labels"): "listLabelNames",
+    ("get", "/runs"): "listRuns",
+    ("post", "/runs"): "uploadRun",
+    ("get", "/runs/{run_id}"): "getRun",
+    ("get", "/runs/{run_id}/signals"): "getSignals",
+    ("get", "/runs/{run_id}/labels"): "listLabels",
+    ("post", "/runs/{run_id}/labels"): "createLabel",
+    ("patch", "/runs/{run_id}/labels/{label_id}"): "updateLabel",
+    ("delete", "/runs/{run_id}/labels/{label_id}"): "deleteLabel",
+    ("get", "/runs/{run_id}/labels/{label_id}/history"): "getLabelHistory",
+    ("get", "/runs/{run_id}/windows"): "getRunWindows",
+    ("get", "/runs/{run_id}/predictions"): "listRunPredictions",
+    ("get", "/jobs"): "listJobs",
+    ("get", "/jobs/{job_id}"): "getJob",
+    ("post", "/jobs/{job_id}/cancel"): "cancelJob",
+    ("get", "/datasets"): "listDatasets",
+    ("post", "/datasets/{name}/versions"): "createDatasetVersion",
+    ("get", "/datasets/{name}/versions"): "listDatasetVersions",
+    ("get", "/datasets/{name}/versions/{version}"): "getDatasetVersion",
+    ("get", "/datasets/{name}/versions/{version}/windows"): "getDatasetWindows",
+    ("post", "/training-jobs"): "createTrainingJob",
+    ("get", "/models"): "listModels",
+    ("get", "/models/{name}/versions"): "listModelVersions",
+    ("get", "/models/{name}/champion"): "getChampion",
+    ("get", "/models/{name}/versions/{version}/artifact"): "getArtifact",
+    ("get", "/models/{name}/versions/{version}/plots/{plot}"): "getPlot",
+    ("post", "/models/{name}/predict"): "predict",
+    ("get", "/retrain/policy"): "getRetrainPolicy",
+    ("put", "/retrain/policy"): "updateRetrainPolicy",
+    ("get", "/retrain/history"): "listRetrains",
+    ("get", "/tokens"): "listTokens",
+    ("post", "/tokens"): "createToken",
+    ("post", "/tokens/{token_id}/revoke"): "revokeToken",
+}
+BODY_LIMIT = 16 << 10
+WINDOW = [0.0] * 784
+
+
+@pytest.fixture
+def served(tmp_path: Path, log_file: Path):
+    """An app with small body and upload limits, one ingested run with two labels, and a
+    finished job: (Api, run id, label ids, job id, spec)."""
+    settings = Settings(
+        data_dir=tmp_path / "data",
+        body_limit_bytes=BODY_LIMIT,
+        upload_limit_bytes=log_file.stat().st_size + 4096,
+    )
+    tokens = make_tokens(settings)
+    with TestClient(create_app(settings)) as client:
+        api = Api(client, tokens, settings)
+        job = api("POST", "/runs", files={"file": ("a.bag", log_file.read_bytes())}).json()
+        done = api.wait(job["job_id"])
+        (run_id,) = done["result"]["run_ids"]
+        run = api("GET", f"/runs/{run_id}").json()
+        t0 = run["t_start_ns"]
+        labels = [
+            api("POST", f"/runs/{run_id}/labels", json=interval).json()["label_id"]
+            for interval in (
+                {"start_ns": t0, "end_ns": t0 + 10**9, "label": "non_contact"},
+                {"start_ns": t0 + 2 * 10**9, "end_ns": t0 + 3 * 10**9, "label": "non_contact"},
+            )
+        ]
+        yield api, run_id, labels, job["job_id"], client.get("/openapi.json").json()
+
+
+def test_every_operation_has_its_name_and_a_tag(served) -> None:
+    *_, spec = served
+    found = {
+        (method, path.removeprefix("/api/v1")): op
+        for path, ops in spec["paths"].items()
+        for method, op in ops.items()
+    }
+    assert {key: op["operationId"] for key, op in found.items()} == OPERATIONS
+    assert all(op.get("tags") for op in found.values())
+    assert all(re.fullmatch(r"[a-z]+(?:[A-Z][a-z]+)*", name) for name in OPERATIONS.values())
+
+
+def test_png_artifact_and_window_responses_say_their_content_types(served) -> None:
+    *_, spec = served
+    paths = spec["paths"]
+    plot = paths["/api/v1/models/{name}/versions/{version}/plots/{plot}"]["get"]
+    assert list(plot["responses"]["200"]["content"]) == ["image/png"]
+    artifact = paths["/api/v1/models/{name}/versions/{version}/artifact"]["get"]
+    assert list(artifact["responses"]["200"]["content"]) == ["application/octet-stream"]
+    formats = {p["name"]: p for p in artifact["parameters"]}["format"]["schema"]
+    assert formats["enum"] == ["torchscript", "onnx"]
+    windows = paths["/api/v1/runs/{run_id}/windows"]["get"]["responses"]["200"]["content"]
+    assert set(windows) == {
+        "application/vnd.apache.arrow.stream",
+        "application/vnd.apache.parquet",
+        "application/json",
+    }
+
+
+def test_a_409_carries_the_conflicting_label(served) -> None:
+    api, run_id, (first, _second), *_ = served
+    mine = api("GET", f"/runs/{run_id}/labels").json()[0]
+    assert mine["label_id"] == first
+    overlap = {
+        "start_ns": mine["start_ns"] + 1,
+        "end_ns": mine["end_ns"] + 1,
+        "label": "non_contact",
+    }
+    response = api("POST", f"/runs/{run_id}/labels", json=overlap, role="labeler")
+    assert response.status_code == 409
+    body = response.json()
+    assert isinstance(body["detail"], str) and first in body["detail"]
+    assert body["conflict"] == {
+        "label_id": first,
+        "start_ns": mine["start_ns"],
+        "end_ns": mine["end_ns"],
+        "label": "non_contact",
+    }
+
+
+def probes(run: str, labels: list[str], job: str) -> dict[str, dict[int, dict]]:
+    """Per operation, a request that must get each domain error (404, 409, 422): the path's
+    values (``_`` for "any"), and the query or body that triggers it."""
+    one, two = labels
+    window = {"windows": [WINDOW]}
+    return {
+        "uploadRun": {422: {"files": {"file": ("a.bag", b"not a log")}}},
+        "getRun": {404: {"run_id": "nope"}},
+        "getSignals": {404: {"run_id": "nope"}, 422: {"params": {"max_points": 1}}},
+        "listLabels": {404: {"run_id": "nope"}},
+        "createLabel": {
+            404: {"run_id": "nope", "json": {"start_ns": 0, "end_ns": 1, "label": "non_contact"}},
+            409: {"run_id": run, "overlap": one},
+            422: {"json": {"start_ns": 0, "end_ns": 1, "label": "bogus"}},
+        },
+        "updateLabel": {
+            404: {"run_id": run, "label_id": "nope", "json": {"label": "non_contact"}},
+            409: {"run_id": run, "label_id": two, "overlap": one},
+            422: {"json": {"label": "bogus"}},
+        },
+        "deleteLabel": {404: {"run_id": run, "label_id": "nope"}},
+        "getLabelHistory": {404: {"run_id": run, "label_id": "nope"}},
+        "getRunWindows": {404: {"run_id": "nope"}, 422: {"params": {"format": "csv"}}},
+        "listRunPredictions": {404: {"run_id": "nope"}, 422: {"params": {"start_ns": "x"}}},
+        "listJobs": {422: {"params": {"state": "bogus"}}},
+        "getJob": {404: {"job_id": "nope"}},
+        "cancelJob": {404: {"job_id": "nope"}, 409: {"job_id": job}},
+        "createDatasetVersion": {422: {"json": {"policy": "vote"}}},
+        "listDatasetVersions": {404: {"name": "nope"}},
+        "getDatasetVersion": {404: {"name": "nope", "version": 1}, 422: {"version": "x"}},
+        "getDatasetWindows": {404: {"name": "nope", "version": 1}, 422: {"version": "x"}},
+        "createTrainingJob": {404: {"json": {"dataset": "nope"}}, 422: {"json": {"epochs": 0}}},
+        "listModelVersions": {404: {"name": "nope"}},
+        "getChampion": {404: {"name": "nope"}},
+        "getArtifact": {404: {"name": "nope", "version": 1}, 422: {"version": "x"}},
+        "getPlot": {404: {"name": "nope", "version": 1, "plot": "x.png"}, 422: {"version": "x"}},
+        "predict": {404: {"name": "nope", "json": window}, 422: {"json": {"windows": []}}},
+        "updateRetrainPolicy": {422: {"json": {"min_new_windows": 0}}},
+        "createToken": {422: {"json": {"role": "root"}}},
+        "revokeToken": {404: {"token_id": "nope"}},
+    }
+
+
+def test_every_documented_error_of_every_operation_is_reached(served) -> None:
+    """401 without a token, 403 with a viewer's, 413 past the body limit, and the domain
+    errors by the probes; an operation documents exactly those it was shown to reach."""
+    api, run, labels, job, spec = served
+    table = probes(run, labels, job)
+    standing = {i["label_id"]: i for i in api("GET", f"/runs/{run}/labels").json()}
+    for path, ops in spec["paths"].items():
+        for method, op in ops.items():
+            name = op["operationId"]
+            documented = {int(code) for code in op["responses"] if code[0] == "4"}
+            reached: dict[int, int] = {}
+            secured = bool(op.get("security"))
+            if secured:
+                reached[401] = call(api, method, path, {}, role=None).status_code
+                reached[403] = call(api, method, path, {}, role="viewer").status_code
+            if "requestBody" in op:
+                reached[413] = call(api, method, path, {"big": True}).status_code
+            for status, probe in table.get(name, {}).items():
+                if "overlap" in probe:  # a copy of a stored interval, shifted into it
+                    other = standing[probe["overlap"]]
+                    shifted = {"start_ns": other["start_ns"] + 1, "end_ns": other["end_ns"] + 1}
+                    probe = probe | {"json": shifted | {"label": "non_contact"}}
+                reached[status] = call(api, method, path, probe).status_code
+            hits = {status for status, got in reached.items() if got == status}
+            assert hits == documented, (name, reached, sorted(documented))
+
+
+def call(api: Api, method: str, path: str, probe: dict, role: str | None = "admin"):
+    """One request: path values from the probe (else harmless ones), its query and body."""
+    values = {"version": 1} | {k: v for k, v in probe.items() if k not in ("json", "params")}
+    url = re.sub(r"\{(\w+)\}", lambda m: str(values.get(m[1], "x")), path)
+    kwargs = {"params": probe.get("params")}
+    if probe.get("big"):
+        kwargs["content"] = b'{"x": "' + b"y" * BODY_LIMIT + b'"}'
+        kwargs["headers"] = {"Content-Type": "application/json"}
+        if path.endswith("/runs") and method == "post":
+            kwargs = {"files": {"file": ("a.bag", b"\0" * (api.settings.upload_limit_bytes + 1))}}
+    elif "files" in probe:
+        kwargs["files"] = probe["files"]
+    elif "json" in probe:
+        kwargs["json"] = probe["json"]
+    elif method in ("post", "put", "patch"):
+        kwargs["json"] = {}
+    return api(method.upper(), url.removeprefix("/api/v1"), role=role, **kwargs)
