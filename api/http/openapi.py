@@ -5,7 +5,8 @@ A route declares the domain errors it raises (``responses=errors(404, 409)``). T
 follow from how it is built, so they are added here rather than repeated on every route:
 401 where a token is needed, 403 where the role needed is above viewer (every token can
 read), 413 where there is a request body (the body limit), and FastAPI's 422 only where a
-parameter or the body can fail validation (an unconstrained text in the path cannot).
+parameter or the body can fail validation (an unconstrained text in the path cannot), with
+the one error body (``detail``: a line of text, or FastAPI's list of invalid fields).
 ``tests/api/test_openapi.py`` reaches every documented error of every operation, and the
 Schemathesis run (``tests/api/test_fuzz.py``) fails on any status the spec leaves out.
 """
@@ -61,8 +62,12 @@ def _document_errors(route: Any, operation: dict[str, Any]) -> None:  # an APIRo
     if "requestBody" in operation:
         derived.append(413)
     declared = {str(code) for code in route.responses}
-    if "422" in responses and "422" not in declared and not _validates(route):
-        del responses["422"]
+    if "422" in responses and "422" not in declared:
+        if _validates(route):
+            # FastAPI's own 422 says detail is a list; a domain refusal's is one line of text.
+            responses["422"] = _as_spec(errors(422)[422])
+        else:
+            del responses["422"]
     for code, response in errors(*derived).items():
         responses.setdefault(str(code), _as_spec(response))
     operation["responses"] = dict(sorted(responses.items()))
