@@ -13,7 +13,7 @@ import hashlib
 import itertools
 import json
 import re
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from datetime import UTC, datetime
 from typing import Any
@@ -24,8 +24,8 @@ import pyarrow.compute as pc
 from deltalake.exceptions import TableNotFoundError
 
 from .commits import atomic_write
-from .errors import DatasetError, UnknownDatasetError
-from .schema import LABELS, WindowSpec, window_schema
+from .errors import DatasetError, UnknownDatasetError, did_you_mean
+from .schema import LABELS, SCHEMA_VERSION, WindowSpec, describe_table, label_field, window_schema
 from .storage import TableStore, in_order, reading
 from .windows import WindowsTable
 
@@ -77,10 +77,11 @@ def dataset_path(tables_dir: TableStore, name: str) -> str:
 
 
 def dataset_schema(spec: WindowSpec = WindowSpec(), *, fixed_size: bool = True) -> pa.Schema:
-    base = window_schema(spec, fixed_size=fixed_size)
-    return base.append(pa.field("label", pa.string(), nullable=False)).append(
-        pa.field("split", pa.string(), nullable=False)
+    """The windows' schema plus ``label`` (with its vocabulary) and ``split``."""
+    split = pa.field(
+        "split", pa.string(), nullable=False, metadata={"contactlab.splits": '["train", "test"]'}
     )
+    return window_schema(spec, fixed_size=fixed_size).append(label_field()).append(split)
 
 
 def list_versions(tables_dir: TableStore, name: str) -> list[dict[str, Any]]:
@@ -102,7 +103,9 @@ def list_datasets(tables_dir: TableStore) -> list[str]:
 def get_manifest(tables_dir: TableStore, name: str, version: int | None = None) -> dict[str, Any]:
     versions = list_versions(tables_dir, name)
     if not versions:
-        raise UnknownDatasetError(f"no dataset {name}")
+        raise UnknownDatasetError(
+            f"no dataset {name}{did_you_mean(name, list_datasets(tables_dir))}"
+        )
     if version is None:
         return versions[-1]
     for manifest in versions:
@@ -111,6 +114,11 @@ def get_manifest(tables_dir: TableStore, name: str, version: int | None = None) 
     raise UnknownDatasetError(
         f"dataset {name} has no version {version} (latest is {versions[-1]['version']})"
     )
+
+
+def delta_version(manifest: dict[str, Any]) -> int:
+    """The Delta version holding a dataset version (recorded since schema 2; before, v - 1)."""
+    return int(manifest.get("delta_version", manifest["version"] - 1))
 
 
 def read_version(
@@ -123,8 +131,8 @@ def read_version(
     limit: int | None = None,
 ) -> pa.Table:
     """The labelled windows of one version, in a stable order, with fixed-size features."""
-    get_manifest(tables_dir, name, version)
-    table = tables_dir.table("datasets", name, version=version - 1)
+    manifest = get_manifest(tables_dir, name, version)
+    table = tables_dir.table("datasets", name, version=delta_version(manifest))
     with reading(f"datasets/{name}"):
         data = table.to_pyarrow_dataset()
         data = data.to_table(filter=pc.field("split") == split) if split else data.to_table()
@@ -148,8 +156,8 @@ def version_batches(
     Builds write every version in ``ORDER``, so the stored order is normally ``read_version``'s;
     a reader that needs that order checks the keys (see ``trainer.data.load_windows``).
     """
-    get_manifest(tables_dir, name, version)
-    table = tables_dir.table("datasets", name, version=version - 1)
+    manifest = get_manifest(tables_dir, name, version)
+    table = tables_dir.table("datasets", name, version=delta_version(manifest))
     with reading(f"datasets/{name}"):
         data = table.to_pyarrow_dataset()
         where = pc.field("split") == split if split else None
@@ -169,8 +177,13 @@ def build_version(
     request: BuildRequest,
     labels: Sequence[LabelInterval],
     label_revision: int,
+    progress: Callable[[float, str], None] | None = None,
 ) -> tuple[dict[str, Any], bool]:
-    """Build (or find) the version for these inputs; returns (manifest, created)."""
+    """Build (or find) the version for these inputs; returns (manifest, created).
+
+    ``progress`` hears (fraction done, what): reading, labelling, then writing row by row.
+    """
+    report = progress or (lambda fraction, what: None)
     request.validate()
     windows_version = windows.version()
     if windows_version is None:
@@ -191,6 +204,7 @@ def build_version(
         if manifest["inputs"] == inputs:
             return manifest, False
 
+    report(0.0, "reading windows")
     source = windows.store.table("windows", version=windows_version).to_pyarrow_dataset()
     run_filter = pc.field("run_id").isin(list(request.runs)) if request.runs is not None else None
     with reading("windows"):
@@ -200,6 +214,7 @@ def build_version(
         raise DatasetError(f"no windows for run(s) {', '.join(missing)}")
     data = in_order(data, ORDER)
 
+    report(0.3, "labelling windows")
     window_labels, ambiguous = label_windows(data, labels, request.policy, windows.spec)
     keep = window_labels != ""
     unlabelled = int((~keep).sum()) - ambiguous
@@ -219,6 +234,8 @@ def build_version(
     manifest = {
         "name": request.name,
         "version": version,
+        "delta_version": version - 1,  # the Delta table's version that holds it
+        "schema_version": SCHEMA_VERSION,
         "inputs": inputs,
         "window": json.loads(windows.spec.to_json()),
         "windows": data.num_rows,
@@ -243,12 +260,25 @@ def build_version(
     atomic_write(
         tables_dir,
         ("datasets", request.name),
-        data.select(schema.names).cast(schema).to_batches(),
+        _reporting(data.select(schema.names).cast(schema).to_batches(), report),
         schema,
         mode="overwrite",
+        description=describe_table(f"dataset {request.name}", windows.spec, labelled=True),
         metadata={MANIFEST_KEY: json.dumps(manifest, sort_keys=True)},
     )
+    report(1.0, "committed")
     return manifest, True
+
+
+def _reporting(
+    batches: list[pa.RecordBatch], report: Callable[[float, str], None]
+) -> Iterator[pa.RecordBatch]:
+    total = sum(b.num_rows for b in batches) or 1
+    done = 0
+    for batch in batches:
+        yield batch
+        done += batch.num_rows
+        report(0.4 + 0.6 * done / total, "writing")
 
 
 def label_windows(
