@@ -159,6 +159,8 @@ class Signals(BaseModel):
     end_ns: int
     period_ns: int
     downsampled: bool
+    level: int = Field(0, description="pyramid level read: 0 the samples, k buckets of 16**k")
+    bucket_samples: int = Field(1, description="samples summarised by each pair of points")
     t_ns: list[int]
     channels: dict[str, list[float]]
 

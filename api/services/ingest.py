@@ -12,6 +12,7 @@ from pathlib import Path
 import pyarrow as pa
 
 from dataset import WindowSpec
+from dataset.pyramid import PyramidBuilder, SignalPyramid
 from ingest import IngestError, LogPlan, RunIngest, plan_log
 from labeling import Run, add_run, get_run
 
@@ -73,14 +74,23 @@ def _ingest_run(
     # Windows without a run row are what a killed ingest leaves; start clean.
     if ws.windows.run_window_count(info.run_id):
         ws.windows.delete_run(info.run_id)
-    batches = (_with_run_id(b, info.run_id) for b in chain(ahead, windows))
-    version = ws.windows.append(batches, run_id=info.run_id)
+    pyramid = SignalPyramid(ws.tables, job.spec)
+    builder = PyramidBuilder(ws.tables.lock_dir, job.spec)
     try:
-        with ws.session() as session:
-            run = add_run(session, _run_row(ws, job, robot, version))
-    except BaseException:
-        ws.windows.delete_run(info.run_id)
-        raise
+        batches = (_with_run_id(b, info.run_id) for b in builder.tap(chain(ahead, windows)))
+        version = ws.windows.append(batches, run_id=info.run_id)
+        # The run exists once its row does: windows and pyramid are both committed before it,
+        # and both are removed again if either the pyramid or the row fails.
+        try:
+            pyramid.write_built(builder, info.run_id)
+            with ws.session() as session:
+                run = add_run(session, _run_row(ws, job, robot, version))
+        except BaseException:
+            ws.windows.delete_run(info.run_id)
+            pyramid.delete_run(info.run_id)
+            raise
+    finally:
+        builder.close()
     return IngestOutcome(run, created=True)
 
 

@@ -8,6 +8,7 @@ from fastapi import APIRouter, Query, Request
 from fastapi.responses import Response
 from starlette.concurrency import run_in_threadpool
 
+from dataset.pyramid import SignalPyramid
 from dataset.signals import run_signals
 from labeling import (
     Run,
@@ -117,7 +118,9 @@ def signals(
     found = require_run(session, run_id)
     start = found.t_start_ns if start_ns is None else start_ns
     end = found.t_end_ns + 1 if end_ns is None else end_ns
-    return run_signals(ws.windows, run_id, start, end, max_points)
+    pyramid = SignalPyramid(ws.tables, ws.windows.spec)
+    span = (found.t_start_ns, found.t_end_ns)
+    return run_signals(pyramid, run_id, start, end, max_points, span=span, windows=ws.windows)
 
 
 @router.get("/{run_id}/labels", response_model=list[LabelPublic])
