@@ -252,11 +252,18 @@ class Prediction(BaseModel):
     predicted: list[str]
 
 
-class WindowPrediction(BaseModel):
+class PredictionSegment(BaseModel):
     t_start_ns: int
     t_end_ns: int
     predicted: str
-    probability: float
+    confidence: float = Field(description="mean top probability over the segment's windows")
+
+
+class RunPredictions(BaseModel):
+    model: str
+    version: int
+    classes: list[str]
+    segments: list[PredictionSegment]
 
 
 class RetrainPolicyPublic(BaseModel):

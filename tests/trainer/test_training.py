@@ -189,11 +189,17 @@ def test_models_over_http(trained):
         run_id = windows.run_ids[0]
         strip = client.get(f"/api/v1/runs/{run_id}/predictions", headers=viewer).json()
         table = ws.windows.read_run(run_id)
-        assert [p["t_start_ns"] for p in strip] == table.column("t_start_ns").to_pylist()
         x = np.stack(table.column("features").to_numpy(zero_copy_only=False)).reshape(-1, 28, 28)
         champion_says = module(torch.from_numpy(x.astype(np.float32))).argmax(dim=1).tolist()
         classes = list(classes_for("3class"))
-        assert [p["predicted"] for p in strip] == [classes[i] for i in champion_says]
+        # Segments: each window's class is that of the segment holding its start.
+        starts = table.column("t_start_ns").to_pylist()
+        segments = strip["segments"]
+        said = [
+            next(s["predicted"] for s in segments if s["t_start_ns"] <= t < s["t_end_ns"])
+            for t in starts
+        ]
+        assert said == [classes[i] for i in champion_says]
         bad = client.post(
             "/api/v1/models/contact-3class/predict", headers=viewer, json={"windows": [[0.0] * 10]}
         )

@@ -2,26 +2,31 @@
 
 from __future__ import annotations
 
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
 import numpy as np
-from fastapi import APIRouter, HTTPException
+from fastapi import APIRouter, HTTPException, Query
 from fastapi.responses import FileResponse
 
+from dataset.schema import WINDOW_FEATURES
 from dataset.versions import get_manifest
 from labeling import require_run
+from trainer.errors import TrainerError
 
 from ...jobs import queue
 from ...jobs.requests import RECIPE, TrainJob
+from ...services.predictions import run_predictions
 from ...services.training import registry_for
-from ..deps import Admin, ReaderDep, SessionDep, Viewer, WorkspaceDep
+from ..deps import Admin, SessionDep, Viewer, WorkspaceDep
 from ..schemas import (
+    INT64_MAX,
+    INT64_MIN,
     JobAccepted,
     ModelVersionPublic,
     Prediction,
     PredictRequest,
+    RunPredictions,
     TrainingRequest,
-    WindowPrediction,
     errors,
 )
 
@@ -99,14 +104,12 @@ def predict(name: str, body: PredictRequest, ws: WorkspaceDep, _: Viewer) -> Pre
     from trainer.export import load
     from trainer.registry import ModelRef
 
+    x = _windows_array(body.windows)
     registry = _registry(ws)
     number, _mv = registry.version(
         ModelRef(name, body.version, None if body.version else "champion")
     )
     module, meta = load(registry.artifact(name, number))
-    x = np.asarray(body.windows, dtype=np.float32)
-    if x.ndim != 2 or x.shape[1] != 784 or not np.isfinite(x).all():
-        raise HTTPException(422, "windows must be finite lists of 784 values (28 × 28, row-major)")
     probs, _ = run_model(module, x.reshape(-1, 28, 28))
     return Prediction(
         model=name,
@@ -115,6 +118,20 @@ def predict(name: str, body: PredictRequest, ws: WorkspaceDep, _: Viewer) -> Pre
         probabilities=probs.round(6).tolist(),
         predicted=[meta["classes"][i] for i in probs.argmax(axis=1)],
     )
+
+
+def _windows_array(windows: list[list[float]]) -> np.ndarray:
+    """(n, 784) float32, or a one-line reason (422) naming the first window that is not."""
+    for i, window in enumerate(windows):
+        if len(window) != WINDOW_FEATURES:
+            raise TrainerError(
+                f"window {i} has {len(window)} values; every window needs {WINDOW_FEATURES} "
+                "(28 × 28, row-major)"
+            )
+    x = np.asarray(windows, dtype=np.float32)
+    if not np.isfinite(x).all():
+        raise TrainerError("windows must hold finite numbers only")
+    return x
 
 
 PLOTS = ("confusion_matrix.png", "embedding_pca.png", "training_curves.png")
@@ -131,40 +148,20 @@ def plot(name: str, version: int, plot: str, ws: WorkspaceDep, _: Viewer) -> Fil
     return FileResponse(_registry(ws).plot(name, version, plot), media_type="image/png")
 
 
-@router.get("/runs/{run_id}/predictions", response_model=list[WindowPrediction])
-def run_predictions(
+@router.get("/runs/{run_id}/predictions", response_model=RunPredictions)
+def predictions(
     run_id: str,
     ws: WorkspaceDep,
-    session: ReaderDep,
     _: Viewer,
     model: str = "contact-3class",
-    start_ns: int | None = None,
-    end_ns: int | None = None,
-) -> list[WindowPrediction]:
-    """The champion's class for each window of a run in a time range (pre-labelling)."""
-    from trainer.evaluate import predict as run_model
-    from trainer.export import load
-    from trainer.registry import ModelRef
-
-    found = require_run(session, run_id)
+    start_ns: Annotated[int | None, Query(ge=INT64_MIN, le=INT64_MAX)] = None,
+    end_ns: Annotated[int | None, Query(ge=INT64_MIN, le=INT64_MAX)] = None,
+) -> dict[str, Any]:
+    """The champion's classes over a run as segments (pre-labelling): computed on first
+    request per (run, model version), then read from the cache. No session is held while
+    the first request scores the run."""
+    with ws.reader() as session:
+        found = require_run(session, run_id)
     start = found.t_start_ns if start_ns is None else start_ns
     end = found.t_end_ns + 1 if end_ns is None else end_ns
-    registry = _registry(ws)
-    number, _mv = registry.version(ModelRef(model, None, "champion"))
-    module, meta = load(registry.artifact(model, number))
-    table = ws.windows.read_range(run_id, start, end)
-    if table.num_rows == 0:
-        return []
-    x = table.column("features").combine_chunks().flatten().to_numpy().reshape(-1, 28, 28)
-    probs, _ = run_model(module, x)
-    classes = meta["classes"]
-    return [
-        WindowPrediction(t_start_ns=s, t_end_ns=e, predicted=classes[i], probability=float(p.max()))
-        for s, e, i, p in zip(
-            table.column("t_start_ns").to_pylist(),
-            table.column("t_end_ns").to_pylist(),
-            probs.argmax(axis=1),
-            probs,
-            strict=True,
-        )
-    ]
+    return run_predictions(ws, found, model, start, end)

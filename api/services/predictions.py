@@ -1,0 +1,192 @@
+"""A model's predictions for a run, computed once per (run, model version), kept as segments.
+
+A run of windows with the same predicted class is one segment: from the first window's start
+to where the last one's successor starts (or the last one ends), with the mean of the
+windows' top probability as its confidence. Segments are cached in the Delta table
+``tables/predictions`` (one commit per run and model version, no database table), so an hour
+of windows is predicted the first time it is asked for, and read back after that. A version's
+weights never change, so a cached entry never goes stale; a new champion is a new version.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Iterator
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.compute as pc
+from deltalake.exceptions import TableNotFoundError
+
+from dataset.commits import atomic_write, write_lock
+from dataset.storage import TableStore, reading
+from dataset.windows import WindowsTable
+from labeling import Run
+
+from .training import registry_for
+from .workspace import Workspace
+
+TABLE = "predictions"
+CHUNK_NS = 5 * 60 * 1_000_000_000  # windows are read and scored five minutes at a time
+
+SCHEMA = pa.schema(
+    [
+        pa.field("model", pa.string(), nullable=False),
+        pa.field("version", pa.int32(), nullable=False),
+        pa.field("run_id", pa.string(), nullable=False),
+        pa.field("classes", pa.string(), nullable=False),  # JSON list, in the model's order
+        pa.field("t_start_ns", pa.int64(), nullable=False),
+        pa.field("t_end_ns", pa.int64(), nullable=False),
+        pa.field("predicted", pa.string(), nullable=False),
+        pa.field("confidence", pa.float64(), nullable=False),
+        pa.field("windows", pa.int32(), nullable=False),
+    ]
+)
+
+
+@dataclass
+class Scored:
+    """Every window of a run, scored: starts, ends, class index and top probability."""
+
+    t_start_ns: np.ndarray
+    t_end_ns: np.ndarray
+    predicted: np.ndarray
+    confidence: np.ndarray
+
+
+def run_predictions(
+    ws: Workspace, run: Run, model: str, start_ns: int, end_ns: int
+) -> dict[str, Any]:
+    """The champion of ``model`` on ``run``, as segments clipped to [start_ns, end_ns)."""
+    from trainer.registry import ModelRef
+
+    registry = registry_for(ws.settings)
+    version, _ = registry.version(ModelRef(model, None, "champion"))
+    segments = cached_segments(ws.tables, model, version, run.run_id)
+    if segments is None:
+        segments = _compute_once(ws, run, model, version)
+    return clipped(segments, model, version, start_ns, end_ns)
+
+
+def cached_segments(store: TableStore, model: str, version: int, run_id: str) -> pa.Table | None:
+    try:
+        table = store.table(TABLE)
+    except TableNotFoundError:
+        return None
+    where = (
+        (pc.field("run_id") == run_id)
+        & (pc.field("model") == model)
+        & (pc.field("version") == version)
+    )
+    with reading(TABLE):
+        found = table.to_pyarrow_dataset().to_table(filter=where)
+    return found.sort_by("t_start_ns") if found.num_rows else None
+
+
+def _compute_once(ws: Workspace, run: Run, model: str, version: int) -> pa.Table:
+    """Score and store under a lock of its own, so two first requests score the run once."""
+    from trainer.export import load
+
+    with write_lock(ws.tables.lock_path(f"{TABLE}-build")):
+        found = cached_segments(ws.tables, model, version, run.run_id)
+        if found is not None:
+            return found
+        registry = registry_for(ws.settings)
+        module, meta = load(registry.artifact(model, version))
+        scored = score_run(ws.windows, run, module)
+        table = segments_table(scored, meta["classes"], model, version, run.run_id)
+        atomic_write(ws.tables, (TABLE,), table.to_batches(), SCHEMA, mode="append")
+        return table
+
+
+def score_run(windows: WindowsTable, run: Run, module: Any) -> Scored:
+    """Every window of the run through the model, a few minutes of windows at a time."""
+    starts, ends, predicted, confidence = [], [], [], []
+    for table in _window_chunks(windows, run):
+        probs = _probabilities(module, table)
+        starts.append(table.column("t_start_ns").to_numpy())
+        ends.append(table.column("t_end_ns").to_numpy())
+        predicted.append(probs.argmax(axis=1))
+        confidence.append(probs.max(axis=1))
+    if not starts:
+        empty = np.empty(0, np.int64)
+        return Scored(empty, empty, empty, np.empty(0))
+    return Scored(*(np.concatenate(a) for a in (starts, ends, predicted, confidence)))
+
+
+def _window_chunks(windows: WindowsTable, run: Run) -> Iterator[pa.Table]:
+    for lo in range(run.t_start_ns, run.t_end_ns + 1, CHUNK_NS):
+        table = windows.read_range(run.run_id, lo, lo + CHUNK_NS)
+        starts = table.column("t_start_ns")
+        mine = pc.and_(pc.greater_equal(starts, lo), pc.less(starts, lo + CHUNK_NS))
+        table = table.filter(mine)  # a window across the chunk's edge is the next chunk's
+        if table.num_rows:
+            yield table.sort_by("t_start_ns")
+
+
+def _probabilities(module: Any, table: pa.Table) -> np.ndarray:
+    from trainer.evaluate import predict
+
+    x = table.column("features").combine_chunks().flatten().to_numpy()
+    probs, _ = predict(module, x.reshape(table.num_rows, 28, 28))
+    return probs
+
+
+def segments_table(
+    scored: Scored, classes: list[str], model: str, version: int, run_id: str
+) -> pa.Table:
+    """Consecutive windows of one class (without a gap between them) as one segment."""
+    starts, ends = scored.t_start_ns, scored.t_end_ns
+    n = len(starts)
+    if n == 0:
+        return SCHEMA.empty_table()
+    # Windows overlap: each one owns the time up to its successor's start.
+    owned_end = ends.copy()
+    owned_end[:-1] = np.minimum(ends[:-1], starts[1:])
+    breaks = (scored.predicted[1:] != scored.predicted[:-1]) | (starts[1:] > ends[:-1])
+    first = np.concatenate([[0], np.flatnonzero(breaks) + 1]).astype(np.int64)
+    last = np.concatenate([first[1:] - 1, [n - 1]]).astype(np.int64)
+    counts = last - first + 1
+    m = len(first)
+    return pa.table(
+        {
+            "model": pa.array([model] * m, pa.string()),
+            "version": pa.array([version] * m, pa.int32()),
+            "run_id": pa.array([run_id] * m, pa.string()),
+            "classes": pa.array([json.dumps(list(classes))] * m, pa.string()),
+            "t_start_ns": pa.array(starts[first], pa.int64()),
+            "t_end_ns": pa.array(owned_end[last], pa.int64()),
+            "predicted": pa.array([classes[i] for i in scored.predicted[first]], pa.string()),
+            "confidence": pa.array(np.add.reduceat(scored.confidence, first) / counts),
+            "windows": pa.array(counts, pa.int32()),
+        },
+        schema=SCHEMA,
+    )
+
+
+def clipped(
+    segments: pa.Table, model: str, version: int, start_ns: int, end_ns: int
+) -> dict[str, Any]:
+    starts = segments.column("t_start_ns").to_numpy()
+    ends = segments.column("t_end_ns").to_numpy()
+    keep = (ends > start_ns) & (starts < end_ns)
+    classes = json.loads(segments.column("classes")[0].as_py()) if segments.num_rows else []
+    predicted = segments.column("predicted").to_numpy(zero_copy_only=False)[keep]
+    confidence = segments.column("confidence").to_numpy()[keep]
+    return {
+        "model": model,
+        "version": version,
+        "classes": classes,
+        "segments": [
+            {"t_start_ns": s, "t_end_ns": e, "predicted": p, "confidence": round(c, 6)}
+            for s, e, p, c in zip(
+                np.maximum(starts[keep], start_ns).tolist(),
+                np.minimum(ends[keep], end_ns).tolist(),
+                predicted.tolist(),
+                confidence.tolist(),
+                strict=True,
+            )
+        ],
+    }
