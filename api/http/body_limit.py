@@ -10,6 +10,7 @@ from starlette.types import ASGIApp, Message, Receive, Scope, Send
 from ..services.settings import Settings
 
 UPLOAD = ("POST", "/api/v1/runs")
+RESUMABLE = ("PATCH", "/api/v1/uploads/")  # a tus PATCH: a piece of an upload
 MULTIPART_SLACK = 1 << 20  # the form's boundaries, headers and text fields around the file
 
 
@@ -25,7 +26,10 @@ class BodyLimit:
         if scope["type"] != "http":
             await self.app(scope, receive, send)
             return
-        upload = (scope["method"], scope["path"].rstrip("/")) == UPLOAD
+        method, path = scope["method"], scope["path"]
+        upload = (method, path.rstrip("/")) == UPLOAD or (
+            method == RESUMABLE[0] and path.startswith(RESUMABLE[1])
+        )
         limit = (
             self.settings.upload_limit_bytes + MULTIPART_SLACK
             if upload

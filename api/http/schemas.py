@@ -68,7 +68,9 @@ def errors(*codes: int) -> dict[int | str, dict[str, Any]]:
         403: "the token's role may not do this",
         404: "no such object",
         409: "conflicts with what is stored",
+        412: "a tus protocol version other than 1.0.0",
         413: "upload over the size limit",
+        415: "the body is not application/offset+octet-stream",
         422: "invalid input",
     }
     return {code: {"model": ErrorBody, "description": reasons[code]} for code in codes}

@@ -16,8 +16,18 @@ from python_multipart.multipart import parse_options_header
 from starlette.concurrency import run_in_threadpool
 from starlette.requests import Request
 
+from ..jobs import queue
+from ..jobs.requests import IngestJob
 from ..services.errors import UploadTooLargeError
-from ..services.uploads import CHUNK, BadUploadError, Received, new_staging, remove_staging
+from ..services.uploads import (
+    CHUNK,
+    BadUploadError,
+    Received,
+    new_staging,
+    remove_staging,
+    stored_for_ingest,
+)
+from ..services.workspace import Workspace
 
 FIELDS = {"robot": 64, "topic": 256}  # the form's text fields and their longest values
 
@@ -49,6 +59,16 @@ async def receive_upload(request: Request, logs_dir: Path, limit_bytes: int) -> 
     except BaseException:
         remove_staging(staging, logs_dir)
         raise
+
+
+def store_and_submit(ws: Workspace, received: Received) -> str:
+    """Store a received log and queue its ingest; the job's id (the same bytes: the same job).
+
+    Both upload routes end here, the multipart form and the resumable (tus) upload.
+    """
+    job = IngestJob(**stored_for_ingest(ws, received))
+    with ws.session() as session:  # only now: storing the log must not hold a write session
+        return queue.enqueue(session, job).id
 
 
 class _Form:

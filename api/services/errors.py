@@ -23,6 +23,23 @@ class UploadTooLargeError(BadInputError):
     """An upload, an archive's contents or a request body over its size limit."""
 
 
+class UnknownUploadError(BadInputError):
+    """No resumable upload with that id (never created, finished and removed, or terminated)."""
+
+
+class UploadOffsetError(BadInputError):
+    """A resumable upload's PATCH that does not start where the upload stands, or that races
+    another PATCH of the same upload."""
+
+
+class TusVersionError(BadInputError):
+    """A request in a tus protocol version other than 1.0.0."""
+
+
+class UploadContentTypeError(BadInputError):
+    """A PATCH whose body is not application/offset+octet-stream."""
+
+
 class DatabaseUnavailableError(Exception):
     """The database cannot serve the request now (HTTP 503); retrying helps if retry_after_s."""
 
@@ -53,8 +70,12 @@ ERRORS: tuple[tuple[type[Exception], int, int], ...] = (
     (UnknownDatasetError, 404, 2),
     (UnknownModelError, 404, 2),
     (UnknownJobError, 404, 2),
+    (UnknownUploadError, 404, 2),
     (LabelConflictError, 409, 2),
     (NotCancellableError, 409, 2),
+    (UploadOffsetError, 409, 2),
+    (TusVersionError, 412, 2),
+    (UploadContentTypeError, 415, 2),
     (AuthError, 401, 2),
     (UploadTooLargeError, 413, 2),
     (CorruptTableError, 503, 1),  # a dataset error, but the store's fault, not the caller's

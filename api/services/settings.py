@@ -21,7 +21,7 @@ class Settings(BaseSettings):
     storage_url: str | None = None
     mlflow_uri: str | None = None
     ray_address: str | None = None
-    upload_limit_bytes: int = 4 << 30  # 4 GiB
+    upload_limit_bytes: int = 16 << 30  # 16 GiB: an hour of a 1 kHz Panda log is about 9 GB
     # An archive may expand to this many times the upload limit, in at most this many entries.
     archive_size_factor: int = 4
     archive_max_files: int = 10_000

@@ -22,10 +22,6 @@ from labeling import (
     update_label,
 )
 
-from ...jobs import queue
-from ...jobs.requests import IngestJob
-from ...services.uploads import Received, stored_for_ingest
-from ...services.workspace import Workspace
 from ..deps import Labeler, ReaderDep, SessionDep, Viewer, WorkspaceDep
 from ..payloads import WINDOW_RESPONSES, WindowFormat, windows_response
 from ..schemas import (
@@ -40,7 +36,7 @@ from ..schemas import (
     Signals,
     errors,
 )
-from ..uploads import FIELDS, receive_upload
+from ..uploads import FIELDS, receive_upload, store_and_submit
 
 router = APIRouter(prefix="/runs", tags=["runs"], responses=errors(401, 403, 422, 404, 409, 413))
 
@@ -95,13 +91,7 @@ async def upload(request: Request, ws: WorkspaceDep, _: Labeler) -> JobAccepted:
     """
     settings = ws.settings
     received = await receive_upload(request, settings.layout.logs_dir, settings.upload_limit_bytes)
-    return await run_in_threadpool(_store_and_submit, ws, received)
-
-
-def _store_and_submit(ws: Workspace, received: Received) -> JobAccepted:
-    job = IngestJob(**stored_for_ingest(ws, received))
-    with ws.session() as session:  # only now: storing the log must not hold a write session
-        return JobAccepted(job_id=queue.enqueue(session, job).id)
+    return JobAccepted(job_id=await run_in_threadpool(store_and_submit, ws, received))
 
 
 @router.get("/{run_id}/signals", response_model=Signals)

@@ -1,0 +1,170 @@
+"""Resumable uploads, tus 1.0.0 (core, creation, termination): a multi-GB log in pieces.
+
+``POST /uploads`` creates an upload of ``Upload-Length`` bytes, ``PATCH /uploads/{id}`` appends
+at ``Upload-Offset``, ``HEAD`` says where it stands, so a client cut off resumes there. When the
+last byte arrives the log is stored and its ingest queued exactly as ``POST /runs`` does, and
+``GET /uploads/{id}`` gives the job. The state lives in ``api.services.resumable``.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from fastapi import APIRouter, Request
+from fastapi.responses import Response
+from pydantic import BaseModel
+from starlette.concurrency import run_in_threadpool
+from starlette.requests import ClientDisconnect
+
+from ...services import resumable
+from ...services.errors import TusVersionError, UploadContentTypeError, UploadOffsetError
+from ...services.uploads import CHUNK, BadUploadError
+from ...services.workspace import Workspace
+from ..deps import Labeler, WorkspaceDep
+from ..schemas import errors
+from ..uploads import store_and_submit
+
+TUS_VERSION = "1.0.0"
+PATCH_TYPE = "application/offset+octet-stream"
+
+router = APIRouter(
+    prefix="/uploads",
+    tags=["uploads"],
+    responses=errors(401, 403, 404, 409, 412, 413, 415, 422),
+)
+
+
+class UploadPublic(BaseModel):
+    id: str
+    offset: int
+    length: int
+    complete: bool
+    job_id: str | None
+    error: str | None = None
+
+
+def _tus(**headers: object) -> dict[str, str]:
+    out = {"Tus-Resumable": TUS_VERSION, "Cache-Control": "no-store"}
+    return out | {k.replace("_", "-"): str(v) for k, v in headers.items()}
+
+
+def _check_version(request: Request) -> None:
+    asked = request.headers.get("tus-resumable")
+    if asked != TUS_VERSION:
+        raise TusVersionError(f"Tus-Resumable must be {TUS_VERSION}; got {asked or 'nothing'}")
+
+
+def _header_int(request: Request, name: str) -> int:
+    value = request.headers.get(name, "")
+    if not value.isdigit():
+        raise BadUploadError(f"{name} must be a non-negative integer; got {value[:32] or 'none'}")
+    return int(value)
+
+
+def _logs(ws: Workspace):  # type: ignore[no-untyped-def]
+    return ws.settings.layout.logs_dir
+
+
+@router.options("", status_code=204, response_class=Response)
+def tus_options(ws: WorkspaceDep) -> Response:
+    """tus discovery: the version, the extensions and the largest upload this server takes."""
+    return Response(
+        status_code=204,
+        headers=_tus(
+            Tus_Version=TUS_VERSION,
+            Tus_Extension="creation,termination",
+            Tus_Max_Size=ws.settings.upload_limit_bytes,
+        ),
+    )
+
+
+@router.post("", status_code=201, response_class=Response)
+def create_upload(request: Request, ws: WorkspaceDep, _: Labeler) -> Response:
+    """Create an upload of ``Upload-Length`` bytes (over the upload limit: 413); metadata
+    (base64): ``filename``, and optionally ``robot`` and ``topic`` as in ``POST /runs``."""
+    _check_version(request)
+    length = _header_int(request, "Upload-Length")
+    metadata = resumable.parse_metadata(request.headers.get("upload-metadata", ""))
+    upload = resumable.create(_logs(ws), length, metadata, ws.settings.upload_limit_bytes)
+    location = f"{request.scope.get('root_path', '')}/api/v1/uploads/{upload.state.id}"
+    return Response(status_code=201, headers=_tus(Location=location, Upload_Offset=0))
+
+
+@router.head("/{upload_id}", status_code=200, response_class=Response)
+def upload_offset(upload_id: str, request: Request, ws: WorkspaceDep, _: Labeler) -> Response:
+    """Where an upload stands: ``Upload-Offset`` of ``Upload-Length`` bytes."""
+    _check_version(request)
+    upload = resumable.find(_logs(ws), upload_id)
+    return Response(
+        status_code=200,
+        headers=_tus(Upload_Offset=upload.offset, Upload_Length=upload.state.length),
+    )
+
+
+@router.patch("/{upload_id}", status_code=204, response_class=Response)
+async def append_upload(upload_id: str, request: Request, ws: WorkspaceDep, _: Labeler) -> Response:
+    """Append the body at ``Upload-Offset`` (which must be where the upload stands: else 409).
+    With the last byte the log is stored and its ingest queued (see ``GET``)."""
+    _check_version(request)
+    if request.headers.get("content-type", "").split(";")[0].strip() != PATCH_TYPE:
+        raise UploadContentTypeError(f"a PATCH body must be {PATCH_TYPE}")
+    start = _header_int(request, "Upload-Offset")
+    logs = _logs(ws)
+    upload = await run_in_threadpool(resumable.find, logs, upload_id)
+    with resumable.patching(upload):
+        if upload.state.complete or start != upload.offset:
+            raise UploadOffsetError(
+                f"Upload-Offset {start} does not match the upload's offset {upload.offset}"
+            )
+        await _receive(request, upload, start)
+        if upload.offset == upload.state.length:
+            await run_in_threadpool(_finish, ws, upload)
+    return Response(status_code=204, headers=_tus(Upload_Offset=upload.offset))
+
+
+async def _receive(request: Request, upload: resumable.Resumable, start: int) -> None:
+    """Stream the body to disk; bytes that arrived before a disconnect are kept (the client
+    resumes from HEAD's offset), a body past the length adds nothing (413)."""
+    appender = await run_in_threadpool(resumable.Appender, upload, start)
+    try:
+        async for chunk in request.stream():
+            appender.add(chunk)
+            if len(appender.pending) >= CHUNK:
+                await run_in_threadpool(appender.flush)
+    except ClientDisconnect:
+        pass
+    except BaseException:
+        await run_in_threadpool(appender.abandon)
+        raise
+    await run_in_threadpool(appender.close)
+
+
+def _finish(ws: Workspace, upload: resumable.Resumable) -> None:
+    """Store and submit as ``POST /runs`` does; a log that cannot be ingested is refused (422)
+    and the upload records why."""
+    received = resumable.staged_for_store(_logs(ws), upload)
+    upload.state.complete = True
+    try:
+        upload.state.job_id = store_and_submit(ws, received)
+    except Exception as err:
+        upload.state.error = ws.settings.without_paths(" ".join(str(err).split()))
+        raise
+    finally:
+        upload.save()
+
+
+@router.get("/{upload_id}", response_model=UploadPublic)
+def get_upload(upload_id: str, ws: WorkspaceDep, _: Labeler) -> dict[str, Any]:
+    """An upload's offset and length, and once complete the ingest job it started."""
+    return resumable.find(_logs(ws), upload_id).public()
+
+
+@router.delete("/{upload_id}", status_code=204, response_class=Response)
+def delete_upload(upload_id: str, request: Request, ws: WorkspaceDep, _: Labeler) -> Response:
+    """tus termination: forget the upload and its bytes (a job it started goes on)."""
+    _check_version(request)
+    logs = _logs(ws)
+    upload = resumable.find(logs, upload_id)
+    with resumable.patching(upload):
+        resumable.remove(logs, upload)
+    return Response(status_code=204, headers=_tus())
