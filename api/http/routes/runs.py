@@ -22,6 +22,7 @@ from labeling import (
     update_label,
 )
 
+from ...services.label_files import MEDIA_TYPES, LabelFormat, label_rows, write_labels
 from ..deps import Labeler, ReaderDep, SessionDep, Viewer, WorkspaceDep
 from ..payloads import WINDOW_RESPONSES, WindowFormat, windows_response
 from ..schemas import (
@@ -113,10 +114,59 @@ def signals(
     return run_signals(pyramid, run_id, start, end, max_points, span=span, windows=ws.windows)
 
 
-@router.get("/{run_id}/labels", response_model=list[LabelPublic])
-def labels(run_id: str, session: ReaderDep, _: Viewer) -> list:
+LABEL_PUBLIC = {"$ref": "#/components/schemas/LabelPublic"}
+LABEL_FILE = {
+    "type": "array",
+    "items": {
+        "type": "object",
+        "required": ["start_ns", "end_ns", "label"],
+        "properties": {
+            "start_ns": {"type": "integer"},
+            "end_ns": {"type": "integer"},
+            "label": {"type": "string"},
+        },
+    },
+}
+
+
+@router.get(
+    "/{run_id}/labels",
+    response_model=None,  # the shape depends on format: see responses
+    responses={
+        200: {
+            "description": "The standing intervals; with format=json or csv, the label file "
+            "that `contactlab label import` reads",
+            "content": {
+                "application/json": {
+                    "schema": {
+                        "anyOf": [
+                            {
+                                "type": "array",
+                                "items": {"$ref": "#/components/schemas/LabelPublic"},
+                            },
+                            LABEL_FILE,
+                        ]
+                    }
+                },
+                "text/csv": {"schema": {"type": "string"}},
+            },
+        }
+    },
+)
+def labels(
+    run_id: str, session: ReaderDep, _: Viewer, format: LabelFormat | None = None
+) -> list[LabelPublic] | Response:
     require_run(session, run_id)
-    return current_labels(session, run_id)
+    intervals = current_labels(session, run_id)
+    if format is None:
+        return [LabelPublic.model_validate(i) for i in intervals]
+    text = write_labels(label_rows(intervals), format)
+    filename = f"{run_id}-labels.{format}"
+    return Response(
+        text,
+        media_type=MEDIA_TYPES[format],
+        headers={"Content-Disposition": f'attachment; filename="{filename}"'},
+    )
 
 
 @router.post("/{run_id}/labels", response_model=LabelPublic, status_code=201)
