@@ -78,7 +78,9 @@ def errors(*codes: int) -> dict[int | str, dict[str, Any]]:
         403: "the token's role may not do this",
         404: "no such object",
         409: "conflicts with what is stored",
+        412: "a tus protocol version other than 1.0.0",
         413: "request body or upload over its size limit",
+        415: "the body is not application/offset+octet-stream",
         422: "invalid input",
     }
     return {code: {"model": ErrorBody, "description": reasons[code]} for code in codes}
@@ -169,6 +171,8 @@ class Signals(BaseModel):
     end_ns: int
     period_ns: int
     downsampled: bool
+    level: int = Field(0, description="pyramid level read: 0 the samples, k buckets of 16**k")
+    bucket_samples: int = Field(1, description="samples summarised by each pair of points")
     t_ns: list[int]
     channels: dict[str, list[float]]
 
@@ -260,11 +264,18 @@ class Prediction(BaseModel):
     predicted: list[str]
 
 
-class WindowPrediction(BaseModel):
+class PredictionSegment(BaseModel):
     t_start_ns: int
     t_end_ns: int
     predicted: str
-    probability: float
+    confidence: float = Field(description="mean top probability over the segment's windows")
+
+
+class RunPredictions(BaseModel):
+    model: str
+    version: int
+    classes: list[str]
+    segments: list[PredictionSegment]
 
 
 class RetrainPolicyPublic(BaseModel):

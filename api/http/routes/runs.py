@@ -8,6 +8,7 @@ from fastapi import APIRouter, Query, Request
 from fastapi.responses import Response
 from starlette.concurrency import run_in_threadpool
 
+from dataset.pyramid import SignalPyramid
 from dataset.signals import run_signals
 from labeling import (
     Run,
@@ -21,10 +22,7 @@ from labeling import delete_label as delete_interval
 from labeling import list_runs as stored_runs
 from labeling import update_label as update_interval
 
-from ...jobs import queue
-from ...jobs.requests import IngestJob
-from ...services.uploads import Received, stored_for_ingest
-from ...services.workspace import Workspace
+from ...services.label_files import MEDIA_TYPES, LabelFormat, label_rows, write_labels
 from ..deps import Labeler, ReaderDep, SessionDep, Viewer, WorkspaceDep
 from ..payloads import WINDOW_RESPONSES, WindowFormat, windows_response
 from ..schemas import (
@@ -39,7 +37,7 @@ from ..schemas import (
     Signals,
     errors,
 )
-from ..uploads import FIELDS, receive_upload
+from ..uploads import FIELDS, receive_upload, store_and_submit
 
 router = APIRouter(prefix="/runs", tags=["runs"])
 
@@ -100,13 +98,7 @@ async def upload_run(request: Request, ws: WorkspaceDep, _: Labeler) -> JobAccep
     """
     settings = ws.settings
     received = await receive_upload(request, settings.layout.logs_dir, settings.upload_limit_bytes)
-    return await run_in_threadpool(_store_and_submit, ws, received)
-
-
-def _store_and_submit(ws: Workspace, received: Received) -> JobAccepted:
-    job = IngestJob(**stored_for_ingest(ws, received))
-    with ws.session() as session:  # only now: storing the log must not hold a write session
-        return JobAccepted(job_id=queue.enqueue(session, job).id)
+    return JobAccepted(job_id=await run_in_threadpool(store_and_submit, ws, received))
 
 
 @router.get("/{run_id}/signals", response_model=Signals, responses=errors(404))
@@ -123,13 +115,65 @@ def get_signals(
     found = require_run(session, run_id)
     start = found.t_start_ns if start_ns is None else start_ns
     end = found.t_end_ns + 1 if end_ns is None else end_ns
-    return run_signals(ws.windows, run_id, start, end, max_points)
+    pyramid = SignalPyramid(ws.tables, ws.windows.spec)
+    span = (found.t_start_ns, found.t_end_ns)
+    return run_signals(pyramid, run_id, start, end, max_points, span=span, windows=ws.windows)
 
 
-@router.get("/{run_id}/labels", response_model=list[LabelPublic], responses=errors(404))
-def list_labels(run_id: str, session: ReaderDep, _: Viewer) -> list:
+LABEL_PUBLIC = {"$ref": "#/components/schemas/LabelPublic"}
+LABEL_FILE = {
+    "type": "array",
+    "items": {
+        "type": "object",
+        "required": ["start_ns", "end_ns", "label"],
+        "properties": {
+            "start_ns": {"type": "integer"},
+            "end_ns": {"type": "integer"},
+            "label": {"type": "string"},
+        },
+    },
+}
+
+
+@router.get(
+    "/{run_id}/labels",
+    response_model=None,  # the shape depends on format: see responses
+    responses={
+        **errors(404),
+        200: {
+            "description": "The standing intervals; with format=json or csv, the label file "
+            "that `contactlab label import` reads",
+            "content": {
+                "application/json": {
+                    "schema": {
+                        "anyOf": [
+                            {
+                                "type": "array",
+                                "items": {"$ref": "#/components/schemas/LabelPublic"},
+                            },
+                            LABEL_FILE,
+                        ]
+                    }
+                },
+                "text/csv": {"schema": {"type": "string"}},
+            },
+        },
+    },
+)
+def list_labels(
+    run_id: str, session: ReaderDep, _: Viewer, format: LabelFormat | None = None
+) -> list[LabelPublic] | Response:
     require_run(session, run_id)
-    return current_labels(session, run_id)
+    intervals = current_labels(session, run_id)
+    if format is None:
+        return [LabelPublic.model_validate(i) for i in intervals]
+    text = write_labels(label_rows(intervals), format)
+    filename = f"{run_id}-labels.{format}"
+    return Response(
+        text,
+        media_type=MEDIA_TYPES[format],
+        headers={"Content-Disposition": f'attachment; filename="{filename}"'},
+    )
 
 
 @router.post(
