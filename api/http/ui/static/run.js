@@ -1,0 +1,174 @@
+// The run view: the plot, the region list, labelling by keyboard, navigation.
+
+import { download, getJson, path, say } from "./api.js";
+import { LabelEditor } from "./labels.js";
+import { html, paintSwatches, show } from "./markup.js";
+import { CLASS_COLORS, LABELS, LABEL_COLORS } from "./palette.js";
+import { RunPlot } from "./plot.js";
+import { dragEdges, renderRegions } from "./regions.js";
+import { clock, parseClock } from "./time.js";
+
+let current = null;  // {info, plot, editor, selection, selected} while a run view is open
+
+export async function renderRun(view, runId) {
+  const info = await getJson(`/runs/${path(runId)}`);
+  const champion = await championOf("contact-3class");
+  const labelLegend = LABELS.map((l, i) => html`<span><i data-color="${l}"></i>${i + 1} ${l}</span>`);
+  const classLegend = Object.keys(CLASS_COLORS).map((c) => html`<span><i data-color="class:${c}"></i>${c}</span>`);
+  show(view, html`<h2>Run ${runId} <small>${info.robot}, ${info.topic}</small></h2>
+    <div class="legend"><b>Labels</b> ${labelLegend}</div>
+    ${champion ? html`<div class="legend" id="class-legend"><b>Strip on top: ${champion.name} v${champion.version}</b>
+      ${classLegend}</div>` : ""}
+    <div class="keys">Drag across the plot to select a time range, then press 1–5 to label it. Click a
+      label to select it: 1–5 relabels, Delete removes; drag its edge to move it. u: undo · ←/→: pan ·
+      +/−: zoom · 0: whole run · n: next unlabelled stretch.</div>
+    <div class="toolbar"><form id="jump"><label>Jump to <input id="jump-to" size="9" placeholder="m:ss"></label>
+      <button>Go</button></form>
+      <span>Export labels: <a href="#" id="export-csv">CSV</a> · <a href="#" id="export-json">JSON</a></span></div>
+    <div class="run-view"><div id="plot"></div><aside id="regions"></aside></div>`);
+  const classSwatches = Object.fromEntries(Object.entries(CLASS_COLORS).map(([c, color]) => [`class:${c}`, color]));
+  paintSwatches(view, { ...LABEL_COLORS, ...classSwatches });
+
+  const plot = new RunPlot(document.getElementById("plot"), info);
+  const editor = new LabelEditor(info);
+  current = { info, plot, editor, selection: null, selected: null };
+  await editor.refresh();
+  drawLabels();
+  await plot.open();
+  if (champion) predictions(info, champion);  // the strip arrives when it arrives
+  wire(plot, info);
+}
+
+// Asked only of a model that exists, so that a run view without one logs no failed request.
+async function championOf(name) {
+  if (!(await getJson("/models")).includes(name)) return null;
+  return (await getJson(`/models/${path(name)}/versions`)).find((v) => v.champion) || null;
+}
+
+function predictions(info, champion) {
+  const query = `model=${path(champion.name)}&start_ns=${info.t_start_ns}&end_ns=${info.t_end_ns + 1}`;
+  getJson(`/runs/${info.run_id}/predictions?${query}`)
+    .then((answer) => { if (current?.info === info) current.plot.showPredictions(answer, champion); })
+    .catch((err) => say(`predictions: ${err.message}`, "error"));
+}
+
+function wire(plot, info) {
+  plot.gd.on("plotly_selected", onSelected);
+  // A plain click (no drag) selects the label under the mouse; in select mode Plotly reports
+  // clicks only on data points, so read the time off the x axis directly.
+  let downX = null;
+  plot.gd.addEventListener("mousedown", (event) => { downX = event.clientX; });
+  plot.gd.addEventListener("click", (event) => {
+    if (downX !== null && Math.abs(event.clientX - downX) > 3) return;  // the end of a drag
+    const ns = plot.nsAtClient(event.clientX);
+    if (ns !== null) selectLabel(current.editor.at(ns)?.label_id ?? null);
+  });
+  dragEdges(plot, current.editor, (id, edges) => change(() => current.editor.move(id, edges),
+    `moved the ${edges.start_ns !== undefined ? "start" : "end"} of ${current.editor.find(id).label}`));
+  document.getElementById("jump").onsubmit = (event) => {
+    event.preventDefault();
+    const seconds = parseClock(document.getElementById("jump-to").value);
+    if (seconds === null) return say("jump to: write a time as m:ss, h:mm:ss or seconds", "error");
+    const width = plot.end - plot.start;
+    const at = info.t_start_ns + seconds * 1e9;
+    plot.goTo(at - width / 2, at + width / 2);
+  };
+  const exporter = (format) => (event) => {
+    event.preventDefault();
+    download(`/runs/${info.run_id}/labels?format=${format}`, `${info.run_id}-labels.${format}`)
+      .catch((err) => say(err.message, "error"));
+  };
+  document.getElementById("export-csv").onclick = exporter("csv");
+  document.getElementById("export-json").onclick = exporter("json");
+}
+
+function drawLabels() {
+  const { info, plot, editor, selected, selection } = current;
+  plot.showLabels(editor.labels, selected, selection);
+  renderRegions(document.getElementById("regions"), editor.labels, info, selected, jumpToLabel);
+}
+
+function jumpToLabel(id) {
+  const label = current.editor.find(id);
+  const pad = Math.max((label.end_ns - label.start_ns) / 2, 1e9);
+  selectLabel(id);
+  current.plot.goTo(label.start_ns - pad, label.end_ns + pad);
+}
+
+function onSelected(event) {
+  const range = event && event.range && event.range.x;
+  const box = (current.plot.gd.layout.selections || []).slice(-1)[0];
+  const xs = range || (box && [box.x0, box.x1]);
+  if (!xs) return;
+  const [a, b] = [Math.min(...xs), Math.max(...xs)];
+  current.selection = { start_ns: current.plot.ns(a), end_ns: current.plot.ns(b) };
+  current.selected = null;
+  drawLabels();
+  say(`selected ${clock(a, 3)}–${clock(b, 3)} (${(b - a).toFixed(3)} s): press 1–5 to label`);
+}
+
+function selectLabel(id) {
+  current.selected = id;
+  current.selection = null;
+  if (id) say(`label ${current.editor.find(id).label} selected: 1–5 relabels, Delete removes, drag an edge to move`);
+  drawLabels();
+}
+
+async function change(doIt, message) {
+  try {
+    await doIt();
+    say(message);
+  } catch (err) { say(err.message, "error"); }
+  drawLabels();
+}
+
+function labelKey(label) {
+  const { editor, selected, selection } = current;
+  if (selected) return change(() => editor.relabel(selected, label), `relabelled as ${label}`);
+  if (!selection) return say("select a time range first", "error");
+  return change(async () => { await editor.create(selection, label); current.selection = null; }, `labelled ${label}`);
+}
+
+function deleteSelected() {
+  const id = current.selected;
+  if (!id) return;
+  current.selected = null;
+  return change(() => current.editor.remove(id), "label deleted");
+}
+
+async function undo() {
+  try { say((await current.editor.undo()) ? "undone" : "nothing to undo"); }
+  catch (err) { say(err.message, "error"); }
+  drawLabels();
+}
+
+function nextUnlabelled() {
+  const { plot, editor, info } = current;
+  const sorted = [...editor.labels].sort((a, b) => a.start_ns - b.start_ns);
+  let cursor = plot.start;
+  for (const l of sorted) {
+    if (l.end_ns <= cursor) continue;
+    if (l.start_ns > cursor + 5e6) break;  // a gap of more than a sample
+    cursor = l.end_ns;
+  }
+  if (cursor >= info.t_end_ns) return say("everything after this point is labelled");
+  const width = plot.end - plot.start;
+  plot.goTo(cursor - width * 0.1, cursor + width * 0.9);
+}
+
+document.addEventListener("keydown", (event) => {
+  if (!current || !location.hash.startsWith("#/run/") || event.target.tagName === "INPUT") return;
+  const { plot } = current;
+  const width = plot.end - plot.start;
+  if (event.key >= "1" && event.key <= "5") labelKey(LABELS[Number(event.key) - 1]);
+  else if (event.key === "Delete" || event.key === "Backspace") deleteSelected();
+  else if (event.key === "u" || (event.key === "z" && event.ctrlKey)) undo();
+  else if (event.key === "ArrowRight") plot.goTo(plot.start + width / 4, plot.end + width / 4);
+  else if (event.key === "ArrowLeft") plot.goTo(plot.start - width / 4, plot.end - width / 4);
+  else if (event.key === "+" || event.key === "=") plot.goTo(plot.start + width / 4, plot.end - width / 4);
+  else if (event.key === "-") plot.goTo(plot.start - width / 2, plot.end + width / 2);
+  else if (event.key === "0" || event.key === "Home") plot.whole();
+  else if (event.key === "n") nextUnlabelled();
+  else return;
+  event.preventDefault();
+});
