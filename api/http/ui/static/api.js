@@ -32,7 +32,16 @@ export async function api(route, options = {}) {
   }
   return response;
 }
-export const getJson = async (route, options) => (await api(route, options)).json();
+export const getJson = async (route, options) => JSON.parse(await (await api(route, options)).text(), keepExact);
+
+// Times in nanoseconds (1.7e18) are beyond a JS number's 2^53: parsing rounds them to 256 ns.
+// Each *_ns value keeps its exact digits beside it as *_ns_exact, and `exact` sends those back
+// unchanged (an undo must restore the very value it replaced).
+function keepExact(key, value, context) {
+  if (key.endsWith("_ns") && context?.source && !Number.isSafeInteger(value)) this[`${key}_exact`] = context.source;
+  return value;
+}
+export const exact = (item, key) => (item[`${key}_exact`] && JSON.rawJSON ? JSON.rawJSON(item[`${key}_exact`]) : item[key]);
 
 // Downloads need the bearer header too, so they go through fetch and a blob, not a plain link.
 export async function download(route, filename) {

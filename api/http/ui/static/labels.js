@@ -1,7 +1,7 @@
 // A run's label intervals: create, relabel, move an edge, delete, undo. Every change goes
 // through the API (POST, PATCH, DELETE), so each is a revision in the label's history.
 
-import { api, getJson } from "./api.js";
+import { api, exact, getJson } from "./api.js";
 
 export class LabelEditor {
   constructor(info) {
@@ -38,7 +38,7 @@ export class LabelEditor {
 
   move(id, edges) {
     const old = this.find(id);
-    return this.patch(id, edges, { start_ns: old.start_ns, end_ns: old.end_ns });
+    return this.patch(id, edges, { start_ns: exact(old, "start_ns"), end_ns: exact(old, "end_ns") });
   }
 
   patch(id, change, back) {
@@ -48,7 +48,7 @@ export class LabelEditor {
 
   remove(id) {
     const old = this.find(id);
-    const body = { start_ns: old.start_ns, end_ns: old.end_ns, label: old.label };
+    const body = { start_ns: exact(old, "start_ns"), end_ns: exact(old, "end_ns"), label: old.label };
     return this.act(() => api(`${this.base}/${id}`, { method: "DELETE" }),
       () => api(this.base, { method: "POST", json: body }));
   }

@@ -15,6 +15,7 @@ const STRIP = [0.965, 1];  // the prediction strip's share of the height, inside
 const PLOTS_TOP = 0.945;    // the signal plots (and label regions) end here, below the strip
 const SETTLE_MS = 60;       // wheel and key repeats within this time make one fetch
 const MIN_SPAN_NS = 50e6;   // 10 samples at 200 Hz: zooming stops here
+const MARGIN = { t: 34, l: 70, r: 12, b: 40 };
 
 export class RunPlot {
   constructor(element, info, config = {}) {
@@ -67,7 +68,8 @@ export class RunPlot {
   async fetch() {
     this.controller?.abort();
     const controller = (this.controller = new AbortController());
-    const width = this.gd._fullLayout?.xaxis?._length || this.gd.clientWidth || 1200;
+    // About one point per pixel column (a bucket's minimum and maximum per two columns).
+    const width = this.gd._fullLayout?._size?.w ?? this.gd.clientWidth - MARGIN.l - MARGIN.r;
     const query = `start_ns=${this.start}&end_ns=${this.end}&max_points=${Math.max(400, Math.round(width))}`;
     try {
       const signals = await getJson(`/runs/${this.info.run_id}/signals?${query}`, { signal: controller.signal });
@@ -97,7 +99,7 @@ export class RunPlot {
     const range = [this.x(this.start), this.x(this.end)];
     const layout = {
       uirevision: this.info.run_id,  // keeps joints hidden from the legend across redraws
-      margin: { t: 34, l: 70, r: 12, b: 40 }, dragmode: "select", selectdirection: "h",
+      margin: MARGIN, dragmode: "select", selectdirection: "h",
       plot_bgcolor: "#ffffff", paper_bgcolor: "#ffffff", hovermode: "closest",
       legend: { orientation: "h", y: -0.06, groupclick: "togglegroup" },
       xaxis: { range, anchor: "y4", gridcolor: "#e6e6e6", zeroline: false,
