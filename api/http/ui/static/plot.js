@@ -25,7 +25,6 @@ export class RunPlot {
     this.end = info.t_end_ns;
     this.signals = null;
     this.strip = null;       // the heatmap trace of the model's segments, once they arrive
-    this.stripTitle = "";
     this.shapes = [];
     this.controller = null;  // the fetch under way, to abort when a newer range is asked for
     this.timer = null;
@@ -105,7 +104,7 @@ export class RunPlot {
       xaxis: { range, anchor: "y4", gridcolor: "#e6e6e6", zeroline: false,
         title: { text: "time since the run's start (m:ss)" }, ...clockTicks(...range) },
       yaxis5: { domain: STRIP, fixedrange: true, showticklabels: false, showgrid: false, zeroline: false,
-        title: { text: this.stripTitle, font: { size: 11 } } },
+        ticks: "", title: { text: this.strip ? "model" : "", font: { size: 11 } } },
       shapes: this.shapes,
     };
     GROUPS.forEach((_, g) => {
@@ -127,8 +126,7 @@ export class RunPlot {
 
   // The model's answer, as segments (or, from an older server, one row per window).
   showPredictions(response, champion) {
-    const { model, version, classes, segments } = asSegments(response, champion);
-    this.stripTitle = `${model} v${version}`;
+    const { classes, segments } = asSegments(response, champion);
     this.strip = segments.length ? this.stripTrace(classes, segments) : null;
     if (this.signals) this.render();
   }

@@ -21,8 +21,17 @@ async function tus(url, method, headers = {}, body = undefined) {
   return response;
 }
 
+// Whether this server takes tus uploads, read from its OpenAPI document (asked once), so that
+// an older server is never sent a request that fails and logs an error in the console.
+let resumable = null;
+async function serverResumes() {
+  resumable ??= fetch("/openapi.json").then((r) => r.json()).then((spec) => `${API}/uploads` in spec.paths, () => false);
+  return resumable;
+}
+
 // The upload's URL: the remembered one while the server still has it, else a new upload.
 async function uploadUrl(file, fields) {
+  if (!(await serverResumes())) return null;
   const known = localStorage.getItem(fileKey(file));
   if (known) {
     const head = await tus(known, "HEAD");
@@ -32,7 +41,6 @@ async function uploadUrl(file, fields) {
   const meta = Object.entries({ filename: file.name, ...fields }).filter(([, v]) => v)
     .map(([k, v]) => `${k} ${b64(v)}`).join(",");
   const created = await tus(`${API}/uploads`, "POST", { "Upload-Length": String(file.size), "Upload-Metadata": meta });
-  if (created.status === 404) return null;  // a server from before resumable uploads
   const url = new URL(created.headers.get("Location"), location.href).pathname;
   localStorage.setItem(fileKey(file), url);
   return { url, offset: 0 };
