@@ -1,19 +1,24 @@
-"""The paper's grid on simulated data of the paper's size, and the artifact's inference speed.
+"""The paper's Tables I–III by the evaluation protocol, on the standard simulated campaigns.
 
-Simulates source-robot runs (about 2,150 labelled windows, the size of the paper's dataset) and
-a target-robot run, then, in this one run:
-  * trains every network × objective (× seeds) on the source train split (split by run) and
-    reports test accuracy next to the paper's Table I, CPU training time per model, and the
-    source → target evaluation (accuracy and contact-vs-no-contact accuracy, no retraining);
-  * times the Conv1DNet + triplet TorchScript artifact on one CPU thread: one window per call
-    (p50, p99 over 10,000 calls) and batch throughput.
+Ingests a source campaign (10 × 120 s: at least 150 events per contact class) and an 8-run
+target campaign (written with ``contactlab simulate-campaign`` if ``--campaigns`` lacks them),
+labels them from their truth files, and runs, in this one run, the protocol of
+``contactlab sweep --folds``: every network × objective and the two baselines (a fitted
+threshold, gradient-boosted trees) on the same leave-runs-out folds and seeds; each cell's
+mean and 95 % interval (bootstrap over test runs and seeds), each objective's paired
+difference from the cross-entropy baseline of its network, confusion counts, and per event,
+scored causally at stride 1: failures, false alarms and detection delay; every fold model is
+also scored on the whole target campaign without retraining. The Conv1DNet row runs all
+``--folds`` × ``--seeds``; the other networks only the first ``--grid-folds`` folds, one seed.
 
-    python benchmarks/train.py [--seeds 1] [--epochs 30]
+    python benchmarks/train.py [--campaigns DIR] [--folds 5] [--seeds 3] [--grid-folds 2]
+                               [--epochs 30] [--finetune-epochs 10] [--threads N] [--out DIR]
 
-With ``--memory`` it instead reports the peak resident memory of ``contactlab train`` (a child
-process, measured by /usr/bin/time) on datasets of 5,000, 20,000 and 80,000 labelled
-windows. Those are cheap to make: a few simulated runs are ingested and labelled once, and each
-size is a dataset version whose runs repeat those real windows under new run ids.
+``--latency`` instead times a Conv1DNet + triplet TorchScript artifact on one CPU thread. With
+``--memory`` it reports the peak resident memory of ``contactlab train`` (a child process,
+measured by /usr/bin/time) on datasets of 5,000, 20,000 and 80,000 labelled windows. Those
+are cheap to make: a few simulated runs are ingested and labelled once, and each size is a
+dataset version whose runs repeat those real windows under new run ids.
 
     python benchmarks/train.py --memory [--sizes 5000,20000,80000] [--epochs 1]
 """
@@ -24,29 +29,37 @@ import argparse
 import json
 import os
 import shutil
-import statistics
 import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import Any
 
 sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).parent.resolve()]
 
-import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
 from api.services.datasets import build_dataset  # noqa: E402
 from api.services.ingest import ingest_path  # noqa: E402
 from api.services.settings import Settings  # noqa: E402
-from api.services.training import evaluate_model, registry_for, run_sweep  # noqa: E402
+from api.services.training import registry_for, run_protocol, train_model  # noqa: E402
 from api.services.workspace import Workspace  # noqa: E402
 from dataset.versions import BuildRequest, get_manifest  # noqa: E402
 from ingest.simulate import simulate_run, write_log  # noqa: E402
 from labeling import import_labels  # noqa: E402
 from trainer.export import load  # noqa: E402
-from trainer.sweep import grid  # noqa: E402
+from trainer.train import TrainConfig  # noqa: E402
 
+ARCHS = ("conv1d", "conv2d", "facenet")
+LOSSES = ("triplet", "pairwise", "magnet", "ce")
+
+# Paper Table III (Conv1DNet + triplet, real time): k/N per class, source and target robot.
+PAPER_TABLE_III = {
+    "source": {"failures": ("0/447", "6/19", "1/11"), "false_alarms": ("0/447", "1/19", "6/11")},
+    "target": {"failures": ("0/612", "17/34", "13/30"), "false_alarms": ("0/612", "13/34", "17/30")},
+    "delay_ms": 50,
+}
 PAPER_TABLE_I = {  # test accuracy, paper Table I (their data, random 80/20 window split)
     ("facenet", "pairwise"): 0.8298,
     ("conv2d", "pairwise"): 0.7879,
@@ -186,95 +199,145 @@ def memory(sizes: list[int], epochs: int) -> None:
         shutil.rmtree(root, ignore_errors=True)
 
 
+def campaign_datasets(ws: Workspace, campaigns: Path) -> None:
+    """Ingest the standard campaigns (writing any that is missing), label them from their
+    truth files and build the datasets ``source`` and ``target`` (all runs, split by run)."""
+    from ingest.simulate.campaign import DEFAULT_RUNS, CampaignSpec, read_manifest, write_campaign
+
+    for robot in ("source", "target"):
+        folder = campaigns / robot
+        if not (folder / "manifest.json").exists():
+            for entry in write_campaign(folder, CampaignSpec(robot, DEFAULT_RUNS[robot])):
+                print(f"wrote {folder / str(entry['path'])}", flush=True)
+        manifest = read_manifest(folder)
+        ids = []
+        for log in manifest["logs"]:  # type: ignore[attr-defined]
+            (outcome,) = ingest_path(ws, folder / log["path"], robot=robot)
+            truth = json.loads((folder / log["truth"]).read_text())
+            with ws.session() as session:
+                import_labels(session, outcome.run.run_id, truth, "truth")
+            ids.append(outcome.run.run_id)
+        built, _ = build_dataset(ws, BuildRequest(robot, tuple(ids)))
+        print(
+            f"dataset {robot}: {len(ids)} runs, {built['windows']} windows {built['counts']}, "
+            f"events {manifest['events']}",
+            flush=True,
+        )
+
+
+def protocol(args: argparse.Namespace) -> None:
+    from trainer.protocol import ProtocolSpec, Reduced
+    from trainer.report import markdown_tables
+
+    root = Path(tempfile.mkdtemp(prefix="contactlab-train-bench-"))
+    ws = Workspace(Settings(data_dir=root / "data"))
+    started = time.perf_counter()
+    try:
+        campaign_datasets(ws, args.campaigns)
+        prepared = time.perf_counter()
+        print(f"campaigns ingested and labelled in {prepared - started:.0f} s", flush=True)
+        recipes = [(a, loss) for a in ARCHS for loss in LOSSES]
+        recipes += [("baseline", "threshold"), ("baseline", "trees")]
+        reduced = {(a, loss): Reduced(args.grid_folds, 1, False) for a in ARCHS[1:] for loss in LOSSES}
+        spec = ProtocolSpec(
+            folds=args.folds,
+            seeds=args.seeds,
+            epochs=args.epochs,
+            threads=args.threads,
+            finetune_epochs=args.finetune_epochs,
+        )
+        print(f"protocol: {spec}; other networks {reduced[('conv2d', 'ce')]}", flush=True)
+
+        def show(result: Any) -> None:
+            print(json.dumps(result.line()), flush=True)
+
+        summary = run_protocol(ws, "source", None, recipes, spec, ("target", None), show, reduced)
+        grid_seconds = time.perf_counter() - prepared
+        rows = summary["table"]
+        print(f"\nfolds (run: fold): {json.dumps(summary['folds'])}")
+        for row in rows:
+            seconds = row["train_seconds_mean"] + row["score_seconds_mean"]
+            print(f"{row['arch']} + {row['loss']}: {row['models']} models, "
+                  f"{row['models'] * seconds:.0f} s fitting and scoring")
+        conv1d = sum(
+            r["models"] * (r["train_seconds_mean"] + r["score_seconds_mean"])
+            for r in rows if r["arch"] == "conv1d"
+        )  # fmt: skip
+        print(f"grid wall time {grid_seconds:.0f} s (Conv1DNet row {conv1d:.0f} s of it)\n")
+        print(markdown_tables(rows, PAPER_TABLE_I, PAPER_TABLE_III))
+        if args.out:
+            args.out.mkdir(parents=True, exist_ok=True)
+            (args.out / "protocol.json").write_text(json.dumps(summary, indent=1, default=str))
+            plot_table(rows, args.out / "table1.png")
+            print(f"\nwrote {args.out / 'protocol.json'} and {args.out / 'table1.png'}")
+    finally:
+        ws.close()
+        shutil.rmtree(root, ignore_errors=True)
+
+
+def plot_table(rows: list[dict[str, Any]], path: Path) -> None:
+    """Table I as a plot: contact accuracy and accuracy per recipe with their intervals."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(8, 4.5))
+    names = [f"{r['arch']}+{r['loss']}" for r in rows]
+    for offset, key, colour in ((-0.15, "accuracy", "C0"), (0.15, "contact_accuracy", "C1")):
+        for i, row in enumerate(rows):
+            value = row["test"][key]
+            if value is None:
+                continue
+            err = [[value["mean"] - value["low"]], [value["high"] - value["mean"]]]
+            ax.errorbar(i + offset, value["mean"], yerr=err, fmt="o", color=colour,
+                        label=key if i == 0 else None)  # fmt: skip
+    ax.set_xticks(range(len(rows)), names, rotation=45, ha="right")
+    ax.set_ylabel("source test score, mean and 95 % interval")
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def latency_only() -> None:
+    root = Path(tempfile.mkdtemp(prefix="contactlab-train-lat-"))
+    ws = Workspace(Settings(data_dir=root / "data"))
+    try:
+        make_datasets(ws, root)
+        result = train_model(ws, "source", None, TrainConfig(epochs=5))
+        lat = latency(registry_for(ws.settings).artifact(result["model"], result["version"]))
+        print(
+            f"Conv1DNet + triplet artifact, 1 CPU thread: one window p50 {lat['p50_ms']:.3f} "
+            f"ms, p99 {lat['p99_ms']:.3f} ms (10,000 calls); batches of 1,024: "
+            f"{lat['batch_windows_s']:,.0f} windows/s"
+        )
+    finally:
+        ws.close()
+        shutil.rmtree(root, ignore_errors=True)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--seeds", type=int, default=1)
+    parser.add_argument("--campaigns", type=Path, default=Path("benchmark-campaigns"))
+    parser.add_argument("--folds", type=int, default=5)
+    parser.add_argument("--seeds", type=int, default=3)
+    parser.add_argument("--grid-folds", type=int, default=2, help="folds for Conv2D/FaceNet")
     parser.add_argument("--epochs", type=int, help="default: 30, or 1 with --memory")
+    parser.add_argument("--finetune-epochs", type=int, default=None)
+    parser.add_argument("--threads", type=int, default=None)
+    parser.add_argument("--out", type=Path, default=None, help="folder for JSON and plot")
+    parser.add_argument("--latency", action="store_true", help="time the artifact only")
     parser.add_argument("--memory", action="store_true", help="peak RSS of contactlab train")
     parser.add_argument("--sizes", default="5000,20000,80000")
     args = parser.parse_args()
     if args.memory:
         memory([int(n) for n in args.sizes.split(",")], args.epochs or 1)
-        return
-    root = Path(tempfile.mkdtemp(prefix="contactlab-train-bench-"))
-    ws = Workspace(Settings(data_dir=root / "data"))
-    try:
-        make_datasets(ws, root)
-        configs = grid(
-            ["conv1d", "conv2d", "facenet"],
-            ["triplet", "pairwise", "magnet", "ce"],
-            args.seeds,
-            "3class",
-            args.epochs or 30,
-        )
-        rows = []
-
-        def on_result(result: dict) -> None:
-            target = evaluate_model(
-                ws, f"{result['model']}@{result['version']}", "target", None, "all"
-            )
-            rows.append((result, target))
-            r = result["recipe"]
-            print(
-                json.dumps(
-                    {
-                        "arch": r["arch"],
-                        "loss": r["loss"],
-                        "seed": r["seed"],
-                        "test_accuracy": round(result["metrics"]["accuracy"], 4),
-                        "train_s": result["train_seconds"],
-                        "target_accuracy": round(target["metrics"]["accuracy"], 4),
-                        "target_contact_accuracy": round(target["metrics"]["contact_accuracy"], 4),
-                    }
-                ),
-                flush=True,
-            )
-
-        _, table = run_sweep(ws, "source", None, configs, on_result)
-        print()
-        print(
-            f"{'network':8s} {'loss':9s} {'test acc':>14s} {'paper':>7s} {'train s':>8s} "
-            f"{'target acc':>10s} {'target contact':>14s} {'non-contact FA/DF':>18s}"
-        )
-        for row in table:
-            cell = [
-                (r, t)
-                for r, t in rows
-                if (r["recipe"]["arch"], r["recipe"]["loss"]) == (row["arch"], row["loss"])
-            ]
-            target_acc = statistics.fmean(t["metrics"]["accuracy"] for _, t in cell)
-            target_contact = statistics.fmean(t["metrics"]["contact_accuracy"] for _, t in cell)
-            nc = [r["metrics"]["per_class"]["non_contact"] for r, _ in cell]
-            fa_df = (
-                f"{sum(n['false_alarms'] for n in nc)}/{sum(n['detection_failures'] for n in nc)}"
-            )
-            paper = PAPER_TABLE_I[(row["arch"], row["loss"])]
-            accuracy = f"{row['accuracy_mean']:7.4f}±{row['accuracy_std']:.4f}"
-            print(
-                f"{row['arch']:8s} {row['loss']:9s} {accuracy} {paper:7.4f} "
-                f"{row['train_seconds_mean']:8.1f} {target_acc:10.4f} {target_contact:14.4f} "
-                f"{fa_df:>18s}"
-            )
-        champion = registry_for(ws.settings)
-        conv1d_triplet = next(
-            r
-            for r, _ in rows
-            if (r["recipe"]["arch"], r["recipe"]["loss"]) == ("conv1d", "triplet")
-        )
-        lat = latency(champion.artifact(conv1d_triplet["model"], conv1d_triplet["version"]))
-        print(
-            f"\nConv1DNet + triplet artifact, 1 CPU thread: one window p50 {lat['p50_ms']:.3f} "
-            f"ms, p99 {lat['p99_ms']:.3f} ms (10,000 calls); batches of 1,024: "
-            f"{lat['batch_windows_s']:,.0f} windows/s"
-        )
-        first = np.array(conv1d_triplet["metrics"]["confusion_matrix"])
-        print(
-            "Conv1DNet + triplet confusion matrix (rows: true non-contact, intentional, "
-            f"collision):\n{first}"
-        )
-    finally:
-        ws.close()
-        shutil.rmtree(root, ignore_errors=True)
+    elif args.latency:
+        latency_only()
+    else:
+        args.epochs = args.epochs or 30
+        protocol(args)
 
 
 if __name__ == "__main__":

@@ -170,3 +170,13 @@ def plot_curves(history: dict[str, list[float]], path: Path, title: str) -> Path
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
+
+
+def classify(model: Deployable | torch.jit.ScriptModule, x: np.ndarray) -> np.ndarray:
+    """The predicted class of each window, a batch at a time (no embeddings kept)."""
+    out = []
+    with torch.no_grad():
+        for i in range(0, len(x), BATCH):
+            batch = torch.from_numpy(np.array(x[i : i + BATCH], dtype=np.float32))
+            out.append(model(batch).argmax(dim=1).numpy())
+    return np.concatenate(out) if out else np.empty(0, dtype=np.int64)

@@ -9,3 +9,4 @@ OBJECTIVES = ("triplet", "pairwise", "magnet", "ce")  # three DML losses and the
 TARGETS = ("3class", "5class")  # non-contact / intentional / collision, or the five labels
 HEADS = ("frozen", "finetune")  # DML: classifier on frozen embeddings, or then tuned jointly
 SPLITS = ("test", "train", "all")  # what `evaluate` may score
+BASELINES = ("threshold", "trees")  # the protocol's two baseline rows (trainer.baselines)

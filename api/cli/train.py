@@ -8,7 +8,7 @@ from typing import Any
 import click
 from tqdm import tqdm
 
-from trainer.vocabulary import ARCHITECTURES, HEADS, OBJECTIVES, SPLITS, TARGETS
+from trainer.vocabulary import ARCHITECTURES, BASELINES, HEADS, OBJECTIVES, SPLITS, TARGETS
 
 from ..services.workspace import Workspace
 from .main import Output, choice, fraction_bar, main, with_workspace
@@ -91,6 +91,19 @@ def evaluate(ws: Workspace, output: Output, model_ref: str, dataset_ref: str, sp
 @click.option("--seeds", type=click.IntRange(min=1), default=3, show_default=True)
 @TARGET
 @EPOCHS
+@click.option(
+    "--folds",
+    type=click.IntRange(min=2),
+    default=None,
+    help="Leave-runs-out folds: each run tested once; intervals, baselines, events. "
+    "Without it: one registered model per cell on the dataset's own split.",
+)
+@click.option("--transfer", "transfer_ref", default=None, help="With --folds: also score every "
+              "fold model on all of this dataset (NAME[@VERSION]), without retraining.")
+@click.option("--baselines/--no-baselines", default=True, show_default=True,
+              help="With --folds: the threshold and gradient-boosted-tree rows.")
+@click.option("--events/--no-events", default=True, show_default=True,
+              help="With --folds: score test runs causally at stride 1, per event.")
 @with_workspace
 def sweep(
     ws: Workspace,
@@ -101,14 +114,29 @@ def sweep(
     seeds: int,
     target: str,
     epochs: int,
+    folds: int | None,
+    transfer_ref: str | None,
+    baselines: bool,
+    events: bool,
 ) -> None:
-    """Train the grid of architectures × objectives × seeds (on Ray when configured)."""
+    """Train the grid of architectures × objectives × seeds (on Ray when configured), or with
+    --folds evaluate it by leave-runs-out folds beside the two baselines."""
+    name, version = parse_dataset_ref(dataset_ref)
+    arch_names, loss_names = _names(archs, ARCHITECTURES), _names(losses, OBJECTIVES)
+    if folds is not None:
+        from trainer.protocol import ProtocolSpec
+
+        recipes = [(a, loss) for a in arch_names for loss in loss_names]
+        recipes += [("baseline", b) for b in BASELINES] if baselines else []
+        transfer = parse_dataset_ref(transfer_ref) if transfer_ref else None
+        spec = ProtocolSpec(folds, seeds, target, epochs, events)
+        _protocol(ws, output, name, version, recipes, spec, transfer)
+        return
     from trainer.sweep import grid
 
     from ..services.training import run_sweep
 
-    name, version = parse_dataset_ref(dataset_ref)
-    configs = grid(_names(archs, ARCHITECTURES), _names(losses, OBJECTIVES), seeds, target, epochs)
+    configs = grid(arch_names, loss_names, seeds, target, epochs)
     bar = tqdm(
         total=len(configs),
         unit="model",
@@ -140,6 +168,34 @@ def sweep(
             f"{row['accuracy_std']:.4f} {row['contact_accuracy_mean']:8.4f} "
             f"{row['train_seconds_mean']:8.1f}"
         )
+
+
+def _protocol(
+    ws: Workspace,
+    output: Output,
+    name: str,
+    version: int | None,
+    recipes: list[tuple[str, str]],
+    spec: Any,
+    transfer: tuple[str, int | None] | None,
+) -> None:
+    from trainer.report import format_table
+
+    from ..services.training import run_protocol
+
+    def show(result: Any) -> None:
+        line = result.line()
+        test = line["test"]
+        accuracy = "—" if test["accuracy"] is None else f"{test['accuracy']:.4f}"
+        output.emit(
+            line,
+            f"{line['arch']:8s} {line['loss']:9s} fold {line['fold']} seed {line['seed']}: "
+            f"accuracy {accuracy}, contact {test['contact_accuracy']:.4f} "
+            f"({line['train_seconds']:.0f} s)",
+        )
+
+    summary = run_protocol(ws, name, version, recipes, spec, transfer, show)
+    output.emit(summary, format_table(summary["table"]))
 
 
 def _names(text: str, known: tuple[str, ...]) -> list[str]:

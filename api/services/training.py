@@ -73,3 +73,50 @@ def run_sweep(
     registry = registry_for(ws.settings)
     address = ws.settings.ray_address
     return sweep.run_sweep(ws.tables, registry, address, dataset, version, configs, on_result)
+
+
+def labels_of_version(ws: Workspace, dataset: str, version: int | None) -> dict[str, list[Any]]:
+    """The label intervals a dataset version was built from, per run (events for scoring)."""
+    from dataset.versions import LabelInterval, get_manifest
+    from labeling import current_labels
+
+    manifest = get_manifest(ws.tables, dataset, version)
+    out: dict[str, list[Any]] = {}
+    with ws.session() as session:
+        for i in current_labels(session, at_revision=manifest["inputs"]["label_revision"]):
+            out.setdefault(i.run_id, []).append(
+                LabelInterval(i.run_id, i.start_ns, i.end_ns, i.label)
+            )
+    return out
+
+
+def run_protocol(
+    ws: Workspace,
+    dataset: str,
+    version: int | None,
+    recipes: list[tuple[str, str]],
+    spec: Any,
+    transfer: tuple[str, int | None] | None = None,
+    on_result: Callable[[Any], None] | None = None,
+    reduced: dict[tuple[str, str], Any] | None = None,
+) -> dict[str, Any]:
+    """``sweep --folds``: every recipe on the same leave-runs-out folds and seeds, scored per
+    window and per event, optionally on a transfer dataset too; the folds, models and table."""
+    from trainer import protocol, report
+
+    def corpus(name: str, v: int | None) -> protocol.Corpus:
+        labels = labels_of_version(ws, name, v) if spec.events else None
+        return protocol.load_corpus(ws.tables, name, v, spec.target, labels)
+
+    source = corpus(dataset, version)
+    other = corpus(*transfer) if transfer else None
+    folds, results = protocol.run_protocol(source, recipes, spec, other, on_result, reduced)
+    rows = report.table(results, source.classes)
+    return {
+        "dataset": source.name,
+        "dataset_version": source.version,
+        "transfer": None if other is None else {"dataset": other.name, "version": other.version},
+        "folds": folds,
+        "seeds": spec.seeds,
+        "table": rows,
+    }

@@ -1,0 +1,250 @@
+"""The evaluation protocol of ``contactlab sweep --folds K``: leave-runs-out folds × seeds.
+
+Every recipe — each network × objective, and the two baselines — is fitted on the same folds
+(``folds.assign_folds``) with the same seeds, and scored on its fold's test runs: per window
+(accuracy, contact-vs-none accuracy, confusion counts, non-contact false alarms) and, run
+causally at stride 1 over the test runs' own samples, per event (``events``). With a transfer
+dataset (another robot's), every fold model is also scored on all of it without retraining.
+Fold models are evaluation instruments, not products: nothing is registered. ``report`` turns
+the scores into the tables, with intervals from ``stats``.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from dataset.schema import LABEL_TO_CLASS_3, WindowSpec
+from dataset.storage import TableStore
+from dataset.versions import LabelInterval, get_manifest
+from dataset.windows import WindowsTable
+
+from .baselines import BASELINES
+from .data import Windows, classes_for, load_windows
+from .errors import TrainerError
+from .events import EventCounts, Stream, class_intervals, score_stream, streams
+from .folds import assign_folds, fold_runs
+
+Recipe = tuple[str, str]  # (arch, loss), or ("baseline", "threshold" | "trees")
+Predictor = Callable[[np.ndarray], np.ndarray]
+
+
+@dataclass(frozen=True)
+class ProtocolSpec:
+    folds: int = 5
+    seeds: int = 3
+    target: str = "3class"
+    epochs: int = 30
+    events: bool = True  # score the test runs at stride 1, per event
+    transfer_event_seeds: int = 1  # seeds whose models are also scored so on the transfer set
+    threads: int | None = None  # torch threads per training (None: the recipe's default)
+    finetune_epochs: int | None = None  # DML head fine-tuning (None: the recipe's default)
+
+
+@dataclass
+class Corpus:
+    """A dataset version as the protocol scores it: windows, runs, stride-1 streams, events."""
+
+    name: str
+    version: int
+    windows: Windows
+    runs: list[str]
+    streams: dict[str, list[Stream]]
+    intervals: dict[str, list[tuple[int, int, int]]]
+    period_ns: int
+    classes: tuple[str, ...]
+
+
+def load_corpus(
+    tables: TableStore,
+    name: str,
+    version: int | None,
+    target: str,
+    labels: Mapping[str, list[LabelInterval]] | None,
+) -> Corpus:
+    """All labelled windows of ``name@version``; with ``labels`` (per run), also the runs'
+    stride-1 streams from the windows table version the dataset was built from."""
+    manifest = get_manifest(tables, name, version)
+    v = manifest["version"]
+    windows = load_windows(tables, name, v, None, target)
+    runs = sorted(set(windows.run_ids.tolist()))
+    spec = WindowSpec(**manifest["window"])
+    by_run: dict[str, list[Stream]] = {}
+    intervals: dict[str, list[tuple[int, int, int]]] = {}
+    classes = classes_for(target)
+    if labels is not None:
+        to_class = {
+            label: classes.index(LABEL_TO_CLASS_3[label] if target == "3class" else label)
+            for label in LABEL_TO_CLASS_3
+        }
+        table = WindowsTable(tables, spec)
+        for run in runs:
+            data = table.read_run(run, version=manifest["inputs"]["windows_table_version"])
+            by_run[run] = streams(
+                run,
+                data.column("t_start_ns").to_numpy(),
+                data.column("segment").to_numpy(),
+                data.column("features").combine_chunks().flatten().to_numpy(),
+                spec,
+            )
+            intervals[run] = class_intervals(labels.get(run, []), to_class)
+    return Corpus(name, v, windows, runs, by_run, intervals, spec.period_ns, classes_for(target))
+
+
+@dataclass
+class Scores:
+    """One model on some runs of a corpus."""
+
+    runs: list[str]
+    hits: list[int]  # right windows per run (3-class; contact-only detectors: contact)
+    contact_hits: list[int]
+    counts: list[int]
+    confusion: list[list[int]]
+    quiet: int  # windows labelled non-contact
+    false_alarms: int  # of those, called contact
+    events: EventCounts | None = None
+    contact_only: bool = False
+
+
+def score(
+    predictor: Predictor, contact_only: bool, corpus: Corpus, runs: list[str], events: bool
+) -> Scores:
+    mask = np.isin(corpus.windows.run_ids.astype(str), runs)
+    data = corpus.windows.subset(mask)
+    predicted = predictor(data.x)
+    y = (data.y != 0).astype(np.int64) if contact_only else data.y
+    k = 2 if contact_only else len(corpus.classes)
+    confusion = np.zeros((k, k), dtype=int)
+    np.add.at(confusion, (y, predicted), 1)
+    at = {r: i for i, r in enumerate(runs)}
+    run_index = np.array([at[r] for r in data.run_ids.tolist()], dtype=np.int64)
+    count = np.bincount(run_index, minlength=len(runs))
+    hits = np.bincount(run_index, weights=y == predicted, minlength=len(runs))
+    contact = (data.y != 0) == (predicted != 0)
+    contact_hits = np.bincount(run_index, weights=contact, minlength=len(runs))
+    quiet = data.y == 0
+    scores = Scores(
+        runs, hits.astype(int).tolist(), contact_hits.astype(int).tolist(),
+        count.tolist(), confusion.tolist(), int(quiet.sum()),
+        int((quiet & (predicted != 0)).sum()), contact_only=contact_only,
+    )  # fmt: skip
+    if events:
+        scores.events = EventCounts()
+        for run in runs:
+            for stream in corpus.streams.get(run, []):
+                counted = score_stream(
+                    stream, predictor(stream.x), corpus.intervals.get(run, []),
+                    corpus.period_ns, contact_only=contact_only,
+                )  # fmt: skip
+                scores.events.add(counted)
+    return scores
+
+
+def fit(recipe: Recipe, data: Windows, seed: int, spec: ProtocolSpec) -> tuple[Predictor, bool]:
+    """A fitted predictor for one recipe and seed: (windows → classes, contact_only)."""
+    kind, name = recipe
+    if kind == "baseline":
+        baseline = BASELINES[name]().fit(data, seed)
+        return baseline.predict, baseline.contact_only
+    from .evaluate import classify
+    from .train import TrainConfig, train
+
+    extra: dict[str, Any] = {} if spec.threads is None else {"threads": spec.threads}
+    if spec.finetune_epochs is not None:
+        extra["finetune_epochs"] = spec.finetune_epochs
+    config = TrainConfig(
+        arch=kind, loss=name, target=spec.target, epochs=spec.epochs, seed=seed, **extra
+    )
+    model = train(config, data, classes_for(spec.target)).model
+    return (lambda x: classify(model, x)), False
+
+
+@dataclass(frozen=True)
+class Reduced:
+    """A cheaper row: only the first ``folds`` folds and ``seeds`` seeds."""
+
+    folds: int
+    seeds: int
+    transfer_events: bool = True
+
+
+@dataclass
+class ModelResult:
+    recipe: Recipe
+    fold: int
+    seed: int
+    train_seconds: float
+    test: Scores
+    transfer: Scores | None = None
+    score_seconds: float = 0.0
+
+    def line(self) -> dict[str, Any]:
+        """A one-line JSON summary (the sweep prints one per fitted model)."""
+        out: dict[str, Any] = {
+            "arch": self.recipe[0], "loss": self.recipe[1], "fold": self.fold,
+            "seed": self.seed, "test_runs": self.test.runs,
+            "train_seconds": round(self.train_seconds, 2),
+            "score_seconds": round(self.score_seconds, 2),
+        }  # fmt: skip
+        for key, s in (("test", self.test), ("transfer", self.transfer)):
+            if s is not None:
+                n = max(sum(s.counts), 1)
+                out[key] = {
+                    "accuracy": None if s.contact_only else sum(s.hits) / n,
+                    "contact_accuracy": sum(s.contact_hits) / n,
+                    "windows": sum(s.counts),
+                    "false_alarms": f"{s.false_alarms}/{s.quiet}",
+                }
+        return out
+
+
+def run_protocol(
+    source: Corpus,
+    recipes: list[Recipe],
+    spec: ProtocolSpec,
+    transfer: Corpus | None = None,
+    on_result: Callable[[ModelResult], None] | None = None,
+    reduced: Mapping[Recipe, Reduced] | None = None,
+) -> tuple[dict[str, int], list[ModelResult]]:
+    """Fit every recipe on every fold × seed; returns (the folds, every model's scores).
+
+    ``reduced`` fits a recipe on only its first folds and seeds, and may skip its event
+    scoring on the transfer set (a cheaper row of a table; the folds themselves stay those
+    of ``spec.folds``). The baselines are deterministic given their training windows, so they
+    are fitted once per fold.
+    """
+    if spec.seeds < 1:
+        raise TrainerError(f"--seeds must be at least 1, not {spec.seeds}")
+    folds = assign_folds(source.runs, spec.folds)
+    full = Reduced(spec.folds, spec.seeds)
+    limits = {r: (reduced or {}).get(r, full) for r in recipes}
+    for recipe in recipes:
+        if recipe[0] == "baseline":
+            limits[recipe] = Reduced(limits[recipe].folds, 1, limits[recipe].transfer_events)
+    results = []
+    for fold in range(spec.folds):  # fold-major: an early stop still has every recipe
+        train_runs, test_runs = fold_runs(folds, fold)
+        train_data = source.windows.subset(np.isin(source.windows.run_ids.astype(str), train_runs))
+        for seed in range(spec.seeds):
+            for recipe in recipes:
+                limit = limits[recipe]
+                if fold >= limit.folds or seed >= limit.seeds:
+                    continue
+                started = time.perf_counter()
+                predictor, contact_only = fit(recipe, train_data, seed, spec)
+                seconds = time.perf_counter() - started
+                test = score(predictor, contact_only, source, test_runs, spec.events)
+                other = None
+                if transfer is not None:
+                    events = spec.events and limit.transfer_events and seed < spec.transfer_event_seeds
+                    other = score(predictor, contact_only, transfer, transfer.runs, events)
+                result = ModelResult(recipe, fold, seed, seconds, test, other)
+                result.score_seconds = time.perf_counter() - started - seconds
+                results.append(result)
+                if on_result:
+                    on_result(result)
+    return folds, results
