@@ -12,6 +12,8 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 from dataset.schema import N_JOINTS
@@ -76,12 +78,22 @@ class TreeBaseline:
         self.model = HistGradientBoostingClassifier(
             max_iter=100, class_weight="balanced", random_state=seed
         )
-        self.model.fit(window_features(data.x), data.y)
+        with _one_thread():
+            self.model.fit(window_features(data.x), data.y)
         return self
 
     def predict(self, x: np.ndarray) -> np.ndarray:
-        predicted: np.ndarray = self.model.predict(window_features(x)).astype(np.int64)
+        with _one_thread():
+            predicted: np.ndarray = self.model.predict(window_features(x)).astype(np.int64)
         return predicted
+
+
+def _one_thread() -> Any:
+    """OpenMP on one thread: on a shared CPU its spinning threads cost more than they give
+    (the trees are the same on any thread count)."""
+    from threadpoolctl import threadpool_limits
+
+    return threadpool_limits(limits=1, user_api="openmp")
 
 
 BASELINES: dict[str, type[ThresholdDetector] | type[TreeBaseline]] = dict(
