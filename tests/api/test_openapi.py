@@ -53,6 +53,12 @@ OPERATIONS = {
     ("get", "/tokens"): "listTokens",
     ("post", "/tokens"): "createToken",
     ("post", "/tokens/{token_id}/revoke"): "revokeToken",
+    ("options", "/uploads"): "tusOptions",
+    ("post", "/uploads"): "createUpload",
+    ("head", "/uploads/{upload_id}"): "uploadOffset",
+    ("patch", "/uploads/{upload_id}"): "appendUpload",
+    ("get", "/uploads/{upload_id}"): "getUpload",
+    ("delete", "/uploads/{upload_id}"): "deleteUpload",
 }
 BODY_LIMIT = 16 << 10
 WINDOW = [0.0] * 784
@@ -144,7 +150,7 @@ def probes(run: str, labels: list[str], job: str) -> dict[str, dict[int, dict]]:
         "uploadRun": {422: {"files": {"file": ("a.bag", b"not a log")}}},
         "getRun": {404: {"run_id": "nope"}},
         "getSignals": {404: {"run_id": "nope"}, 422: {"params": {"max_points": 1}}},
-        "listLabels": {404: {"run_id": "nope"}},
+        "listLabels": {404: {"run_id": "nope"}, 422: {"params": {"format": "xml"}}},
         "createLabel": {
             404: {"run_id": "nope", "json": {"start_ns": 0, "end_ns": 1, "label": "non_contact"}},
             409: {"run_id": run, "overlap": one},
