@@ -14,6 +14,7 @@ import pytest
 from fastapi.testclient import TestClient
 
 from api.http.app import create_app
+from api.services import resumable
 from api.services.settings import Settings
 from tests.conftest import Api, make_tokens
 
@@ -61,6 +62,8 @@ OPERATIONS = {
     ("delete", "/uploads/{upload_id}"): "deleteUpload",
 }
 BODY_LIMIT = 16 << 10
+TUS = {"Tus-Resumable": "1.0.0"}
+UPLOAD_BYTES = 100  # of the resumable upload the probes append to
 WINDOW = [0.0] * 784
 
 
@@ -88,7 +91,10 @@ def served(tmp_path: Path, log_file: Path):
                 {"start_ns": t0 + 2 * 10**9, "end_ns": t0 + 3 * 10**9, "label": "non_contact"},
             )
         ]
-        yield api, run_id, labels, job["job_id"], client.get("/openapi.json").json()
+        created = api("POST", "/uploads", headers=TUS | {"Upload-Length": str(UPLOAD_BYTES)})
+        upload = created.headers["Location"].rsplit("/", 1)[1]
+        ids = {"run": run_id, "labels": labels, "job": job["job_id"], "upload": upload}
+        yield api, ids, client.get("/openapi.json").json()
 
 
 def test_every_operation_has_its_name_and_a_tag(served) -> None:
@@ -121,7 +127,8 @@ def test_png_artifact_and_window_responses_say_their_content_types(served) -> No
 
 
 def test_a_409_carries_the_conflicting_label(served) -> None:
-    api, run_id, (first, _second), *_ = served
+    api, ids, _ = served
+    run_id, (first, _second) = ids["run"], ids["labels"]
     mine = api("GET", f"/runs/{run_id}/labels").json()[0]
     assert mine["label_id"] == first
     overlap = {
@@ -141,12 +148,33 @@ def test_a_409_carries_the_conflicting_label(served) -> None:
     }
 
 
-def probes(run: str, labels: list[str], job: str) -> dict[str, dict[int, dict]]:
-    """Per operation, a request that must get each domain error (404, 409, 422): the path's
-    values (``_`` for "any"), and the query or body that triggers it."""
-    one, two = labels
+def probes(ids: dict) -> dict[str, dict[int, dict]]:
+    """Per operation, a request that must get each domain error (404, 409, 412, 413, 415,
+    422): the path's values (any harmless one where left out), headers, query or body."""
+    run, (one, two), job, upload = ids["run"], ids["labels"], ids["job"], ids["upload"]
     window = {"windows": [WINDOW]}
+    patch = TUS | {"Content-Type": "application/offset+octet-stream", "Upload-Offset": "0"}
     return {
+        "createUpload": {
+            412: {"headers": {"Upload-Length": "10"}},
+            413: {"headers": TUS | {"Upload-Length": str(10**15)}},
+            422: {"headers": TUS | {"Upload-Length": "ten"}},
+        },
+        "uploadOffset": {404: {"headers": TUS}, 412: {"upload_id": upload}},
+        "appendUpload": {
+            404: {"headers": patch, "content": b"x"},
+            409: {"upload_id": upload, "headers": patch | {"Upload-Offset": "5"}, "content": b"x"},
+            412: {"upload_id": upload},
+            413: {"upload_id": upload, "headers": patch, "content": b"x" * (UPLOAD_BYTES + 1)},
+            415: {"upload_id": upload, "headers": patch | {"Content-Type": "text/plain"}},
+            422: {"upload_id": upload, "headers": patch | {"Upload-Offset": "x"}},
+        },
+        "getUpload": {404: {}},
+        "deleteUpload": {
+            404: {"headers": TUS},
+            409: {"upload_id": upload, "headers": TUS, "locked": True},
+            412: {"upload_id": upload},
+        },
         "uploadRun": {422: {"files": {"file": ("a.bag", b"not a log")}}},
         "getRun": {404: {"run_id": "nope"}},
         "getSignals": {404: {"run_id": "nope"}, 422: {"params": {"max_points": 1}}},
@@ -187,9 +215,9 @@ def probes(run: str, labels: list[str], job: str) -> dict[str, dict[int, dict]]:
 def test_every_documented_error_of_every_operation_is_reached(served) -> None:
     """401 without a token, 403 with a viewer's, 413 past the body limit, and the domain
     errors by the probes; an operation documents exactly those it was shown to reach."""
-    api, run, labels, job, spec = served
-    table = probes(run, labels, job)
-    standing = {i["label_id"]: i for i in api("GET", f"/runs/{run}/labels").json()}
+    api, ids, spec = served
+    table = probes(ids)
+    standing = {i["label_id"]: i for i in api("GET", f"/runs/{ids['run']}/labels").json()}
     for path, ops in spec["paths"].items():
         for method, op in ops.items():
             name = op["operationId"]
@@ -212,15 +240,22 @@ def test_every_documented_error_of_every_operation_is_reached(served) -> None:
 
 
 def call(api: Api, method: str, path: str, probe: dict, role: str | None = "admin"):
-    """One request: path values from the probe (else harmless ones), its query and body."""
-    values = {"version": 1} | {k: v for k, v in probe.items() if k not in ("json", "params")}
-    url = re.sub(r"\{(\w+)\}", lambda m: str(values.get(m[1], "x")), path)
-    kwargs = {"params": probe.get("params")}
+    """One request: path values from the probe (else harmless ones), its headers, query and
+    body; ``locked``: while another writer holds the upload's lock."""
+    values = {"version": 1} | {k: v for k, v in probe.items() if isinstance(v, str | int)}
+    url = re.sub(r"\{(\w+)\}", lambda m: str(values.get(m[1], "nope")), path)
+    kwargs = {"params": probe.get("params"), "headers": dict(probe.get("headers", {}))}
+    if probe.get("locked"):
+        found = resumable.find(api.settings.layout.logs_dir, probe["upload_id"])
+        with resumable.patching(found):
+            return call(api, method, path, probe | {"locked": False}, role)
     if probe.get("big"):
         kwargs["content"] = b'{"x": "' + b"y" * BODY_LIMIT + b'"}'
-        kwargs["headers"] = {"Content-Type": "application/json"}
+        kwargs["headers"] |= {"Content-Type": "application/json"}
         if path.endswith("/runs") and method == "post":
             kwargs = {"files": {"file": ("a.bag", b"\0" * (api.settings.upload_limit_bytes + 1))}}
+    elif "content" in probe:
+        kwargs["content"] = probe["content"]
     elif "files" in probe:
         kwargs["files"] = probe["files"]
     elif "json" in probe:

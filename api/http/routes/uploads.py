@@ -27,11 +27,8 @@ from ..uploads import store_and_submit
 TUS_VERSION = "1.0.0"
 PATCH_TYPE = "application/offset+octet-stream"
 
-router = APIRouter(
-    prefix="/uploads",
-    tags=["uploads"],
-    responses=errors(401, 403, 404, 409, 412, 413, 415, 422),
-)
+# Each route lists its own errors (401 and 403 come from the role check: api.http.openapi).
+router = APIRouter(prefix="/uploads", tags=["uploads"])
 
 
 class UploadPublic(BaseModel):
@@ -78,7 +75,7 @@ def tus_options(ws: WorkspaceDep) -> Response:
     )
 
 
-@router.post("", status_code=201, response_class=Response)
+@router.post("", status_code=201, response_class=Response, responses=errors(412, 413, 422))
 def create_upload(request: Request, ws: WorkspaceDep, _: Labeler) -> Response:
     """Create an upload of ``Upload-Length`` bytes (over the upload limit: 413); metadata
     (base64): ``filename``, and optionally ``robot`` and ``topic`` as in ``POST /runs``."""
@@ -90,7 +87,7 @@ def create_upload(request: Request, ws: WorkspaceDep, _: Labeler) -> Response:
     return Response(status_code=201, headers=_tus(Location=location, Upload_Offset=0))
 
 
-@router.head("/{upload_id}", status_code=200, response_class=Response)
+@router.head("/{upload_id}", status_code=200, response_class=Response, responses=errors(404, 412))
 def upload_offset(upload_id: str, request: Request, ws: WorkspaceDep, _: Labeler) -> Response:
     """Where an upload stands: ``Upload-Offset`` of ``Upload-Length`` bytes."""
     _check_version(request)
@@ -101,7 +98,12 @@ def upload_offset(upload_id: str, request: Request, ws: WorkspaceDep, _: Labeler
     )
 
 
-@router.patch("/{upload_id}", status_code=204, response_class=Response)
+@router.patch(
+    "/{upload_id}",
+    status_code=204,
+    response_class=Response,
+    responses=errors(404, 409, 412, 413, 415, 422),
+)
 async def append_upload(upload_id: str, request: Request, ws: WorkspaceDep, _: Labeler) -> Response:
     """Append the body at ``Upload-Offset`` (which must be where the upload stands: else 409).
     With the last byte the log is stored and its ingest queued (see ``GET``)."""
@@ -153,13 +155,15 @@ def _finish(ws: Workspace, upload: resumable.Resumable) -> None:
         upload.save()
 
 
-@router.get("/{upload_id}", response_model=UploadPublic)
+@router.get("/{upload_id}", response_model=UploadPublic, responses=errors(404))
 def get_upload(upload_id: str, ws: WorkspaceDep, _: Labeler) -> dict[str, Any]:
     """An upload's offset and length, and once complete the ingest job it started."""
     return resumable.find(_logs(ws), upload_id).public()
 
 
-@router.delete("/{upload_id}", status_code=204, response_class=Response)
+@router.delete(
+    "/{upload_id}", status_code=204, response_class=Response, responses=errors(404, 409, 412)
+)
 def delete_upload(upload_id: str, request: Request, ws: WorkspaceDep, _: Labeler) -> Response:
     """tus termination: forget the upload and its bytes (a job it started goes on)."""
     _check_version(request)
