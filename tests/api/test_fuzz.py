@@ -17,10 +17,11 @@ import httpx
 
 EXAMPLES = 8  # per operation and phase; bounded so the test runs in about a minute
 # A schema cannot say "a ROS bag" or "inside the run": besides the usual statuses, a
-# schema-valid request may meet the domain's documented refusals (413, 415, 422).
+# schema-valid request may meet the domain's documented refusals (412 for a tus request
+# without its Tus-Resumable header, 413, 415, 422).
 CONFIG = """
 [checks.positive_data_acceptance]
-expected-statuses = ["2xx", "3xx", "401", "403", "404", "409", "413", "415", "422", "429"]
+expected-statuses = ["2xx", "3xx", "401", "403", "404", "409", "412", "413", "415", "422", "429"]
 """
 
 
