@@ -13,7 +13,7 @@ from api.services.errors import ERRORS
 from api.services.settings import Settings
 from api.services.uploads import BadArchiveError
 from dataset.schema import WindowSpec
-from dataset.versions import SUBSTANTIAL
+from dataset.labelling import SUBSTANTIAL
 from ingest.errors import UnsupportedLogError
 from ingest.pipeline import MAX_GAP_NS
 

@@ -7,14 +7,8 @@ import pyarrow as pa
 import pytest
 
 from dataset.schema import LABELS, WindowSpec
-from dataset.versions import (
-    SUBSTANTIAL,
-    BuildRequest,
-    LabelInterval,
-    assign_splits,
-    content_digest,
-    label_windows,
-)
+from dataset.labelling import SUBSTANTIAL, LabelInterval, label_windows
+from dataset.versions import BuildRequest, assign_splits, content_digest
 
 SPEC = WindowSpec()
 
