@@ -6,14 +6,15 @@ order they occur, at the bucket's first and last sample time (the shape ``/signa
 with). So an impact a few samples long is the extreme of its bucket at every level and stays
 in the plot however far out it is zoomed.
 
-All runs share one Delta table, ``tables/signals`` (rows: run id, level, time, one float32
-column per channel), appended once per run. Ingest writes it from the windows as they stream
+Each run has its own Delta table, ``tables/signals/<run_id>`` (rows: run id, level, time, one
+float32 column per channel), written in one commit. Ingest writes it from the windows as they stream
 past (``PyramidBuilder.tap``); a run ingested before the pyramid existed gets one built from
 its windows on first use (``SignalPyramid.ensure``).
 """
 
 from __future__ import annotations
 
+import re
 import uuid
 from collections.abc import Iterable, Iterator
 from pathlib import Path
@@ -21,9 +22,11 @@ from pathlib import Path
 import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
+from deltalake import DeltaTable
 from deltalake.exceptions import TableNotFoundError
 
 from .commits import atomic_write, write_lock
+from .errors import DatasetError
 from .schema import CHANNELS, N_CHANNELS, WindowSpec
 from .storage import TableStore, reading
 from .windows import WindowsTable
@@ -33,6 +36,7 @@ __all__ = ["BUCKET_GROWTH", "LEVELS", "PyramidBuilder", "SignalPyramid", "pyrami
 BUCKET_GROWTH = 16  # a level-k bucket holds 16**k samples: 80 ms, 1.3 s, 20 s, 5.5 min at 200 Hz
 LEVELS = 4
 TABLE = "signals"
+_RUN_ID = re.compile(r"[A-Za-z0-9_-]{1,64}")  # a table's folder name: nothing that leaves it
 
 
 def pyramid_schema() -> pa.Schema:
@@ -171,40 +175,50 @@ def _with_run_id(batch: pa.RecordBatch, run_id: str) -> pa.RecordBatch:
 
 
 class SignalPyramid:
-    """The ``signals`` table: every run's pyramid, read one level and time range at a time."""
+    """Every run's pyramid, a small Delta table each (``tables/signals/<run_id>``), so that a
+    read opens one run's table whatever the number of runs, and reads one level's range."""
 
     def __init__(self, store: TableStore, spec: WindowSpec = WindowSpec()) -> None:
         self.store = store
         self.spec = spec
 
-    def has_run(self, run_id: str) -> bool:
+    def _parts(self, run_id: str) -> tuple[str, str]:
+        if not _RUN_ID.fullmatch(run_id):
+            raise DatasetError(f"not a run id: {run_id[:64]!r}")
+        return TABLE, run_id
+
+    def _table(self, run_id: str) -> DeltaTable | None:
         try:
-            table = self.store.table(TABLE)
+            return self.store.table(*self._parts(run_id))
         except TableNotFoundError:
+            return None
+
+    def has_run(self, run_id: str) -> bool:
+        table = self._table(run_id)
+        if table is None:
             return False
-        where = (pc.field("run_id") == run_id) & (pc.field("level") == LEVELS)
         with reading(TABLE):
-            found: int = table.to_pyarrow_dataset().count_rows(filter=where)
+            found: int = table.to_pyarrow_dataset().count_rows(filter=pc.field("level") == LEVELS)
         return found > 0
 
-    def append(self, batches: Iterable[pa.RecordBatch]) -> int:
-        """One run's pyramid in one commit; on any error nothing is committed."""
-        return atomic_write(self.store, (TABLE,), batches, pyramid_schema(), mode="append")
+    def write(self, run_id: str, batches: Iterable[pa.RecordBatch]) -> int:
+        """A run's whole pyramid in one commit, replacing whatever the run had; on any error
+        nothing is committed."""
+        parts = self._parts(run_id)
+        return atomic_write(self.store, parts, batches, pyramid_schema(), mode="overwrite")
 
     def delete_run(self, run_id: str) -> None:
-        try:
-            table = self.store.table(TABLE)
-        except TableNotFoundError:
-            return
-        with write_lock(self.store.lock_path(TABLE)):
-            table.delete(f"run_id = '{run_id.replace(chr(39), chr(39) * 2)}'")
+        table = self._table(run_id)
+        if table is not None:
+            with write_lock(self.store.lock_path(*self._parts(run_id))):
+                table.delete()
 
     def build_from_windows(self, windows: WindowsTable, run_id: str) -> bool:
         """Give a run ingested before the pyramid existed its pyramid; False if it had one.
 
-        Builders take turns on a lock of their own, so two first uses build it once.
+        Builders of one run take turns on a lock of their own, so two first uses build once.
         """
-        with write_lock(self.store.lock_path(f"{TABLE}-build")):
+        with write_lock(self.store.lock_path(*self._parts(run_id), "build")):
             if self.has_run(run_id):
                 return False
             builder = PyramidBuilder(self.store.lock_dir, windows.spec)
@@ -213,30 +227,18 @@ class SignalPyramid:
                     builder.add_windows(batch)
                 if builder.samples == 0:
                     return False
-                self.append(builder.batches(run_id))
+                self.write(run_id, builder.batches(run_id))
             finally:
                 builder.close()
             return True
 
-    def write_built(self, builder: PyramidBuilder, run_id: str) -> None:
-        """A run's pyramid, from ingest: anything stale of the run is replaced."""
-        with write_lock(self.store.lock_path(f"{TABLE}-build")):
-            if self.has_run(run_id):
-                self.delete_run(run_id)
-            self.append(builder.batches(run_id))
-
     def read(self, run_id: str, level: int, start_ns: int, end_ns: int) -> pa.Table:
         """One level's points of a run in [start_ns, end_ns), by time."""
-        try:
-            table = self.store.table(TABLE)
-        except TableNotFoundError:
+        table = self._table(run_id)
+        if table is None:
             return pyramid_schema().empty_table()
-        where = (
-            (pc.field("run_id") == run_id)
-            & (pc.field("level") == level)
-            & (pc.field("t_ns") >= start_ns)
-            & (pc.field("t_ns") < end_ns)
-        )
+        where = (pc.field("level") == level) & (pc.field("t_ns") >= start_ns)
+        where = where & (pc.field("t_ns") < end_ns)
         with reading(TABLE):
             data = table.to_pyarrow_dataset().to_table(filter=where, columns=["t_ns", *CHANNELS])
         return data.sort_by("t_ns")

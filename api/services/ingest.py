@@ -82,7 +82,7 @@ def _ingest_run(
         # The run exists once its row does: windows and pyramid are both committed before it,
         # and both are removed again if either the pyramid or the row fails.
         try:
-            pyramid.write_built(builder, info.run_id)
+            pyramid.write(info.run_id, builder.batches(info.run_id))
             with ws.session() as session:
                 run = add_run(session, _run_row(ws, job, robot, version))
         except BaseException:

@@ -2,8 +2,9 @@
 
 A run of windows with the same predicted class is one segment: from the first window's start
 to where the last one's successor starts (or the last one ends), with the mean of the
-windows' top probability as its confidence. Segments are cached in the Delta table
-``tables/predictions`` (one commit per run and model version, no database table), so an hour
+windows' top probability as its confidence. Segments are cached in a small Delta
+table per run and model version, ``tables/predictions/<model>/v<version>/<run_id>`` (no
+database table), so an hour
 of windows is predicted the first time it is asked for, and read back after that. A version's
 weights never change, so a cached entry never goes stale; a new champion is a new version.
 """
@@ -11,6 +12,7 @@ weights never change, so a cached entry never goes stale; a new champion is a ne
 from __future__ import annotations
 
 import json
+import re
 from collections.abc import Iterator
 from dataclasses import dataclass
 from typing import Any
@@ -29,6 +31,7 @@ from .training import registry_for
 from .workspace import Workspace
 
 TABLE = "predictions"
+_NAME = re.compile(r"[A-Za-z0-9_.-]{1,128}")
 CHUNK_NS = 5 * 60 * 1_000_000_000  # windows are read and scored five minutes at a time
 
 SCHEMA = pa.schema(
@@ -70,18 +73,20 @@ def run_predictions(
     return clipped(segments, model, version, start_ns, end_ns)
 
 
+def _parts(model: str, version: int, run_id: str) -> tuple[str, ...]:
+    for name in (model, run_id):
+        if not _NAME.fullmatch(name):
+            raise ValueError(f"not a table name: {name[:64]!r}")  # registered names only
+    return TABLE, model, f"v{version}", run_id
+
+
 def cached_segments(store: TableStore, model: str, version: int, run_id: str) -> pa.Table | None:
     try:
-        table = store.table(TABLE)
+        table = store.table(*_parts(model, version, run_id))
     except TableNotFoundError:
         return None
-    where = (
-        (pc.field("run_id") == run_id)
-        & (pc.field("model") == model)
-        & (pc.field("version") == version)
-    )
     with reading(TABLE):
-        found = table.to_pyarrow_dataset().to_table(filter=where)
+        found = table.to_pyarrow_dataset().to_table()
     return found.sort_by("t_start_ns") if found.num_rows else None
 
 
@@ -89,7 +94,8 @@ def _compute_once(ws: Workspace, run: Run, model: str, version: int) -> pa.Table
     """Score and store under a lock of its own, so two first requests score the run once."""
     from trainer.export import load
 
-    with write_lock(ws.tables.lock_path(f"{TABLE}-build")):
+    parts = _parts(model, version, run.run_id)
+    with write_lock(ws.tables.lock_path(*parts, "build")):
         found = cached_segments(ws.tables, model, version, run.run_id)
         if found is not None:
             return found
@@ -97,7 +103,7 @@ def _compute_once(ws: Workspace, run: Run, model: str, version: int) -> pa.Table
         module, meta = load(registry.artifact(model, version))
         scored = score_run(ws.windows, run, module)
         table = segments_table(scored, meta["classes"], model, version, run.run_id)
-        atomic_write(ws.tables, (TABLE,), table.to_batches(), SCHEMA, mode="append")
+        atomic_write(ws.tables, parts, table.to_batches(), SCHEMA, mode="overwrite")
         return table
 
 

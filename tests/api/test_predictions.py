@@ -86,12 +86,13 @@ def test_computed_once_then_read_back_and_clipped(served):
     run_id = ids[1]
     url = f"/api/v1/runs/{run_id}/predictions"
     first = client.get(url, headers=viewer).json()
-    versions_after_first = ws.tables.table("predictions").version()
+    cache = ("predictions", "contact-3class", "v1", run_id)
+    versions_after_first = ws.tables.table(*cache).version()
     again = client.get(url, headers=viewer).json()
     assert again == first
-    assert ws.tables.table("predictions").version() == versions_after_first  # no new commit
-    rows = ws.tables.table("predictions").to_pyarrow_dataset().to_table().to_pylist()
-    assert len([r for r in rows if r["run_id"] == run_id]) == len(first["segments"])
+    assert ws.tables.table(*cache).version() == versions_after_first  # no new commit
+    rows = ws.tables.table(*cache).to_pyarrow_dataset().to_table().to_pylist()
+    assert {r["run_id"] for r in rows} == {run_id} and len(rows) == len(first["segments"])
     # A range in the middle: the same segments, cut at its edges.
     whole = first["segments"]
     a = whole[0]["t_start_ns"] + 3_000_000_000

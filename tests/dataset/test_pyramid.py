@@ -41,7 +41,7 @@ def store_with(tmp_path: Path, run_id: str, t: np.ndarray, x: np.ndarray) -> Sig
         for lo in range(0, len(t), 5000):  # fed in pieces that do not align with any bucket
             builder.add_samples(t[lo : lo + 5000], x[lo : lo + 5000])
         pyramid = SignalPyramid(store, SPEC)
-        pyramid.append(builder.batches(run_id))
+        pyramid.write(run_id, builder.batches(run_id))
     finally:
         builder.close()
     assert not list((tmp_path / "tables").glob(".pyramid-*")), "spill file left behind"
@@ -93,7 +93,7 @@ def test_windows_give_each_sample_once(tmp_path: Path) -> None:
     builder.add_windows(batch.slice(0, 7))
     builder.add_windows(batch.slice(7))
     pyramid = SignalPyramid(store, SPEC)
-    pyramid.append(builder.batches("r"))
+    pyramid.write("r", builder.batches("r"))
     builder.close()
     got_t, got_x = points(pyramid, "r", 0)
     assert got_t == t[covered].tolist()
