@@ -23,6 +23,7 @@ The browser's timings (Playwright) are measured by their own functions, added be
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import statistics
@@ -77,8 +78,9 @@ def make_runs(data_dir: Path, minutes: list[int]) -> dict[int, str]:
         size = path.stat().st_size
         start = time.perf_counter()
         out = json.loads(contactlab("ingest", str(path), "--data-dir", str(data_dir), "--json"))
+        took = time.perf_counter() - start
         print(f"  {m} min: simulated in {simulated:.0f} s ({size / 1e9:.2f} GB), ingested "
-              f"(windows + pyramid) in {time.perf_counter() - start:.1f} s", flush=True)  # fmt: skip
+              f"(windows + pyramid) in {took:.1f} s", flush=True)  # fmt: skip
         runs[m] = out["run_id"]
         path.unlink()
         Path(f"{path}.truth.json").unlink(missing_ok=True)
@@ -112,11 +114,11 @@ def train_champion(data_dir: Path) -> None:
 
 
 # ---- measurements --------------------------------------------------------------------------
-def median_ms(call: Callable[[], Any], repeat: int) -> float:
+def median_ms(call: Callable[..., Any], repeat: int, *args: Any, **kwargs: Any) -> float:
     times = []
     for _ in range(repeat):
         start = time.perf_counter()
-        call()
+        call(*args, **kwargs)
         times.append(time.perf_counter() - start)
     return 1000 * statistics.median(times)
 
@@ -172,32 +174,25 @@ def first_prediction_ms(ws: Workspace, run: Run) -> float:
     from deltalake.exceptions import TableNotFoundError
 
     version = registry_for(ws.settings).champion("contact-3class")
-    try:  # start cold: empty this run's cached segments
+    with contextlib.suppress(TableNotFoundError):  # start cold: empty this run's cache
         ws.tables.table("predictions", "contact-3class", f"v{version}", run.run_id).delete()
-    except TableNotFoundError:
-        pass
-    lo, hi = span(run, None)
-    return median_ms(lambda: predictions_now(ws, run, lo, hi), 1)
+    return median_ms(predictions_now, 1, ws, run, *span(run, None))
 
 
 def in_process(ws: Workspace, run: Run, repeat: int) -> list[dict[str, Any]]:
     rows = []
     for name, seconds in RANGES.items():
-        lo, hi = span(run, seconds)
-        slow_repeat = min(repeat, 3) if seconds is None else repeat
+        call = (ws, run, *span(run, seconds))
+        slow = min(repeat, 3) if seconds is None else repeat
         rows.append(
             {
                 "range": name,
-                "signals_now_ms": median_ms(lambda: signals_now(ws, run, lo, hi), repeat),
-                "signals_before_ms": median_ms(
-                    lambda: signals_before(ws, run, lo, hi), slow_repeat
-                ),
-                "predictions_now_ms": median_ms(lambda: predictions_now(ws, run, lo, hi), repeat),
-                "predictions_before_ms": median_ms(
-                    lambda: predictions_before(ws, run, lo, hi), slow_repeat
-                ),
-                "signals_kib": len(signals_now(ws, run, lo, hi)) / 1024,
-                "segments": len(json.loads(predictions_now(ws, run, lo, hi))["segments"]),
+                "signals_now_ms": median_ms(signals_now, repeat, *call),
+                "signals_before_ms": median_ms(signals_before, slow, *call),
+                "predictions_now_ms": median_ms(predictions_now, repeat, *call),
+                "predictions_before_ms": median_ms(predictions_before, slow, *call),
+                "signals_kib": len(signals_now(*call)) / 1024,
+                "segments": len(json.loads(predictions_now(*call))["segments"]),
             }
         )
     return rows
@@ -207,55 +202,29 @@ def over_http(base: str, token: str, run: Run, repeat: int) -> dict[str, dict[st
     headers = {"Authorization": f"Bearer {token}"}
     out: dict[str, dict[str, float]] = {}
     with httpx.Client(base_url=base, headers=headers, timeout=120) as client:
+
+        def get(path: str, params: dict[str, int]) -> None:
+            client.get(f"/runs/{run.run_id}/{path}", params=params).raise_for_status()
+
         for name, seconds in RANGES.items():
             lo, hi = span(run, seconds)
             query = {"start_ns": lo, "end_ns": hi}
             out[name] = {
-                "signals_ms": median_ms(
-                    lambda: client.get(
-                        f"/runs/{run.run_id}/signals", params=query | {"max_points": MAX_POINTS}
-                    ).raise_for_status(),
-                    repeat,
-                ),
-                "predictions_ms": median_ms(
-                    lambda: client.get(
-                        f"/runs/{run.run_id}/predictions", params=query
-                    ).raise_for_status(),
-                    repeat,
-                ),
+                "signals_ms": median_ms(get, repeat, "signals", query | {"max_points": MAX_POINTS}),
+                "predictions_ms": median_ms(get, repeat, "predictions", query),
             }
     return out
 
 
 def serve(data_dir: Path) -> tuple[subprocess.Popen[bytes], str]:
-    import socket
+    """``contactlab serve`` on a free port, as benchmarks/api.py starts it."""
+    import importlib.util
 
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
-    proc = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "api",
-            "serve",
-            "--no-worker",
-            "--data-dir",
-            str(data_dir),
-            "--port",
-            str(port),
-        ],  # fmt: skip
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.DEVNULL,
-    )
-    base = f"http://127.0.0.1:{port}/api/v1"
-    for _ in range(1200):
-        try:
-            httpx.get(f"{base}/health")
-            return proc, base
-        except httpx.TransportError:
-            time.sleep(0.05)
-    raise SystemExit("server did not start")
+    spec = importlib.util.spec_from_file_location("bench_api", Path(__file__).with_name("api.py"))
+    assert spec is not None and spec.loader is not None
+    bench_api = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench_api)
+    return bench_api.serve(data_dir, dict(os.environ))
 
 
 def table_mib(ws: Workspace, name: str) -> float:
@@ -302,7 +271,8 @@ def main() -> None:
 
 def report(results: dict[int, Any]) -> None:
     print("\n| run | range | /signals now | /signals before | /predictions now | "
-          "/predictions before | over HTTP now: signals / predictions | JSON KiB | segments |")  # fmt: skip
+          "/predictions before | over HTTP now: signals / predictions | JSON KiB "
+          "| segments |")  # fmt: skip
     print("| --- | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |")
     for m, res in results.items():
         for row in res["in_process"]:

@@ -58,17 +58,29 @@ def run_signals(
     if len(t) > max_points:
         t, x = reduce_min_max(t, x, max_points)
         downsampled = True
+    response = _response(run_id, start_ns, end_ns, spec, downsampled, t, x)
+    return response | {"level": level, "bucket_samples": BUCKET_GROWTH**level}
+
+
+def _response(
+    run_id: str,
+    start_ns: int,
+    end_ns: int,
+    spec: WindowSpec,
+    downsampled: bool,
+    t: np.ndarray,
+    columns: list[np.ndarray],
+) -> dict[str, Any]:
     return {
         "run_id": run_id,
         "start_ns": start_ns,
         "end_ns": end_ns,
         "period_ns": spec.period_ns,
         "downsampled": downsampled,
-        "level": level,
-        "bucket_samples": BUCKET_GROWTH**level,
         "t_ns": t.tolist(),
         "channels": {
-            name: v.astype(float).round(6).tolist() for name, v in zip(CHANNELS, x, strict=True)
+            name: v.astype(float).round(6).tolist()
+            for name, v in zip(CHANNELS, columns, strict=True)
         },
     }
 
@@ -108,17 +120,8 @@ def signals_from_windows(
     downsampled = len(t) > max_points
     if downsampled:
         t, x = min_max(t, x, max_points)
-    return {
-        "run_id": run_id,
-        "start_ns": start_ns,
-        "end_ns": end_ns,
-        "period_ns": spec.period_ns,
-        "downsampled": downsampled,
-        "t_ns": t.tolist(),
-        "channels": {
-            name: x[:, i].astype(float).round(6).tolist() for i, name in enumerate(CHANNELS)
-        },
-    }
+    columns = [x[:, i] for i in range(N_CHANNELS)]
+    return _response(run_id, start_ns, end_ns, spec, downsampled, t, columns)
 
 
 def _samples(table: pa.Table, spec: WindowSpec) -> tuple[np.ndarray, np.ndarray]:

@@ -8,14 +8,11 @@ import numpy as np
 import pytest
 import torch
 
-from api.services.datasets import build_dataset
-from api.services.ingest import ingest_path
 from api.services.settings import Settings
 from api.services.training import registry_for, train_model
 from api.services.workspace import Workspace
-from dataset.versions import BuildRequest
-from ingest.simulate import simulate_run, write_log
-from labeling import import_labels
+from labeling import list_runs
+from tests.api.test_jobs import labelled_dataset
 from trainer.export import load
 from trainer.train import TrainConfig
 
@@ -30,17 +27,10 @@ def served(tmp_path_factory):
 
     root = tmp_path_factory.mktemp("predictions")
     settings = Settings(data_dir=root / "data")
+    labelled_dataset(settings, root, "source")  # three labelled 12 s runs
     ws = Workspace(settings)
-    ids = []
-    for seed in (1, 2, 3):
-        sim = simulate_run(12.0, seed=seed)
-        path = root / f"run{seed}.bag"
-        write_log(sim, path, "rosbag1")
-        (outcome,) = ingest_path(ws, path)
-        with ws.session() as session:
-            import_labels(session, outcome.run.run_id, sim.truth, "truth")
-        ids.append(outcome.run.run_id)
-    build_dataset(ws, BuildRequest("source", tuple(ids)))
+    with ws.reader() as session:
+        ids = [r.run_id for r in list_runs(session)]
     train_model(ws, "source", None, TrainConfig(arch="facenet", loss="ce", epochs=2, seed=0))
     tokens = make_tokens(settings)
     with TestClient(create_app(settings, run_worker=False)) as client:
