@@ -14,7 +14,8 @@ middle), measures in this one process:
   * over HTTP: the same two requests to ``contactlab serve`` on 127.0.0.1 (what a browser
     waits for, loopback included).
 
-Each figure is the median of ``--repeat`` calls (the baselines at full range: of 3 at most).
+Each figure is the median of ``--repeat`` calls (the baselines over a whole run: one call).
+Responses are encoded as the server encodes them (pydantic-core's JSON).
 The browser's timings (Playwright) are measured by their own functions, added beside these.
 
     python benchmarks/ui.py [--minutes 5,20,60] [--data-dir DIR (kept, reused)] [--repeat 7]
@@ -36,6 +37,7 @@ from pathlib import Path
 from typing import Any
 
 import httpx
+import pydantic_core
 
 sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).parent.resolve()]
 
@@ -130,21 +132,26 @@ def span(run: Run, seconds: int | None) -> tuple[int, int]:
     return middle, middle + seconds * SECOND
 
 
-def signals_now(ws: Workspace, run: Run, lo: int, hi: int) -> str:
+def to_json(obj: Any) -> bytes:
+    """As the server encodes a response: pydantic-core's JSON (Rust)."""
+    return pydantic_core.to_json(obj)
+
+
+def signals_now(ws: Workspace, run: Run, lo: int, hi: int) -> bytes:
     pyramid = SignalPyramid(ws.tables, ws.windows.spec)
     out = run_signals(pyramid, run.run_id, lo, hi, MAX_POINTS, span=(run.t_start_ns, run.t_end_ns))
-    return json.dumps(out)
+    return to_json(out)
 
 
-def signals_before(ws: Workspace, run: Run, lo: int, hi: int) -> str:
-    return json.dumps(signals_from_windows(ws.windows, run.run_id, lo, hi, MAX_POINTS))
+def signals_before(ws: Workspace, run: Run, lo: int, hi: int) -> bytes:
+    return to_json(signals_from_windows(ws.windows, run.run_id, lo, hi, MAX_POINTS))
 
 
-def predictions_now(ws: Workspace, run: Run, lo: int, hi: int) -> str:
-    return json.dumps(run_predictions(ws, run, "contact-3class", lo, hi))
+def predictions_now(ws: Workspace, run: Run, lo: int, hi: int) -> bytes:
+    return to_json(run_predictions(ws, run, "contact-3class", lo, hi))
 
 
-def predictions_before(ws: Workspace, run: Run, lo: int, hi: int) -> str:
+def predictions_before(ws: Workspace, run: Run, lo: int, hi: int) -> bytes:
     """The route before issue 13: every window in the range through the champion."""
     from trainer.evaluate import predict
     from trainer.export import load
@@ -166,7 +173,7 @@ def predictions_before(ws: Workspace, run: Run, lo: int, hi: int) -> str:
             strict=True,
         )
     ]
-    return json.dumps(rows)
+    return to_json(rows)
 
 
 def first_prediction_ms(ws: Workspace, run: Run) -> float:
@@ -179,11 +186,19 @@ def first_prediction_ms(ws: Workspace, run: Run) -> float:
     return median_ms(predictions_now, 1, ws, run, *span(run, None))
 
 
+def pyramid_build_s(ws: Workspace, run: Run) -> float:
+    """What the pyramid costs a run: building it from its windows (the first-use path, which
+    also reads the windows, so an upper bound of what ingest spends on it) and writing it."""
+    pyramid = SignalPyramid(ws.tables, ws.windows.spec)
+    pyramid.delete_run(run.run_id)
+    return median_ms(pyramid.build_from_windows, 1, ws.windows, run.run_id) / 1000
+
+
 def in_process(ws: Workspace, run: Run, repeat: int) -> list[dict[str, Any]]:
     rows = []
     for name, seconds in RANGES.items():
         call = (ws, run, *span(run, seconds))
-        slow = min(repeat, 3) if seconds is None else repeat
+        slow = 1 if seconds is None else repeat  # the old path over a whole hour: a minute
         rows.append(
             {
                 "range": name,
@@ -257,6 +272,7 @@ def main() -> None:
         run = by_id[runs[m]]
         first = first_prediction_ms(ws, run)
         results[m] = {"windows": run.windows, "first_predictions_ms": first}
+        results[m]["pyramid_build_s"] = pyramid_build_s(ws, run)
         results[m]["in_process"] = in_process(ws, run, args.repeat)
     proc, base = serve(root)
     try:
@@ -287,7 +303,8 @@ def report(results: dict[int, Any]) -> None:
     print()
     for m, res in results.items():
         print(f"{m} min: first /predictions (scores the run, fills the cache): "
-              f"{res['first_predictions_ms'] / 1000:.1f} s")  # fmt: skip
+              f"{res['first_predictions_ms'] / 1000:.1f} s; pyramid built from the windows "
+              f"and written: {res['pyramid_build_s']:.1f} s")  # fmt: skip
 
 
 if __name__ == "__main__":

@@ -33,6 +33,7 @@ from .workspace import Workspace
 TABLE = "predictions"
 _NAME = re.compile(r"[A-Za-z0-9_.-]{1,128}")
 CHUNK_NS = 5 * 60 * 1_000_000_000  # windows are read and scored five minutes at a time
+BATCH = 1024  # windows per forward pass
 
 SCHEMA = pa.schema(
     [
@@ -133,11 +134,17 @@ def _window_chunks(windows: WindowsTable, run: Run) -> Iterator[pa.Table]:
 
 
 def _probabilities(module: Any, table: pa.Table) -> np.ndarray:
-    from trainer.evaluate import predict
+    """Class probabilities only (``trainer.evaluate.predict`` also embeds: a third more work)."""
+    import torch
 
     x = table.column("features").combine_chunks().flatten().to_numpy()
-    probs, _ = predict(module, x.reshape(table.num_rows, 28, 28))
-    return probs
+    x = x.reshape(table.num_rows, 28, 28)
+    with torch.no_grad():
+        parts = [
+            module(torch.from_numpy(x[i : i + BATCH].copy())).numpy()
+            for i in range(0, len(x), BATCH)
+        ]
+    return np.concatenate(parts)
 
 
 def segments_table(
