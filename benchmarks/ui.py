@@ -117,12 +117,20 @@ def train_champion(data_dir: Path) -> None:
 
 # ---- measurements --------------------------------------------------------------------------
 def median_ms(call: Callable[..., Any], repeat: int, *args: Any, **kwargs: Any) -> float:
+    return timed_ms(call, repeat, *args, **kwargs)[0]
+
+
+def timed_ms(
+    call: Callable[..., Any], repeat: int, *args: Any, **kwargs: Any
+) -> tuple[float, float]:
+    """(median, fastest) of ``repeat`` calls, in ms: the fastest is the floor on a quiet
+    machine; the median what a shared one gives."""
     times = []
     for _ in range(repeat):
         start = time.perf_counter()
         call(*args, **kwargs)
         times.append(time.perf_counter() - start)
-    return 1000 * statistics.median(times)
+    return 1000 * statistics.median(times), 1000 * min(times)
 
 
 def span(run: Run, seconds: int | None) -> tuple[int, int]:
@@ -213,9 +221,11 @@ def in_process(ws: Workspace, run: Run, repeat: int) -> list[dict[str, Any]]:
     return rows
 
 
-def over_http(base: str, token: str, run: Run, repeat: int) -> dict[str, dict[str, float]]:
+def over_http(
+    base: str, token: str, run: Run, repeat: int
+) -> dict[str, dict[str, tuple[float, float]]]:
     headers = {"Authorization": f"Bearer {token}"}
-    out: dict[str, dict[str, float]] = {}
+    out: dict[str, dict[str, tuple[float, float]]] = {}
     with httpx.Client(base_url=base, headers=headers, timeout=120) as client:
 
         def get(path: str, params: dict[str, int]) -> None:
@@ -224,10 +234,9 @@ def over_http(base: str, token: str, run: Run, repeat: int) -> dict[str, dict[st
         for name, seconds in RANGES.items():
             lo, hi = span(run, seconds)
             query = {"start_ns": lo, "end_ns": hi}
-            out[name] = {
-                "signals_ms": median_ms(get, repeat, "signals", query | {"max_points": MAX_POINTS}),
-                "predictions_ms": median_ms(get, repeat, "predictions", query),
-            }
+            signals = timed_ms(get, repeat, "signals", query | {"max_points": MAX_POINTS})
+            predictions = timed_ms(get, repeat, "predictions", query)
+            out[name] = {"signals": signals, "predictions": predictions}
     return out
 
 
@@ -287,9 +296,9 @@ def main() -> None:
 
 def report(results: dict[int, Any]) -> None:
     print("\n| run | range | /signals now | /signals before | /predictions now | "
-          "/predictions before | over HTTP now: signals / predictions | JSON KiB "
-          "| segments |")  # fmt: skip
-    print("| --- | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |")
+          "/predictions before | HTTP /signals (fastest) | HTTP /predictions (fastest) "
+          "| JSON KiB | segments |")  # fmt: skip
+    print("| --- | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |")
     for m, res in results.items():
         for row in res["in_process"]:
             http = res["http"][row["range"]]
@@ -297,7 +306,8 @@ def report(results: dict[int, Any]) -> None:
                 f"| {m} min ({res['windows']:,} windows) | {row['range']} "
                 f"| {row['signals_now_ms']:.0f} ms | {row['signals_before_ms']:.0f} ms "
                 f"| {row['predictions_now_ms']:.0f} ms | {row['predictions_before_ms']:.0f} ms "
-                f"| {http['signals_ms']:.0f} / {http['predictions_ms']:.0f} ms "
+                f"| {http['signals'][0]:.0f} ({http['signals'][1]:.0f}) ms "
+                f"| {http['predictions'][0]:.0f} ({http['predictions'][1]:.0f}) ms "
                 f"| {row['signals_kib']:.0f} | {row['segments']:,} |"
             )
     print()
