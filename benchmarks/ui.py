@@ -231,6 +231,8 @@ def over_http(
         def get(path: str, params: dict[str, int]) -> None:
             client.get(f"/runs/{run.run_id}/{path}", params=params).raise_for_status()
 
+        get("signals", {"max_points": MAX_POINTS})  # warm: imports and first opens
+        get("predictions", {})
         for name, seconds in RANGES.items():
             lo, hi = span(run, seconds)
             query = {"start_ns": lo, "end_ns": hi}
@@ -252,8 +254,13 @@ def serve(data_dir: Path) -> tuple[subprocess.Popen[bytes], str]:
 
 
 def table_mib(ws: Workspace, name: str) -> float:
+    """Disk size of the current version of a table, or of every table under a folder."""
+    from deltalake import DeltaTable
+
     folder = Path(ws.tables.uri(name))
-    return sum(p.stat().st_size for p in folder.rglob("*.parquet")) / 2**20
+    logs = [folder] if (folder / "_delta_log").is_dir() else folder.glob("*/_delta_log/..")
+    files = [Path(uri.removeprefix("file://")) for t in logs for uri in DeltaTable(t).file_uris()]
+    return sum(f.stat().st_size for f in files) / 2**20
 
 
 # ---- report --------------------------------------------------------------------------------
