@@ -27,11 +27,34 @@ from ..uploads import store_and_submit
 TUS_VERSION = "1.0.0"
 PATCH_TYPE = "application/offset+octet-stream"
 
-router = APIRouter(
-    prefix="/uploads",
-    tags=["uploads"],
-    responses=errors(401, 403, 404, 409, 412, 413, 415, 422),
-)
+router = APIRouter(prefix="/uploads", tags=["uploads"])
+
+
+def _header(name: str, schema: dict[str, Any], required: bool = False) -> dict[str, Any]:
+    return {"name": name, "in": "header", "required": required, "schema": schema}
+
+
+# The tus headers, for the spec; the routes read and check them themselves (tus wants 412, not
+# 422, for another protocol version).
+VERSION = _header("Tus-Resumable", {"type": "string", "enum": [TUS_VERSION]})
+CREATE = {
+    "parameters": [
+        VERSION,
+        _header("Upload-Length", {"type": "integer", "minimum": 0}, required=True),
+        _header("Upload-Metadata", {"type": "string"}),
+    ]
+}
+APPEND = {
+    "parameters": [VERSION, _header("Upload-Offset", {"type": "integer", "minimum": 0}, True)],
+    "requestBody": {
+        "required": True,
+        "content": {PATCH_TYPE: {"schema": {"type": "string", "format": "binary"}}},
+    },
+}
+# HEAD answers carry headers only, errors included.
+BODILESS = {
+    code: {"description": reason} for code, reason in ((401, "no token"), (404, "no upload"))
+}
 
 
 class UploadPublic(BaseModel):
@@ -49,9 +72,10 @@ def _tus(**headers: object) -> dict[str, str]:
 
 
 def _check_version(request: Request) -> None:
-    asked = request.headers.get("tus-resumable")
+    """Another version is refused (412); a request without the header is taken as 1.0.0."""
+    asked = request.headers.get("tus-resumable", TUS_VERSION)
     if asked != TUS_VERSION:
-        raise TusVersionError(f"Tus-Resumable must be {TUS_VERSION}; got {asked or 'nothing'}")
+        raise TusVersionError(f"Tus-Resumable must be {TUS_VERSION}; got {asked[:32]}")
 
 
 def _header_int(request: Request, name: str) -> int:
@@ -65,7 +89,12 @@ def _logs(ws: Workspace):  # type: ignore[no-untyped-def]
     return ws.settings.layout.logs_dir
 
 
-@router.options("", status_code=204, response_class=Response)
+@router.options(
+    "",
+    status_code=204,
+    response_class=Response,
+    responses={204: {"description": "Tus-Version, Tus-Extension, Tus-Max-Size"}},
+)
 def tus_options(ws: WorkspaceDep) -> Response:
     """tus discovery: the version, the extensions and the largest upload this server takes."""
     return Response(
@@ -78,7 +107,14 @@ def tus_options(ws: WorkspaceDep) -> Response:
     )
 
 
-@router.post("", status_code=201, response_class=Response)
+@router.post(
+    "",
+    status_code=201,
+    response_class=Response,
+    openapi_extra=CREATE,
+    responses={201: {"description": "created; Location names it"}}
+    | errors(401, 403, 412, 413, 422),
+)
 def create_upload(request: Request, ws: WorkspaceDep, _: Labeler) -> Response:
     """Create an upload of ``Upload-Length`` bytes (over the upload limit: 413); metadata
     (base64): ``filename``, and optionally ``robot`` and ``topic`` as in ``POST /runs``."""
@@ -90,7 +126,13 @@ def create_upload(request: Request, ws: WorkspaceDep, _: Labeler) -> Response:
     return Response(status_code=201, headers=_tus(Location=location, Upload_Offset=0))
 
 
-@router.head("/{upload_id}", status_code=200, response_class=Response)
+@router.head(
+    "/{upload_id}",
+    status_code=200,
+    response_class=Response,
+    openapi_extra={"parameters": [VERSION]},
+    responses={200: {"description": "Upload-Offset and Upload-Length"}, **BODILESS},
+)
 def upload_offset(upload_id: str, request: Request, ws: WorkspaceDep, _: Labeler) -> Response:
     """Where an upload stands: ``Upload-Offset`` of ``Upload-Length`` bytes."""
     _check_version(request)
@@ -101,7 +143,14 @@ def upload_offset(upload_id: str, request: Request, ws: WorkspaceDep, _: Labeler
     )
 
 
-@router.patch("/{upload_id}", status_code=204, response_class=Response)
+@router.patch(
+    "/{upload_id}",
+    status_code=204,
+    response_class=Response,
+    openapi_extra=APPEND,
+    responses={204: {"description": "appended; Upload-Offset says where the upload stands"}}
+    | errors(401, 403, 404, 409, 412, 413, 415, 422),
+)
 async def append_upload(upload_id: str, request: Request, ws: WorkspaceDep, _: Labeler) -> Response:
     """Append the body at ``Upload-Offset`` (which must be where the upload stands: else 409).
     With the last byte the log is stored and its ingest queued (see ``GET``)."""
@@ -153,13 +202,19 @@ def _finish(ws: Workspace, upload: resumable.Resumable) -> None:
         upload.save()
 
 
-@router.get("/{upload_id}", response_model=UploadPublic)
+@router.get("/{upload_id}", response_model=UploadPublic, responses=errors(401, 403, 404, 422))
 def get_upload(upload_id: str, ws: WorkspaceDep, _: Labeler) -> dict[str, Any]:
     """An upload's offset and length, and once complete the ingest job it started."""
     return resumable.find(_logs(ws), upload_id).public()
 
 
-@router.delete("/{upload_id}", status_code=204, response_class=Response)
+@router.delete(
+    "/{upload_id}",
+    status_code=204,
+    response_class=Response,
+    openapi_extra={"parameters": [VERSION]},
+    responses={204: {"description": "forgotten"}} | errors(401, 403, 404, 409, 412, 422),
+)
 def delete_upload(upload_id: str, request: Request, ws: WorkspaceDep, _: Labeler) -> Response:
     """tus termination: forget the upload and its bytes (a job it started goes on)."""
     _check_version(request)
