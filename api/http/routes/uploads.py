@@ -30,27 +30,10 @@ PATCH_TYPE = "application/offset+octet-stream"
 router = APIRouter(prefix="/uploads", tags=["uploads"])
 
 
-def _header(name: str, schema: dict[str, Any], required: bool = False) -> dict[str, Any]:
-    return {"name": name, "in": "header", "required": required, "schema": schema}
-
-
-# The tus headers, for the spec; the routes read and check them themselves (tus wants 412, not
-# 422, for another protocol version).
-VERSION = _header("Tus-Resumable", {"type": "string", "enum": [TUS_VERSION]})
-CREATE = {
-    "parameters": [
-        VERSION,
-        _header("Upload-Length", {"type": "integer", "minimum": 0}, required=True),
-        _header("Upload-Metadata", {"type": "string"}),
-    ]
-}
-APPEND = {
-    "parameters": [VERSION, _header("Upload-Offset", {"type": "integer", "minimum": 0}, True)],
-    "requestBody": {
-        "required": True,
-        "content": {PATCH_TYPE: {"schema": {"type": "string", "format": "binary"}}},
-    },
-}
+# The tus headers (Tus-Resumable, Upload-Length, Upload-Metadata, Upload-Offset) and the PATCH
+# body (application/offset+octet-stream) are described in each route's text, not declared as
+# parameters: the routes read and check them themselves, since tus wants 412 for another
+# protocol version and a body no JSON schema describes.
 # HEAD answers carry headers only, errors included.
 BODILESS = {
     code: {"description": reason} for code, reason in ((401, "no token"), (404, "no upload"))
@@ -111,13 +94,13 @@ def tus_options(ws: WorkspaceDep) -> Response:
     "",
     status_code=201,
     response_class=Response,
-    openapi_extra=CREATE,
     responses={201: {"description": "created; Location names it"}}
     | errors(401, 403, 412, 413, 422),
 )
 def create_upload(request: Request, ws: WorkspaceDep, _: Labeler) -> Response:
-    """Create an upload of ``Upload-Length`` bytes (over the upload limit: 413); metadata
-    (base64): ``filename``, and optionally ``robot`` and ``topic`` as in ``POST /runs``."""
+    """Create an upload of ``Upload-Length`` bytes (headers ``Tus-Resumable: 1.0.0``,
+    ``Upload-Length``, ``Upload-Metadata``: base64 ``filename`` and optionally ``robot`` and
+    ``topic``, as in ``POST /runs``); over the upload limit: 413."""
     _check_version(request)
     length = _header_int(request, "Upload-Length")
     metadata = resumable.parse_metadata(request.headers.get("upload-metadata", ""))
@@ -130,7 +113,6 @@ def create_upload(request: Request, ws: WorkspaceDep, _: Labeler) -> Response:
     "/{upload_id}",
     status_code=200,
     response_class=Response,
-    openapi_extra={"parameters": [VERSION]},
     responses={200: {"description": "Upload-Offset and Upload-Length"}, **BODILESS},
 )
 def upload_offset(upload_id: str, request: Request, ws: WorkspaceDep, _: Labeler) -> Response:
@@ -147,13 +129,13 @@ def upload_offset(upload_id: str, request: Request, ws: WorkspaceDep, _: Labeler
     "/{upload_id}",
     status_code=204,
     response_class=Response,
-    openapi_extra=APPEND,
     responses={204: {"description": "appended; Upload-Offset says where the upload stands"}}
     | errors(401, 403, 404, 409, 412, 413, 415, 422),
 )
 async def append_upload(upload_id: str, request: Request, ws: WorkspaceDep, _: Labeler) -> Response:
-    """Append the body at ``Upload-Offset`` (which must be where the upload stands: else 409).
-    With the last byte the log is stored and its ingest queued (see ``GET``)."""
+    """Append the body (``application/offset+octet-stream``) at the ``Upload-Offset`` header,
+    which must be where the upload stands (else 409). With the last byte the log is stored
+    and its ingest queued (see ``GET``)."""
     _check_version(request)
     if request.headers.get("content-type", "").split(";")[0].strip() != PATCH_TYPE:
         raise UploadContentTypeError(f"a PATCH body must be {PATCH_TYPE}")
@@ -212,7 +194,6 @@ def get_upload(upload_id: str, ws: WorkspaceDep, _: Labeler) -> dict[str, Any]:
     "/{upload_id}",
     status_code=204,
     response_class=Response,
-    openapi_extra={"parameters": [VERSION]},
     responses={204: {"description": "forgotten"}} | errors(401, 403, 404, 409, 412, 422),
 )
 def delete_upload(upload_id: str, request: Request, ws: WorkspaceDep, _: Labeler) -> Response:
