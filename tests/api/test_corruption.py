@@ -37,13 +37,15 @@ def assert_damage_reported(response, reason: str, data_dir: Path) -> None:
     assert str(data_dir) not in detail and "/tmp" not in detail, detail
 
 
-def test_a_deleted_data_file_is_a_503_naming_the_file(api, run, data_dir):
-    (part,) = committed_files(data_dir / "tables" / "windows")
-    part.unlink()
-    for path in (f"/runs/{run['run_id']}/signals", f"/runs/{run['run_id']}/windows"):
-        response = api("GET", path, role="viewer")
-        assert_damage_reported(response, "windows table is damaged: a data file", data_dir)
-        assert part.name in response.json()["detail"]
+@pytest.mark.parametrize(
+    ("table", "route"), [("windows", "windows"), ("signals/{run_id}", "signals")]
+)
+def test_a_deleted_data_file_is_a_503_naming_the_file(api, run, data_dir, table, route):
+    parts = committed_files(data_dir / "tables" / table.format(run_id=run["run_id"]))
+    parts[0].unlink()
+    response = api("GET", f"/runs/{run['run_id']}/{route}", role="viewer")
+    assert_damage_reported(response, f"{route} table is damaged: a data file", data_dir)
+    assert parts[0].name in response.json()["detail"]
 
 
 def test_a_corrupt_delta_log_is_a_503(api, run, data_dir):
