@@ -6,8 +6,8 @@ import numpy as np
 import pyarrow as pa
 import pytest
 
-from dataset.schema import LABELS, WindowSpec
 from dataset.labelling import SUBSTANTIAL, LabelInterval, label_windows
+from dataset.schema import LABELS, WindowSpec
 from dataset.versions import BuildRequest, assign_splits, content_digest
 
 SPEC = WindowSpec()

@@ -46,9 +46,10 @@ def _tus(**headers: object) -> dict[str, str]:
 
 
 def _check_version(request: Request) -> None:
-    asked = request.headers.get("tus-resumable")
+    """Another version is refused (412); a request without the header is taken as 1.0.0."""
+    asked = request.headers.get("tus-resumable", TUS_VERSION)
     if asked != TUS_VERSION:
-        raise TusVersionError(f"Tus-Resumable must be {TUS_VERSION}; got {asked or 'nothing'}")
+        raise TusVersionError(f"Tus-Resumable must be {TUS_VERSION}; got {asked[:32]}")
 
 
 def _header_int(request: Request, name: str) -> int:
@@ -62,7 +63,12 @@ def _logs(ws: Workspace):  # type: ignore[no-untyped-def]
     return ws.settings.layout.logs_dir
 
 
-@router.options("", status_code=204, response_class=Response)
+@router.options(
+    "",
+    status_code=204,
+    response_class=Response,
+    responses={204: {"description": "Tus-Version, Tus-Extension, Tus-Max-Size"}},
+)
 def tus_options(ws: WorkspaceDep) -> Response:
     """tus discovery: the version, the extensions and the largest upload this server takes."""
     return Response(
@@ -75,10 +81,16 @@ def tus_options(ws: WorkspaceDep) -> Response:
     )
 
 
-@router.post("", status_code=201, response_class=Response, responses=errors(412, 413, 422))
+@router.post(
+    "",
+    status_code=201,
+    response_class=Response,
+    responses={201: {"description": "created; Location names it"}} | errors(412, 413, 422),
+)
 def create_upload(request: Request, ws: WorkspaceDep, _: Labeler) -> Response:
-    """Create an upload of ``Upload-Length`` bytes (over the upload limit: 413); metadata
-    (base64): ``filename``, and optionally ``robot`` and ``topic`` as in ``POST /runs``."""
+    """Create an upload of ``Upload-Length`` bytes (headers ``Tus-Resumable: 1.0.0``,
+    ``Upload-Length``, ``Upload-Metadata``: base64 ``filename`` and optionally ``robot`` and
+    ``topic``, as in ``POST /runs``); over the upload limit: 413."""
     _check_version(request)
     length = _header_int(request, "Upload-Length")
     metadata = resumable.parse_metadata(request.headers.get("upload-metadata", ""))
@@ -87,7 +99,12 @@ def create_upload(request: Request, ws: WorkspaceDep, _: Labeler) -> Response:
     return Response(status_code=201, headers=_tus(Location=location, Upload_Offset=0))
 
 
-@router.head("/{upload_id}", status_code=200, response_class=Response, responses=errors(404, 412))
+@router.head(
+    "/{upload_id}",
+    status_code=200,
+    response_class=Response,
+    responses={200: {"description": "Upload-Offset and Upload-Length"}} | errors(404, 412),
+)
 def upload_offset(upload_id: str, request: Request, ws: WorkspaceDep, _: Labeler) -> Response:
     """Where an upload stands: ``Upload-Offset`` of ``Upload-Length`` bytes."""
     _check_version(request)
@@ -102,11 +119,13 @@ def upload_offset(upload_id: str, request: Request, ws: WorkspaceDep, _: Labeler
     "/{upload_id}",
     status_code=204,
     response_class=Response,
-    responses=errors(404, 409, 412, 413, 415, 422),
+    responses={204: {"description": "appended; Upload-Offset says where the upload stands"}}
+    | errors(404, 409, 412, 413, 415, 422),
 )
 async def append_upload(upload_id: str, request: Request, ws: WorkspaceDep, _: Labeler) -> Response:
-    """Append the body at ``Upload-Offset`` (which must be where the upload stands: else 409).
-    With the last byte the log is stored and its ingest queued (see ``GET``)."""
+    """Append the body (``application/offset+octet-stream``) at the ``Upload-Offset`` header,
+    which must be where the upload stands (else 409). With the last byte the log is stored
+    and its ingest queued (see ``GET``)."""
     _check_version(request)
     if request.headers.get("content-type", "").split(";")[0].strip() != PATCH_TYPE:
         raise UploadContentTypeError(f"a PATCH body must be {PATCH_TYPE}")
@@ -162,7 +181,10 @@ def get_upload(upload_id: str, ws: WorkspaceDep, _: Labeler) -> dict[str, Any]:
 
 
 @router.delete(
-    "/{upload_id}", status_code=204, response_class=Response, responses=errors(404, 409, 412)
+    "/{upload_id}",
+    status_code=204,
+    response_class=Response,
+    responses={204: {"description": "forgotten"}} | errors(404, 409, 412),
 )
 def delete_upload(upload_id: str, request: Request, ws: WorkspaceDep, _: Labeler) -> Response:
     """tus termination: forget the upload and its bytes (a job it started goes on)."""
