@@ -154,17 +154,18 @@ def probes(ids: dict) -> dict[str, dict[int, dict]]:
     run, (one, two), job, upload = ids["run"], ids["labels"], ids["job"], ids["upload"]
     window = {"windows": [WINDOW]}
     patch = TUS | {"Content-Type": "application/offset+octet-stream", "Upload-Offset": "0"}
+    old = {"headers": {"Tus-Resumable": "0.2.2"}}  # another protocol version: 412
     return {
         "createUpload": {
-            412: {"headers": {"Upload-Length": "10"}},
+            412: {"headers": {"Tus-Resumable": "0.2.2", "Upload-Length": "10"}},
             413: {"headers": TUS | {"Upload-Length": str(10**15)}},
             422: {"headers": TUS | {"Upload-Length": "ten"}},
         },
-        "uploadOffset": {404: {"headers": TUS}, 412: {"upload_id": upload}},
+        "uploadOffset": {404: {"headers": TUS}, 412: {"upload_id": upload} | old},
         "appendUpload": {
             404: {"headers": patch, "content": b"x"},
             409: {"upload_id": upload, "headers": patch | {"Upload-Offset": "5"}, "content": b"x"},
-            412: {"upload_id": upload},
+            412: {"upload_id": upload} | old,
             413: {"upload_id": upload, "headers": patch, "content": b"x" * (UPLOAD_BYTES + 1)},
             415: {"upload_id": upload, "headers": patch | {"Content-Type": "text/plain"}},
             422: {"upload_id": upload, "headers": patch | {"Upload-Offset": "x"}},
@@ -173,7 +174,7 @@ def probes(ids: dict) -> dict[str, dict[int, dict]]:
         "deleteUpload": {
             404: {"headers": TUS},
             409: {"upload_id": upload, "headers": TUS, "locked": True},
-            412: {"upload_id": upload},
+            412: {"upload_id": upload} | old,
         },
         "uploadRun": {422: {"files": {"file": ("a.bag", b"not a log")}}},
         "getRun": {404: {"run_id": "nope"}},
