@@ -1,26 +1,33 @@
-"""One Delta commit at a time: the writer's lock, the atomic write, and orphan cleanup.
+"""Atomic Delta commits, on a local folder or on S3, and the files failed writes leave.
 
-A write that fails leaves no data file behind, and a writer killed mid-write leaves files the
-next writer removes (``remove_orphans``) before it commits.
+Local tables: writers on this machine take turns through a lock file, so a write that fails
+removes the data files it wrote, and a writer killed mid-write leaves files the next writer
+removes (``remove_orphans``) before it commits.
+
+S3: no lock, and no shared folder. delta-rs (>= 1.0) writes each commit with a conditional
+put (``If-None-Match: *``): of two writers racing for version N one wins, the other re-reads
+the log and commits N+1 (appends never conflict). Data files have unique names, so a failed
+write's files are named by no commit and harm nothing; ``vacuum`` removes them once older
+than a retention period. A table being created by several writers at once is created empty
+first (``_ensure_table``): the losers of that race re-open the winner's table and append.
 """
 
 from __future__ import annotations
 
 import fcntl
-import json
 import os
 from collections.abc import Iterable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Literal
-from urllib.parse import unquote
 
 import pyarrow as pa
 from deltalake import CommitProperties, DeltaTable, WriterProperties, write_deltalake
-from deltalake.exceptions import TableNotFoundError
+from deltalake.exceptions import CommitFailedError, TableNotFoundError
 
 from .errors import StorageError
 from .storage import TableStore
+from .vacuum import named_files
 
 __all__ = ["atomic_write", "remove_orphans", "write_lock"]
 
@@ -30,8 +37,12 @@ ROW_GROUP_ROWS = 4096
 
 
 @contextmanager
-def write_lock(lock_path: Path) -> Iterator[None]:
-    """One writer per table at a time (across processes on this machine)."""
+def write_lock(lock_path: Path | None) -> Iterator[None]:
+    """One writer per local table at a time (across processes on this machine); on S3
+    (``lock_path`` None) the conditional commit orders writers instead."""
+    if lock_path is None:
+        yield
+        return
     lock_path.parent.mkdir(parents=True, exist_ok=True)
     with lock_path.open("w") as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)
@@ -72,6 +83,8 @@ def atomic_write(
     with write_lock(store.lock_path(*parts)):
         if local:
             remove_orphans(local)
+        elif mode == "append":
+            _ensure_table(store, parts, schema, description)
         before = _data_files(local) if local else set()
         try:
             write_deltalake(
@@ -92,6 +105,24 @@ def atomic_write(
         return store.table(*parts).version()
 
 
+def _ensure_table(
+    store: TableStore, parts: tuple[str, ...], schema: pa.Schema, description: str | None
+) -> None:
+    """Create the table empty unless it exists. Of several creators racing, one commits
+    version 0 and the others fail ("Protocol changed since last commit") and find it made."""
+    uri = store.uri(*parts)
+    try:
+        DeltaTable.create(
+            uri,
+            schema,
+            mode="ignore",
+            description=description,
+            storage_options=store.storage_options,
+        )
+    except CommitFailedError:
+        store.table(*parts)  # made by the writer that won; anything else is a real failure
+
+
 def _remove_uncommitted(path: Path, before: set[str]) -> None:
     try:
         committed = {
@@ -110,14 +141,12 @@ def remove_orphans(path: Path) -> list[Path]:
     Only a writer holding the table's lock may call this. Files of old versions stay (every
     commit still in the log names its files), so time travel is untouched.
     """
+    from pyarrow import fs
+
     log = path / "_delta_log"
     commits = sorted(log.glob("*.json")) if log.is_dir() else []
-    named: set[str] = set()
-    for commit in commits:
-        for line in commit.read_text().splitlines():
-            action = json.loads(line) if line.strip() else {}
-            if "add" in action:
-                named.add(os.path.normpath(path / unquote(action["add"]["path"])))
+    listed = named_files(fs.LocalFileSystem(), str(path.absolute()))
+    named = {os.path.normpath(path / p) for p in listed}
     last_commit = commits[-1].stat().st_mtime if commits else 0.0
     orphans = [
         Path(f)

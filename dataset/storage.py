@@ -35,6 +35,7 @@ __all__ = [
     "in_order",
     "reading",
     "s3_options_from_env",
+    "table_filesystem",
 ]
 
 
@@ -91,8 +92,8 @@ class DataLayout:
 class TableStore:
     """Where the Delta tables live: a local folder or ``s3://bucket/prefix``.
 
-    Writers lock a file in ``lock_dir`` (always local): on S3, delta-rs is told that renames
-    are safe, which holds because writers on this machine take turns.
+    Writers of a local table lock a file in ``lock_dir``. On S3 there is no lock and nothing
+    local: delta-rs commits with conditional puts, safe across machines (``commits``).
     """
 
     root: str
@@ -116,7 +117,10 @@ class TableStore:
                 self.uri(*parts), version=version, storage_options=self.storage_options
             )
 
-    def lock_path(self, *parts: str) -> Path:
+    def lock_path(self, *parts: str) -> Path | None:
+        """The lock file of a local table; None on S3, where writers need none."""
+        if not self.is_local:
+            return None
         return self.lock_dir / f".{'.'.join(parts)}.lock"
 
     def list_tables(self, *parts: str) -> list[str]:
@@ -137,6 +141,15 @@ class TableStore:
                 if log.type == pafs.FileType.Directory:
                     names.append(entry.base_name)
         return sorted(names)
+
+
+def table_filesystem(store: TableStore, *parts: str) -> tuple[Any, str]:
+    """(a pyarrow filesystem, the table's path in it), on a local folder or on S3."""
+    if store.is_local:
+        from pyarrow import fs
+
+        return fs.LocalFileSystem(), str(Path(store.uri(*parts)).absolute())
+    return _s3_filesystem(store.uri(*parts), store.storage_options or {})
 
 
 def _s3_filesystem(uri: str, options: dict[str, str]) -> tuple[Any, str]:
@@ -164,7 +177,8 @@ def s3_options_from_env(environ: dict[str, str]) -> dict[str, str]:
     )
     if options.get("AWS_ENDPOINT_URL", "").startswith("http://"):
         options["AWS_ALLOW_HTTP"] = "true"
-    options["AWS_S3_ALLOW_UNSAFE_RENAME"] = "true"  # see TableStore: writers take a lock
+    # No AWS_S3_ALLOW_UNSAFE_RENAME: delta-rs then commits with If-None-Match conditional puts,
+    # which AWS S3 and MinIO honour (and moto, tests/dataset/test_s3_commits.py).
     return options
 
 

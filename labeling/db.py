@@ -14,7 +14,7 @@ from sqlalchemy.pool import ConnectionPoolEntry
 MIGRATIONS = Path(__file__).with_name("migrations")
 READONLY = "contactlab_readonly"
 # The newest migration; a test keeps it equal to Alembic's head.
-SCHEMA_REVISION = "0005"
+SCHEMA_REVISION = "0006"
 
 
 def make_engine(url: str, *, pool_size: int = 5, wait_s: float = 30.0) -> Engine:
@@ -69,13 +69,22 @@ def lock_wait_expired(err: DBAPIError) -> bool:
 
 def current_revision(engine: Engine) -> str | None:
     with engine.connect() as connection:
-        if not inspect(connection).has_table("alembic_version"):
-            return None
-        return connection.execute(text("SELECT version_num FROM alembic_version")).scalar()
+        return _revision(connection)
+
+
+# pg_advisory_xact_lock key of schema upgrades ("contactlab" in ASCII): one process migrates,
+# the others wait for it and then find the schema current.
+MIGRATION_LOCK = 0x636F6E746163746C
 
 
 def migrate(engine: Engine) -> None:
-    """Bring the schema to the newest Alembic revision (Alembic loads only when needed)."""
+    """Bring the schema to the newest Alembic revision (Alembic loads only when needed).
+
+    Processes starting together on a fresh PostgreSQL database would each create
+    ``alembic_version`` and all but one fail; a transaction-scoped advisory lock lets one
+    upgrade while the others wait, then re-read the revision under the lock and find it done.
+    (SQLite needs none: the upgrade's transaction begins with ``BEGIN IMMEDIATE``.)
+    """
     if current_revision(engine) == SCHEMA_REVISION:
         return
     from alembic import command
@@ -84,8 +93,20 @@ def migrate(engine: Engine) -> None:
     config = Config()
     config.set_main_option("script_location", str(MIGRATIONS))
     with engine.begin() as connection:
+        if connection.dialect.name == "postgresql":
+            # A first upgrade takes a few seconds: wait longer than a request's lock_timeout.
+            connection.execute(text("SET LOCAL lock_timeout = '120s'"))
+            connection.execute(text("SELECT pg_advisory_xact_lock(:key)"), {"key": MIGRATION_LOCK})
+            if _revision(connection) == SCHEMA_REVISION:
+                return
         config.attributes["connection"] = connection
         command.upgrade(config, "head")
+
+
+def _revision(connection: Connection) -> str | None:
+    if not inspect(connection).has_table("alembic_version"):
+        return None
+    return connection.execute(text("SELECT version_num FROM alembic_version")).scalar()
 
 
 def session_factory(engine: Engine, *, readonly: bool = False) -> sessionmaker[Session]:

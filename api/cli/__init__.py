@@ -3,7 +3,7 @@
 Importing the package registers every command; ``main`` is the console script.
 """
 
-from . import data, dataset, demo, jobs, label, serve, token, train  # noqa: F401  (registers)
+from . import data, dataset, demo, jobs, label, serve, tables, token, train  # noqa: F401
 from .main import main
 
 __all__ = ["main"]

@@ -1,13 +1,20 @@
-"""Jobs in the database: created idempotently, claimed atomically, finished once."""
+"""Jobs in the database: created idempotently, claimed atomically under a lease, finished once.
+
+A claim is leased: the worker renews it while the job runs (api.jobs.lease), and a job whose
+lease ran out is failed by whichever process looks next. Every write of a claim names its
+token, so a worker whose claim was taken from it cannot overwrite what was decided since.
+"""
 
 from __future__ import annotations
 
-import hashlib
 import uuid
-from datetime import UTC, datetime
+from dataclasses import dataclass
+from datetime import UTC, datetime, timedelta
 from typing import Any
 
-from sqlalchemy import func, select, text, update
+from sqlalchemy import func, or_, select, text, update
+from sqlalchemy.dialects.postgresql import insert as pg_insert
+from sqlalchemy.dialects.sqlite import insert as sqlite_insert
 from sqlalchemy.orm import Session
 
 from labeling import Job
@@ -16,6 +23,7 @@ from ..services.errors import NotCancellableError, UnknownJobError
 from .requests import REQUESTS, JobRequest
 
 KINDS = tuple(REQUESTS)
+LIVE = text("state != 'failed'")  # the predicate of the unique index uq_jobs_live_key
 INTERRUPTED = "interrupted: the server stopped while the job ran"
 STATES = ("queued", "running", "succeeded", "failed")
 # Kinds whose running work happens in a child process the worker can stop: the others (ingest,
@@ -26,26 +34,44 @@ STOPPABLE = ("train", "retrain")
 def submit(session: Session, kind: str, key: str, params: dict[str, Any]) -> Job:
     """The job for this work: an existing queued, running or succeeded one, else a new one.
 
-    Identical submits racing each other get one job. On PostgreSQL a transaction-scoped
-    advisory lock on (kind, key) orders them, so the later one finds the first one's row once
-    that commits. On SQLite a writing session holds the database's write lock from its start
-    (``BEGIN IMMEDIATE``, labeling.db), so the look-up and the insert never interleave.
+    Identical submits racing each other get one job: a unique index on (kind, key) over the
+    jobs not failed lets one insert land, and the others' ``ON CONFLICT DO NOTHING`` waits for
+    it to commit and then finds its row. (On SQLite a writing session also holds the write lock
+    from its start, ``BEGIN IMMEDIATE`` in labeling.db, so the two never interleave at all.)
     """
-    if session.get_bind().dialect.name == "postgresql":
-        digest = hashlib.sha256(f"{kind}\0{key}".encode()).digest()
-        lock = int.from_bytes(digest[:8], "big", signed=True)
-        session.execute(text("SELECT pg_advisory_xact_lock(:lock)"), {"lock": lock})
-    existing = session.scalar(
-        select(Job)
-        .where(Job.kind == kind, Job.key == key, Job.state != "failed")
-        .order_by(Job.created_at.desc())
-    )
+    existing = _live(session, kind, key)
     if existing is not None:
         return existing
-    job = Job(id=uuid.uuid4().hex, kind=kind, key=key, state="queued", progress=0.0, params=params)
-    session.add(job)
-    session.flush()
+    row = {"id": uuid.uuid4().hex, "kind": kind, "key": key, "state": "queued"}
+    row |= {"progress": 0.0, "params": params, "created_at": _now(session)}
+    row["updated_at"] = row["created_at"]
+    insert = pg_insert if session.get_bind().dialect.name == "postgresql" else sqlite_insert
+    session.execute(
+        insert(Job)
+        .values(**row)
+        .on_conflict_do_nothing(index_elements=["kind", "key"], index_where=LIVE)
+    )
+    job = _live(session, kind, key)
+    assert job is not None  # ours, or the one whose insert won
     return job
+
+
+def _live(session: Session, kind: str, key: str) -> Job | None:
+    return session.scalar(
+        select(Job)
+        .where(Job.kind == kind, Job.key == key, Job.state != "failed")
+        .execution_options(populate_existing=True)
+    )
+
+
+def _now(session: Session) -> datetime:
+    """The database's clock on PostgreSQL, so that workers on machines whose clocks disagree
+    still agree on when a lease runs out; SQLite is on this machine anyway."""
+    if session.get_bind().dialect.name == "postgresql":
+        now = session.scalar(select(func.clock_timestamp()))
+        assert isinstance(now, datetime)
+        return now
+    return datetime.now(UTC)
 
 
 def enqueue(session: Session, request: JobRequest) -> Job:
@@ -53,63 +79,131 @@ def enqueue(session: Session, request: JobRequest) -> Job:
     return submit(session, request.kind, request.key(), request.params())
 
 
-def claim_next(session: Session, worker: str) -> Job | None:
-    """Move the oldest queued job to running for ``worker``; None if there is none.
+@dataclass(frozen=True)
+class Claim:
+    """A job claimed by one worker: what to run, and the token its every write names."""
 
-    The conditional UPDATE is the claim: of two workers racing for a job, one matches a row.
-    """
+    job_id: str
+    kind: str
+    params: dict[str, Any]
+    token: str
+
+
+def claim_next(session: Session, worker: str, lease_s: float) -> Claim | None:
+    """Move the oldest queued job to running for ``worker``, leased for ``lease_s``; None if
+    there is none. The conditional UPDATE is the claim: of two workers racing, one matches."""
     candidate = session.scalar(
         select(Job.id).where(Job.state == "queued").order_by(Job.created_at).limit(1)
     )
     if candidate is None:
         return None
+    now, token = _now(session), uuid.uuid4().hex
     claimed = session.execute(
         update(Job)
         .where(Job.id == candidate, Job.state == "queued")
-        .values(state="running", worker=worker, updated_at=datetime.now(UTC))
+        .values(
+            state="running",
+            worker=worker,
+            claim_token=token,
+            lease_expires_at=now + timedelta(seconds=lease_s),
+            updated_at=now,
+        )
     )
     if claimed.rowcount != 1:
         return None
-    return session.get(Job, candidate)
+    job = session.get(Job, candidate, populate_existing=True)
+    assert job is not None
+    return Claim(job.id, job.kind, dict(job.params), token)
 
 
-def set_progress(session: Session, job_id: str, progress: float) -> None:
-    session.execute(
-        update(Job)
-        .where(Job.id == job_id, Job.state == "running")
-        .values(progress=min(max(progress, 0.0), 1.0), updated_at=datetime.now(UTC))
+def _held(job_id: str, token: str) -> Any:
+    """The rows a claim may still write: its job, running, under its token."""
+    return (Job.id == job_id) & (Job.state == "running") & (Job.claim_token == token)
+
+
+def renew(session: Session, job_id: str, token: str, lease_s: float) -> bool:
+    """Extend a claim's lease; False if the claim is lost (expired and failed by another
+    worker, or finished)."""
+    expires = _now(session) + timedelta(seconds=lease_s)
+    result = session.execute(
+        update(Job).where(_held(job_id, token)).values(lease_expires_at=expires)
     )
+    return bool(result.rowcount == 1)
+
+
+def set_progress(session: Session, job_id: str, token: str, progress: float) -> bool:
+    result = session.execute(
+        update(Job)
+        .where(_held(job_id, token))
+        .values(progress=min(max(progress, 0.0), 1.0), updated_at=_now(session))
+    )
+    return bool(result.rowcount == 1)
 
 
 def finish(
-    session: Session, job_id: str, *, result: dict | None = None, error: str | None = None
-) -> None:
-    session.execute(
+    session: Session,
+    job_id: str,
+    token: str,
+    *,
+    result: dict | None = None,
+    error: str | None = None,
+) -> bool:
+    """Record a claim's outcome; False (and nothing written) if the claim was lost meanwhile."""
+    written = session.execute(
         update(Job)
-        .where(Job.id == job_id)
+        .where(_held(job_id, token))
         .values(
             state="failed" if error else "succeeded",
             progress=1.0 if error is None else Job.progress,
             result=result,
             error=error[:2000] if error else None,
-            updated_at=datetime.now(UTC),
+            lease_expires_at=None,
+            updated_at=_now(session),
         )
     )
+    return bool(written.rowcount == 1)
 
 
-def fail_interrupted(session: Session) -> int:
-    """On start-up: jobs left running by a process that died are failed, with the reason (a
-    job cancelled while it ran keeps "cancelled by ...")."""
-    result = session.execute(
-        update(Job)
-        .where(Job.state == "running")
-        .values(
-            state="failed",
-            error=func.coalesce(Job.error, INTERRUPTED),
-            updated_at=datetime.now(UTC),
+def expire_lapsed(session: Session, now: datetime | None = None) -> list[str]:
+    """Fail the running jobs whose lease ran out, with the reason; their ids.
+
+    Any process may call this at any time: a live worker renews its lease long before it runs
+    out, so only a dead (or cut-off) worker's jobs match. Each row is failed only under the
+    token and expiry read here, so a claim renewed in between is left alone. A job cancelled
+    while it ran keeps "cancelled by ...".
+    """
+    now = now or _now(session)
+    lapsed = session.execute(
+        select(Job.id, Job.worker, Job.claim_token, Job.lease_expires_at).where(
+            Job.state == "running",
+            or_(Job.lease_expires_at.is_(None), Job.lease_expires_at < now),
         )
-    )
-    return result.rowcount
+    ).all()
+    failed = []
+    for job_id, worker, token, expires in lapsed:
+        if expires is None:
+            reason = f"{INTERRUPTED} (it ran before job leases existed)"
+            same_claim = Job.lease_expires_at.is_(None)
+        else:
+            reason = (
+                f"interrupted: {worker} stopped renewing its lease, which ran out at"
+                f" {expires:%Y-%m-%d %H:%M:%S} UTC (the worker died or lost the database)"
+            )
+            same_claim = Job.lease_expires_at == expires
+        token_matches = Job.claim_token.is_(None) if token is None else Job.claim_token == token
+        done = session.execute(
+            update(Job)
+            .where(Job.id == job_id, Job.state == "running", token_matches, same_claim)
+            .values(
+                state="failed",
+                error=func.coalesce(Job.error, reason),
+                lease_expires_at=None,
+                updated_at=now,
+            )
+        )
+        if done.rowcount == 1:
+            failed.append(job_id)
+    return failed
 
 
 def require_job(session: Session, job_id: str) -> Job:

@@ -31,6 +31,7 @@ from ..services.ingest import ingest_path, run_summary
 from ..services.uploads import remove_partial_uploads
 from ..services.workspace import Workspace
 from . import queue
+from .lease import LOST, Lease
 from .requests import BuildJob, IngestJob, RetrainJob, TrainJob, job_request
 
 log = logging.getLogger("contactlab.worker")
@@ -42,10 +43,11 @@ class JobStoppedError(Exception):
 
 
 def start_up(ws: Workspace) -> None:
-    """What a process that runs jobs does first: jobs a dead process left running are failed
-    (with the reason), and uploads it left half-copied are removed."""
+    """What a process that runs jobs does first: jobs whose lease ran out (their worker died)
+    are failed, with the reason, and uploads this data dir left half-copied are removed. Jobs
+    other workers are running, and renewing, are not touched."""
     with ws.session() as session:
-        queue.fail_interrupted(session)
+        queue.expire_lapsed(session)
     remove_partial_uploads(ws.settings.layout.logs_dir)
 
 
@@ -92,6 +94,8 @@ class Worker:
             "retrain": self._retrain,
         }
         self._last_check = float("-inf")
+        self._last_expiry = float("-inf")
+        self._lease: Lease | None = None  # the running job's; one job at a time
 
     def start(self) -> None:
         self._thread.start()
@@ -103,6 +107,7 @@ class Worker:
     def _loop(self) -> None:
         while not self._stop.is_set():
             self._check_retrain()
+            self._expire_lapsed()
             if not self.run_one():
                 self._stop.wait(self.poll_s)
 
@@ -122,29 +127,61 @@ class Worker:
         except Exception:  # a failed check must not stop the worker; the next one retries
             log.error("retrain check failed:\n%s", traceback.format_exc())
 
-    def run_one(self) -> bool:
-        """Run the next queued job, if any; True if one ran."""
-        with self.ws.session() as session:
-            job = queue.claim_next(session, self.name)
-            if job is None:
-                return False
-            job_id, kind, params = job.id, job.kind, dict(job.params)
-        log.info("%s claimed job %s (%s)", self.name, job_id, kind)
+    def _expire_lapsed(self) -> None:
+        """Fail jobs whose worker stopped renewing, once a heartbeat: any worker may."""
+        if time.monotonic() - self._last_expiry < self.ws.settings.job_heartbeat_s:
+            return
+        self._last_expiry = time.monotonic()
         try:
-            result = self.handlers[kind](job_id, job_request(kind, params))
-        except JobStoppedError as err:
-            self._finish(job_id, error=self.ws.settings.without_paths(str(err)))
-        except Exception as err:
-            if status_for(err) is None:
-                log.error("job %s failed:\n%s", job_id, traceback.format_exc())
-            self._finish(job_id, error=self.ws.settings.without_paths(job_error(err)))
-        else:
-            self._finish(job_id, result=result)
+            with self.ws.session() as session:
+                for job_id in queue.expire_lapsed(session):
+                    log.warning("%s failed job %s: its lease ran out", self.name, job_id)
+        except Exception:
+            log.error("expiring lapsed leases failed:\n%s", traceback.format_exc())
+
+    def run_one(self) -> bool:
+        """Run the next queued job, if any, under a lease renewed while it runs; True if one
+        ran. Its outcome is recorded only if the claim still holds."""
+        with self.ws.session() as session:
+            claim = queue.claim_next(session, self.name, self.ws.settings.job_lease_s)
+        if claim is None:
+            return False
+        log.info("%s claimed job %s (%s)", self.name, claim.job_id, claim.kind)
+        outcome: dict[str, Any]
+        with Lease(self.ws, claim) as self._lease:
+            try:
+                result = self.handlers[claim.kind](
+                    claim.job_id, job_request(claim.kind, claim.params)
+                )
+            except JobStoppedError as err:
+                outcome = {"error": self.ws.settings.without_paths(str(err))}
+            except Exception as err:
+                if status_for(err) is None:
+                    log.error("job %s failed:\n%s", claim.job_id, traceback.format_exc())
+                outcome = {"error": self.ws.settings.without_paths(job_error(err))}
+            else:
+                outcome = {"result": result}
+        self._lease = None
+        with self.ws.session() as session:
+            recorded = queue.finish(session, claim.job_id, claim.token, **outcome)
+        if not recorded:
+            log.warning("job %s: outcome not recorded, the claim was lost", claim.job_id)
         return True
 
-    def _finish(self, job_id: str, **kwargs: Any) -> None:
+    def _check_lease(self) -> None:
+        if self._lease is not None and self._lease.lost.is_set():
+            raise JobStoppedError(LOST)
+
+    def _set_progress(self, job_id: str, progress: float) -> None:
+        self._check_lease()
+        lease = self._lease
+        if lease is None:
+            return
         with self.ws.session() as session:
-            queue.finish(session, job_id, **kwargs)
+            held = queue.set_progress(session, job_id, lease.claim.token, progress)
+        if not held:
+            lease.lost.set()
+            raise JobStoppedError(LOST)
 
     def _progress(self, job_id: str) -> Callable[[RunIngest], Callable[[int], None]]:
         """Ingest progress: messages decoded out of those the log's index announced."""
@@ -167,10 +204,10 @@ class Worker:
 
         def update(fraction: float, _what: str) -> None:
             nonlocal last
+            self._check_lease()  # an ingest stops here once its claim is lost
             if time.monotonic() - last >= PROGRESS_EVERY_S:
                 last = time.monotonic()
-                with self.ws.session() as session:
-                    queue.set_progress(session, job_id, start + (1 - start) * fraction)
+                self._set_progress(job_id, start + (1 - start) * fraction)
 
         return update
 
@@ -198,8 +235,7 @@ class Worker:
         """Build the next version of the policy's dataset, train, register, maybe promote."""
         config = job.config()
         manifest, created = build_dataset(self.ws, BuildRequest(job.dataset))
-        with self.ws.session() as session:
-            queue.set_progress(session, job_id, 0.1)
+        self._set_progress(job_id, 0.1)
         result = self._train_isolated(job_id, job.dataset, manifest["version"], config, start=0.1)
         return result | {"dataset_created": created, "promoted": result["champion"]}
 
@@ -248,11 +284,16 @@ class Worker:
         if message[0] != "done":
             raise JobStoppedError(_death(child.exitcode))
         self._stop_if_cancelled(job_id)  # a cancel that came while the child finished
+        # A fresh lease before the registry's writes: they finish well within it, so a model is
+        # registered only by a worker that still holds the job.
+        if self._lease is not None and not self._lease.renew():
+            raise JobStoppedError(LOST)
         return register(self.ws, dataset, version, message[1])
 
     def _stop_if_cancelled(self, job_id: str) -> None:
         if self._stop.is_set():  # the server is stopping: end the child now, not at exit
             raise JobStoppedError(queue.INTERRUPTED)
+        self._check_lease()
         with self.ws.reader() as session:
             reason = queue.cancel_requested(session, job_id)
         if reason:

@@ -6,7 +6,7 @@ import os
 from functools import cache
 from pathlib import Path
 
-from pydantic import Field
+from pydantic import Field, model_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 from dataset import DataLayout
@@ -32,6 +32,16 @@ class Settings(BaseSettings):
     db_pool_size: int = Field(20, ge=4)
     # The longest a request waits for a connection, a write turn or a lock: then 503 Retry-After.
     db_wait_s: float = Field(5.0, gt=0, allow_inf_nan=False)
+    # A claimed job's lease: renewed every ``job_heartbeat_s`` while it runs; a job whose lease
+    # has been out for ``job_lease_s`` lost its worker and is failed by any other (api.jobs).
+    job_lease_s: float = Field(60.0, gt=0, allow_inf_nan=False)
+    job_heartbeat_s: float = Field(10.0, gt=0, allow_inf_nan=False)
+
+    @model_validator(mode="after")
+    def _heartbeat_within_lease(self) -> Settings:
+        if self.job_heartbeat_s * 2 > self.job_lease_s:
+            raise ValueError("job_heartbeat_s must be at most half of job_lease_s")
+        return self
 
     @property
     def layout(self) -> DataLayout:

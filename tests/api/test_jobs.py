@@ -4,6 +4,7 @@ stops it, and neither leaves a model registered. Against a live server, with rea
 from __future__ import annotations
 
 import time
+from datetime import timedelta
 from pathlib import Path
 
 import httpx
@@ -138,10 +139,10 @@ def test_cli_lists_and_cancels_jobs(cli, data_dir):
         queued = queue.submit(session, "train", "train:a", {"dataset": "x"}).id
         ingest = queue.submit(session, "ingest", "ingest:b", {"path": "x.bag"}).id
     with ws.session() as session:
-        queue.claim_next(session, "test-worker")  # the oldest, the training...
+        claim = queue.claim_next(session, "test-worker", 60)  # the oldest, the training...
     with ws.session() as session:
-        queue.finish(session, queued, error="boom")  # ...is over; the ingest is queued
-        queue.claim_next(session, "test-worker")  # and now running
+        queue.finish(session, queued, claim.token, error="boom")  # ...is over
+        queue.claim_next(session, "test-worker", 60)  # and the ingest is now running
     ws.close()
 
     running = cli("jobs", "cancel", ingest)
@@ -168,23 +169,27 @@ def test_cli_cancels_a_queued_job(cli, data_dir):
     assert (row["state"], row["error"]) == ("failed", "cancelled by the command line")
 
 
-def test_a_restart_fails_running_jobs_and_keeps_a_cancel_reason(data_dir):
+def test_lapsed_leases_fail_running_jobs_and_keep_a_cancel_reason(data_dir):
     ws = Workspace(Settings(data_dir=data_dir))
     with ws.session() as session:
         cancelled = queue.submit(session, "train", "train:a", {"dataset": "x"})
         queue.submit(session, "retrain", "retrain:1", {"dataset": "auto"})
+    claims = []
     for _ in range(2):
         with ws.session() as session:
-            queue.claim_next(session, "dead-worker")
+            claims.append(queue.claim_next(session, "dead-worker", 60))
     with ws.session() as session:
         job = queue.cancel(session, session.get(Job, cancelled.id), "admin-user")
         assert (job.state, job.error) == ("running", "cancelled by admin-user")
+        assert queue.expire_lapsed(session) == []  # both leases still run for a minute
+    with ws.reader() as session:
+        expires = max(j.lease_expires_at for j in queue.list_jobs(session))
     with ws.session() as session:
-        assert queue.fail_interrupted(session) == 2
+        lapsed = queue.expire_lapsed(session, now=expires + timedelta(seconds=1))
+    assert sorted(lapsed) == sorted(c.job_id for c in claims)
     with ws.reader() as session:
         errors = {j.kind: (j.state, j.error) for j in queue.list_jobs(session)}
-    assert errors == {
-        "train": ("failed", "cancelled by admin-user"),
-        "retrain": ("failed", queue.INTERRUPTED),
-    }
+    assert errors["train"] == ("failed", "cancelled by admin-user")
+    assert errors["retrain"][0] == "failed"
+    assert "dead-worker stopped renewing its lease" in errors["retrain"][1]
     ws.close()

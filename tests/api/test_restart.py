@@ -1,4 +1,5 @@
-"""Killing the server mid-job leaves no partial run or version; a restart fails the job."""
+"""Killing the server mid-job leaves no partial run or version; once its lease lapses, the
+restarted server fails the job."""
 
 from __future__ import annotations
 
@@ -17,7 +18,8 @@ from tests.conftest import free_port, make_tokens
 
 
 def start_server(settings, port: int) -> subprocess.Popen:
-    env = dict(os.environ)
+    # Short leases: the killed server's job lapses in seconds rather than a minute.
+    env = dict(os.environ, CONTACTLAB_JOB_LEASE_S="2", CONTACTLAB_JOB_HEARTBEAT_S="0.5")
     if settings.database_url:
         env["CONTACTLAB_DATABASE_URL"] = settings.database_url
     proc = subprocess.Popen(
@@ -73,8 +75,12 @@ def test_kill_during_ingest_then_restart(api_settings, tmp_path: Path):
 
     server = start_server(api_settings, port)
     try:
-        job = httpx.get(f"{base}/jobs/{job_id}", headers=headers).json()
-        assert job["state"] == "failed" and "server stopped" in job["error"]
+        # Its lease lapses, and the new server's worker fails it with the reason.
+        while (job := httpx.get(f"{base}/jobs/{job_id}", headers=headers).json())["state"] == (
+            "running"
+        ):
+            time.sleep(0.05)
+        assert job["state"] == "failed" and "stopped renewing its lease" in job["error"]
         assert httpx.get(f"{base}/runs", headers=headers).json() == []
         assert not (api_settings.layout.logs_dir / ".incoming-leftover").exists()
         with archive.open("rb") as f:  # the same upload again: a new job, which now succeeds

@@ -306,7 +306,7 @@ def test_run_windows_formats(api, log_file):
     assert arrow.column("t_start_ns").to_pylist() == parquet.column("t_start_ns").to_pylist()
 
 
-def test_restart_fails_jobs_left_running(api_settings):
+def test_start_up_fails_jobs_whose_lease_ran_out_and_leaves_live_ones(api_settings):
     from fastapi.testclient import TestClient
 
     from api.http.app import create_app
@@ -315,15 +315,22 @@ def test_restart_fails_jobs_left_running(api_settings):
 
     ws = Workspace(api_settings)
     with ws.session() as session:
-        job = queue.submit(session, "dataset_build", "k", {"name": "x"})
-        assert queue.claim_next(session, "dead-worker").id == job.id
+        dead = queue.submit(session, "dataset_build", "k", {"name": "x"})
+        live = queue.submit(session, "dataset_build", "k2", {"name": "y"})
+        assert queue.claim_next(session, "dead-worker", lease_s=0).job_id == dead.id
+        assert queue.claim_next(session, "live-worker", lease_s=600).job_id == live.id
     ws.close()
     tokens = make_tokens_for(api_settings)
     with TestClient(create_app(api_settings, run_worker=False)) as client:
-        state = client.get(
-            f"/api/v1/jobs/{job.id}", headers={"Authorization": f"Bearer {tokens}"}
-        ).json()
-    assert state["state"] == "failed" and "server stopped" in state["error"]
+        states = {
+            job.id: client.get(
+                f"/api/v1/jobs/{job.id}", headers={"Authorization": f"Bearer {tokens}"}
+            ).json()
+            for job in (dead, live)
+        }
+    assert states[dead.id]["state"] == "failed"
+    assert "dead-worker stopped renewing its lease" in states[dead.id]["error"]
+    assert (states[live.id]["state"], states[live.id]["error"]) == ("running", None)
 
 
 def make_tokens_for(settings) -> str:
