@@ -75,3 +75,12 @@ def test_defaults(pattern: str, value: float) -> None:
 def test_the_gap_rule_and_the_ambiguity_rule() -> None:
     assert int(stated(r"any gap longer than (\d+) ms")) * 1_000_000 == MAX_GAP_NS
     assert "a second label covers at least a quarter" in README and SUBSTANTIAL == 0.25
+
+
+def test_job_lease_defaults() -> None:
+    settings = Settings(data_dir=Path("unused"))
+    assert float(stated(r"`CONTACTLAB_JOB_LEASE_S`, default (\d+) s")) == settings.job_lease_s
+    assert float(stated(r"`CONTACTLAB_JOB_HEARTBEAT_S`, default (\d+) s")) == (
+        settings.job_heartbeat_s
+    )
+    assert float(stated(r"`CONTACTLAB_JOB_LEASE_S` \| (\d+) \|")) == settings.job_lease_s
