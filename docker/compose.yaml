@@ -1,14 +1,15 @@
 # A lab deployment: API + UI, a separate worker, PostgreSQL, MinIO (S3) and an MLflow server.
-# The MLflow image needs psycopg2 and boto3 for this backend and artifact store; pin an image
-# that has them (or build one FROM it) before relying on this file.
 #   docker compose -f docker/compose.yaml up --build
+# tests/api/test_compose.py checks that this file runs what the tests run (the services, their
+# commands and variables); no Docker engine was available to build or start it.
 # Change the passwords below (or put them in an .env file) before exposing anything.
 name: contactlab
 
-# Raw logs and Delta tables live in MinIO (s3://contactlab/data); the "data" volume keeps the
-# local writer locks and the cache of logs a worker ingests. Table writers take turns through
-# those locks, so api and worker share the volume. MLflow's artifacts go to s3://mlflow through
-# the MLflow server.
+# Raw logs and Delta tables live in MinIO (s3://contactlab/data): writers commit with
+# conditional puts and need no shared folder, so api and worker each have a volume of their
+# own (uploads in flight, the cache of logs a worker ingests). Jobs are leased in PostgreSQL:
+# more workers (`docker compose up --scale worker=3`) share the queue. MLflow's artifacts go to
+# s3://mlflow through the MLflow server, whose database is its own (postgres-init.sql).
 x-contactlab-env: &contactlab-env
   CONTACTLAB_DATA_DIR: /data
   CONTACTLAB_DATABASE_URL: postgresql+psycopg://contactlab:contactlab@postgres:5432/contactlab
@@ -21,20 +22,21 @@ x-contactlab-env: &contactlab-env
 
 services:
   postgres:
-    image: postgres:16
+    image: postgres:16.4
     environment:
       POSTGRES_USER: contactlab
       POSTGRES_PASSWORD: contactlab
       POSTGRES_DB: contactlab
     volumes:
       - postgres:/var/lib/postgresql/data
+      - ./postgres-init.sql:/docker-entrypoint-initdb.d/mlflow.sql:ro
     healthcheck:
       test: ["CMD-SHELL", "pg_isready -U contactlab -d contactlab"]
       interval: 5s
       retries: 20
 
   minio:
-    image: minio/minio:latest
+    image: minio/minio:RELEASE.2025-04-22T22-12-26Z
     command: server /data --console-address :9001
     environment:
       MINIO_ROOT_USER: contactlab
@@ -45,7 +47,7 @@ services:
       - "127.0.0.1:9001:9001"
 
   buckets:
-    image: minio/mc:latest
+    image: minio/mc:RELEASE.2025-04-16T18-13-26Z
     depends_on:
       - minio
     entrypoint: >
@@ -53,10 +55,12 @@ services:
       mc mb --ignore-existing lab/contactlab lab/mlflow"
 
   mlflow:
-    image: ghcr.io/mlflow/mlflow:latest
+    build:
+      context: .
+      dockerfile: mlflow.Dockerfile
     command: >
-      mlflow server --host 0.0.0.0 --port 5000
-      --backend-store-uri postgresql://contactlab:contactlab@postgres:5432/contactlab
+      mlflow server --host 0.0.0.0 --port 5000 --workers 1
+      --backend-store-uri postgresql+psycopg://contactlab:contactlab@postgres:5432/mlflow
       --artifacts-destination s3://mlflow
     environment:
       AWS_ACCESS_KEY_ID: contactlab
@@ -75,7 +79,7 @@ services:
     command: ["contactlab", "serve", "--host", "0.0.0.0", "--port", "8000", "--no-worker"]
     environment: *contactlab-env
     volumes:
-      - data:/data
+      - api-data:/data
     ports:
       - "127.0.0.1:8000:8000"
     depends_on:
@@ -93,7 +97,7 @@ services:
     command: ["contactlab", "worker"]
     environment: *contactlab-env
     volumes:
-      - data:/data
+      - /data  # its own, per container: nothing is shared but PostgreSQL, MinIO and MLflow
     depends_on:
       postgres:
         condition: service_healthy
@@ -103,4 +107,4 @@ services:
 volumes:
   postgres:
   minio:
-  data:
+  api-data:

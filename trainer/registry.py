@@ -83,6 +83,8 @@ class Registry:
         experiment = self.client.get_experiment_by_name(name)
         if experiment is not None:
             return str(experiment.experiment_id)
+        if self.uri.startswith(("http://", "https://")):  # a server: its artifact store, for all
+            return str(self.client.create_experiment(name))
         artifact_root.mkdir(parents=True, exist_ok=True)
         return str(
             self.client.create_experiment(name, artifact_location=artifact_root.resolve().as_uri())
@@ -149,6 +151,7 @@ class Registry:
                 name=self._ensure_model(name),
                 source=info.model_uri,
                 run_id=run.info.run_id,
+                model_id=info.model_id,  # a tracking server refuses a models:/ source without it
                 tags={
                     "dataset": manifest["name"],
                     "dataset_version": str(manifest["version"]),
