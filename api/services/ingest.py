@@ -163,13 +163,17 @@ def ingest_many_on_ray(
 ) -> Iterator[dict[str, object]]:
     """Bulk ingest as Ray tasks, one log each (``CONTACTLAB_RAY_ADDRESS``), in completion order.
 
-    Each task commits its own windows; table writers take the table's lock, so on one machine
-    the commits queue while the decoding runs in parallel.
+    Each task commits its own windows: to a local table through the table's lock (the commits
+    queue while the decoding runs in parallel), to an S3 table with conditional commits. The
+    driver's AWS_* variables go with the tasks, which reach S3 with them.
     """
+    import os
+
     import ray
 
     ray.init(address=ws.settings.ray_address, ignore_reinit_error=True, log_to_driver=False)
-    task = ray.remote(num_cpus=1)(ingest_on_worker)
+    aws = {k: v for k, v in os.environ.items() if k.startswith("AWS_")}
+    task = ray.remote(num_cpus=1, runtime_env={"env_vars": aws} if aws else None)(ingest_on_worker)
     settings_json = ws.settings.model_dump_json()
     pending = [task.remote(settings_json, str(p.resolve()), topic, robot, stride) for p in paths]
     while pending:
