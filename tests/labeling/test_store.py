@@ -95,3 +95,40 @@ def test_tokens_made_before_expiry_existed_keep_working(database_url, tmp_path):
         assert authenticate(session, "cl_old").id == row.id
         revoke_token(session, row.id)
     engine.dispose()
+
+
+def test_jobs_from_before_leases_are_failed_once_and_duplicates_keep_the_newest(
+    database_url, tmp_path
+):
+    """0006: a job left running has no lease, so the first look fails it with the reason; of
+    live jobs sharing a key (which the unique index now forbids) the newest stays."""
+    from api.jobs import queue
+    from labeling import Job, session_factory
+
+    engine = make_engine(database_url or f"sqlite:///{tmp_path / 'db.sqlite'}")
+    upgrade(engine, "0005")
+    rows = [  # id, key, state, created
+        ("old-running", "k1", "running", "2026-01-01 00:00:00"),
+        ("dup-older", "k2", "queued", "2026-01-01 00:00:00"),
+        ("dup-newer", "k2", "succeeded", "2026-01-02 00:00:00"),
+    ]
+    with engine.begin() as conn:
+        for job_id, key, state, created in rows:
+            conn.execute(
+                sa.text(
+                    "INSERT INTO jobs (id, kind, key, state, progress, params, created_at,"
+                    " updated_at) VALUES (:id, 'train', :key, :state, 0, '{}', :at, :at)"
+                ),
+                {"id": job_id, "key": key, "state": state, "at": created},
+            )
+    migrate(engine)
+    with session_factory(engine)() as session, session.begin():
+        assert queue.expire_lapsed(session) == ["old-running"]
+    with session_factory(engine)() as session, session.begin():
+        jobs = {j.id: j for j in session.scalars(sa.select(Job))}
+        assert queue.expire_lapsed(session) == []  # once
+    assert jobs["old-running"].state == "failed"
+    assert "before job leases existed" in jobs["old-running"].error
+    assert (jobs["dup-older"].state, jobs["dup-newer"].state) == ("failed", "succeeded")
+    assert jobs["dup-older"].error == "superseded by a newer job with the same key"
+    engine.dispose()
