@@ -61,11 +61,14 @@ def atomic_write(
     mode: Literal["append", "overwrite"],
     description: str | None = None,
     metadata: dict[str, str] | None = None,
+    as_version: int | None = None,
 ) -> int:
     """Write ``batches`` as one Delta commit and return the table's new version.
 
     If ``batches`` raises, or the write fails, nothing is committed, the data files written so
     far are deleted, and the batches' own exception is re-raised (delta-rs would wrap it).
+    With ``as_version`` the commit must become that version (a dataset version's number is in
+    its manifest): if another writer commits first, it fails rather than land one later.
     """
     source_errors: list[BaseException] = []
 
@@ -85,24 +88,49 @@ def atomic_write(
             remove_orphans(local)
         elif mode == "append":
             _ensure_table(store, parts, schema, description)
+        target = uri if as_version is None else _at_version(store, parts, as_version - 1)
         before = _data_files(local) if local else set()
+        retries = None if as_version is None else 0  # no retry at a later version
         try:
             write_deltalake(
-                uri,
+                target,
                 reader,
                 mode=mode,
                 description=description,
-                commit_properties=CommitProperties(custom_metadata=metadata) if metadata else None,
+                commit_properties=CommitProperties(
+                    custom_metadata=metadata, max_commit_retries=retries
+                ),
                 storage_options=store.storage_options,
                 writer_properties=WriterProperties(max_row_group_size=ROW_GROUP_ROWS),
             )
-        except BaseException:
+        except BaseException as err:
             if local:  # on S3 the unreferenced files stay until a vacuum; the log never names them
                 _remove_uncommitted(local, before)
             if source_errors:
                 raise source_errors[0] from None
+            if as_version is not None and isinstance(err, CommitFailedError):
+                raise _taken(parts, as_version) from err
             raise
         return store.table(*parts).version()
+
+
+def _at_version(store: TableStore, parts: tuple[str, ...], version: int) -> str | DeltaTable:
+    """The table to commit on, checked to be at ``version`` (-1: not created yet)."""
+    try:
+        table = store.table(*parts)
+    except TableNotFoundError:
+        table = None
+    current = -1 if table is None else table.version()
+    if current != version:
+        raise _taken(parts, version + 1)
+    return store.uri(*parts) if table is None else table
+
+
+def _taken(parts: tuple[str, ...], version: int) -> StorageError:
+    return StorageError(
+        f"another writer committed to {'/'.join(parts)} first (version {version} is taken):"
+        " build again"
+    )
 
 
 def _ensure_table(

@@ -247,6 +247,7 @@ def build_version(
         schema,
         mode="overwrite",
         metadata={MANIFEST_KEY: json.dumps(manifest, sort_keys=True)},
+        as_version=version - 1,  # dataset version N is Delta version N - 1, or nothing is
     )
     return manifest, True
 

@@ -180,3 +180,29 @@ def test_vacuum_keeps_old_versions_of_a_local_table(tmp_path):
     assert done.files == [orphan.name] and not orphan.exists()
     assert store.table("windows", version=0).to_pyarrow_dataset().count_rows() == 4
     assert store.table("windows").to_pyarrow_dataset().count_rows() == 4
+
+
+@pytest.mark.parametrize("where", ["local", "s3"])
+def test_a_numbered_commit_fails_when_another_writer_took_its_version(where, tmp_path, request):
+    """Dataset version N is Delta version N - 1: a build whose number another build took
+    fails, saying so, instead of landing as the next Delta version under a wrong number."""
+    from dataset.errors import StorageError
+
+    storage = None
+    if where == "s3":
+        request.getfixturevalue("s3_server")
+        storage = f"{PREFIX}-{uuid.uuid4().hex[:6]}"
+    settings = Settings(data_dir=tmp_path / "data", storage_url=storage)
+    settings.layout.ensure()
+    store = settings.table_store()
+    schema = window_schema(WindowSpec(), fixed_size=False)
+    parts = ("datasets", "race")
+    assert (
+        atomic_write(store, parts, window_batches(1), schema, mode="overwrite", as_version=0) == 0
+    )
+    with pytest.raises(StorageError, match=r"datasets/race first \(version 0 is taken\)"):
+        atomic_write(store, parts, window_batches(2), schema, mode="overwrite", as_version=0)
+    assert store.table(*parts).version() == 0
+    assert (
+        atomic_write(store, parts, window_batches(2), schema, mode="overwrite", as_version=1) == 1
+    )
