@@ -256,6 +256,7 @@ def build_version(
         mode="overwrite",
         description=describe_table(f"dataset {request.name}", windows.spec, labelled=True),
         metadata={MANIFEST_KEY: json.dumps(manifest, sort_keys=True)},
+        as_version=version - 1,  # dataset version N is Delta version N - 1, or nothing is
     )
     report(1.0, "committed")
     return manifest, True

@@ -3,7 +3,8 @@
 Importing the package registers every command; ``main`` is the console script.
 """
 
-from . import data, dataset, demo, jobs, label, models, serve, token, train  # noqa: F401  (registers)
+# Each import registers its commands on the group.
+from . import data, dataset, demo, jobs, label, models, serve, tables, token, train  # noqa: F401
 from .main import main
 
 __all__ = ["main"]
