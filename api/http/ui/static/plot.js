@@ -25,7 +25,8 @@ export class RunPlot {
     this.end = info.t_end_ns;
     this.signals = null;
     this.strip = null;       // the heatmap trace of the model's segments, once they arrive
-    this.shapes = [];
+    this.shapes = [];        // every label region, and the selection
+    this.drawn = [];         // those near the view: an hour holds thousands of labels
     this.controller = null;  // the fetch under way, to abort when a newer range is asked for
     this.timer = null;
     this.config = config;
@@ -105,7 +106,7 @@ export class RunPlot {
         title: { text: "time since the run's start (m:ss)" }, ...clockTicks(...range) },
       yaxis5: { domain: STRIP, fixedrange: true, showticklabels: false, showgrid: false, zeroline: false,
         ticks: "", title: { text: this.strip ? "model" : "", font: { size: 11 } } },
-      shapes: this.shapes,
+      shapes: this.nearView(),
     };
     GROUPS.forEach((_, g) => {
       const top = PLOTS_TOP - g * (PLOTS_TOP / 4);
@@ -163,7 +164,15 @@ export class RunPlot {
         x0: this.x(selection.start_ns), x1: this.x(selection.end_ns), y0: 0, y1: PLOTS_TOP,
         fillcolor: "rgba(0,0,0,0.06)", line: { width: 1.5, dash: "dash", color: "#000000" } });
     }
-    if (this.signals) Plotly.relayout(this.gd, { shapes: this.shapes });
+    if (this.signals) Plotly.relayout(this.gd, { shapes: this.nearView() });
+  }
+
+  // The shapes within a view's width of the view, so a pan shows its neighbours at once.
+  nearView() {
+    const width = this.x(this.end) - this.x(this.start);
+    const a = this.x(this.start) - width, b = this.x(this.end) + width;
+    this.drawn = this.shapes.filter((s) => s.x1 >= a && s.x0 <= b);
+    return this.drawn;
   }
 
   // The pixel column of a time on the x axis, and the time under a pixel column.

@@ -59,7 +59,7 @@ export function dragEdges(plot, editor, onMoved) {
     const { label, edge } = held;
     held.ns = edge === "start_ns" ? Math.min(ns, label.end_ns - 5e6) : Math.max(ns, label.start_ns + 5e6);
     held.moved = true;
-    const index = plot.shapes.findIndex((s) => s.name === label.label_id);
+    const index = plot.drawn.findIndex((s) => s.name === label.label_id);
     if (index >= 0) Plotly.relayout(gd, { [`shapes[${index}].${edge === "start_ns" ? "x0" : "x1"}`]: plot.x(held.ns) });
   });
   window.addEventListener("mouseup", (event) => {

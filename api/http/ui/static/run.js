@@ -12,13 +12,10 @@ let current = null;  // {info, plot, editor, selection, selected} while a run vi
 
 export async function renderRun(view, runId) {
   const info = await getJson(`/runs/${path(runId)}`);
-  const champion = await championOf("contact-3class");
   const labelLegend = LABELS.map((l, i) => html`<span><i data-color="${l}"></i>${i + 1} ${l}</span>`);
-  const classLegend = Object.keys(CLASS_COLORS).map((c) => html`<span><i data-color="class:${c}"></i>${c}</span>`);
   show(view, html`<h2>Run ${runId} <small>${info.robot}, ${info.topic}</small></h2>
     <div class="legend"><b>Labels</b> ${labelLegend}</div>
-    ${champion ? html`<div class="legend" id="class-legend"><b>Strip on top: ${champion.name} v${champion.version}</b>
-      ${classLegend}</div>` : ""}
+    <div class="legend" id="class-legend"></div>
     <div class="keys">Drag across the plot to select a time range, then press 1–5 to label it. Click a
       label to select it: 1–5 relabels, Delete removes; drag its edge to move it. u: undo · ←/→: pan ·
       +/−: zoom · 0: whole run · n: next unlabelled stretch.</div>
@@ -26,17 +23,16 @@ export async function renderRun(view, runId) {
       <button>Go</button></form>
       <span>Export labels: <a href="#" id="export-csv">CSV</a> · <a href="#" id="export-json">JSON</a></span></div>
     <div class="run-view"><div id="plot"></div><aside id="regions"></aside></div>`);
-  const classSwatches = Object.fromEntries(Object.entries(CLASS_COLORS).map(([c, color]) => [`class:${c}`, color]));
-  paintSwatches(view, { ...LABEL_COLORS, ...classSwatches });
+  paintSwatches(view, LABEL_COLORS);
 
   const plot = new RunPlot(document.getElementById("plot"), info);
   const editor = new LabelEditor(info);
   current = { info, plot, editor, selection: null, selected: null };
-  await editor.refresh();
-  drawLabels();
-  await plot.open();
-  if (champion) predictions(info, champion);  // the strip arrives when it arrives
+  // Nothing waits on the model: the signals and labels draw first, the strip when it comes.
+  const champion = championOf("contact-3class").catch(() => null);
+  await Promise.all([editor.refresh().then(drawLabels), plot.open()]);
   wire(plot, info);
+  champion.then((found) => { if (found && current?.info === info) predictions(info, found); });
 }
 
 // Asked only of a model that exists, so that a run view without one logs no failed request.
@@ -46,6 +42,10 @@ async function championOf(name) {
 }
 
 function predictions(info, champion) {
+  const legend = document.getElementById("class-legend");
+  show(legend, html`<b>Strip on top: ${champion.name} v${champion.version}</b>
+    ${Object.keys(CLASS_COLORS).map((c) => html`<span><i data-color="${c}"></i>${c}</span>`)}`);
+  paintSwatches(legend, CLASS_COLORS);
   const query = `model=${path(champion.name)}&start_ns=${info.t_start_ns}&end_ns=${info.t_end_ns + 1}`;
   getJson(`/runs/${info.run_id}/predictions?${query}`)
     .then((answer) => { if (current?.info === info) current.plot.showPredictions(answer, champion); })
