@@ -81,3 +81,37 @@ def open_browser(pw, base: str, seen: list[str]):
     page.add_init_script(WATCH)
     page.on("request", lambda request: seen.append(request.url))
     return browser, page
+
+
+def uploaded_run(base: str, tokens: dict, path: Path, seconds: float, seed: int) -> dict:
+    """A simulated 200 Hz log of that many seconds, uploaded by the admin: the run's record."""
+    from ingest.simulate import simulate_run, write_log
+
+    write_log(simulate_run(seconds, seed=seed, rate_hz=200.0), path, "mcap")
+    run_id = upload(base, tokens["admin"], path)
+    headers = {"Authorization": f"Bearer {tokens['admin']}"}
+    return httpx.get(f"{base}/api/v1/runs/{run_id}", headers=headers).json()
+
+
+def login_and_open(page, base: str, token: str, run_id: str) -> None:
+    """Logs in on the page and opens the run from the runs table, waiting for its plots."""
+    page.goto(f"{base}/")
+    page.fill("#token", token)
+    page.click("#login button")
+    page.click(f"tr[data-run='{run_id}']")
+    page.wait_for_function("() => document.getElementById('plot')?.data?.length >= 28")
+
+
+def exported(base: str, token: str, run_id: str, link: str, folder: Path) -> Path:
+    """Clicks the run view's export link; the file the browser saved."""
+    from playwright.sync_api import sync_playwright
+
+    with sync_playwright() as pw:
+        browser, page = open_browser(pw, base, [])
+        login_and_open(page, base, token, run_id)
+        with page.expect_download() as download:
+            page.click(link)
+        saved = folder / download.value.suggested_filename
+        download.value.save_as(saved)
+        browser.close()
+    return saved

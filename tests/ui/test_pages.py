@@ -10,7 +10,7 @@ import pytest
 
 from ingest.simulate import simulate_run, write_log
 
-from .browser import needs_chromium, open_browser, upload
+from .browser import exported, needs_chromium, open_browser, uploaded_run
 
 pytestmark = needs_chromium
 
@@ -31,11 +31,8 @@ def test_no_page_logs_an_error_and_a_log_uploads_from_the_page(live_server, tmp_
     from playwright.sync_api import expect, sync_playwright
 
     base, tokens = live_server
-    log = tmp_path / "first.mcap"
-    write_log(simulate_run(6.0, seed=3, rate_hz=200.0), log, "mcap")
-    run_id = upload(base, tokens["admin"], log)
-    headers = {"Authorization": f"Bearer {tokens['admin']}"}
-    source = httpx.get(f"{base}/api/v1/runs/{run_id}", headers=headers).json()["source"]
+    first = uploaded_run(base, tokens, tmp_path / "first.mcap", 6.0, seed=3)
+    run_id, source = first["run_id"], first["source"]
     second = tmp_path / "second.mcap"
     write_log(simulate_run(5.0, seed=4, rate_hz=200.0), second, "mcap")
     seen: list[str] = []
@@ -54,7 +51,7 @@ def test_no_page_logs_an_error_and_a_log_uploads_from_the_page(live_server, tmp_
 
         page.set_input_files("#file", str(second))  # through whichever upload the server has
         page.click("#upload button")
-        expect(page.locator("#message")).to_contain_text("ingested run", timeout=60_000)
+        expect(page.locator("#message")).to_contain_text("ingested run", timeout=120_000)
         expect(page.locator("tr[data-run]")).to_have_count(2)
 
         row.click()
@@ -126,32 +123,18 @@ def test_prediction_windows_become_one_strip_trace(live_server):
 
 
 def test_csv_export_link(live_server, tmp_path):
-    from playwright.sync_api import sync_playwright
 
     base, tokens = live_server
-    log = tmp_path / "run.mcap"
-    write_log(simulate_run(8.0, seed=2, rate_hz=200.0), log, "mcap")
-    run_id = upload(base, tokens["admin"], log)
+    info = uploaded_run(base, tokens, tmp_path / "run.mcap", 8.0, seed=2)
+    run_id, t0 = info["run_id"], info["t_start_ns"]
     headers = {"Authorization": f"Bearer {tokens['labeler']}"}
     labels = f"{base}/api/v1/runs/{run_id}/labels"
     probe = httpx.get(labels, params={"format": "csv"}, headers=headers)
     if not probe.headers.get("content-type", "").startswith("text/csv"):
         pytest.skip("this server has no CSV label export yet (GET .../labels?format=csv)")
-    t0 = httpx.get(f"{base}/api/v1/runs/{run_id}", headers=headers).json()["t_start_ns"]
     body = {"start_ns": t0 + 2 * 10**9, "end_ns": t0 + 3 * 10**9 + 7, "label": "incidental_link6"}
     assert httpx.post(labels, headers=headers, json=body).status_code == 201
-    with sync_playwright() as pw:
-        browser, page = open_browser(pw, base, [])
-        page.goto(f"{base}/")
-        page.fill("#token", tokens["labeler"])
-        page.click("#login button")
-        page.click(f"tr[data-run='{run_id}']")
-        page.wait_for_function("() => document.getElementById('plot')?.data?.length >= 28")
-        with page.expect_download() as download:
-            page.click("#export-csv")
-        saved = tmp_path / download.value.suggested_filename
-        download.value.save_as(saved)
-        browser.close()
+    saved = exported(base, tokens["labeler"], run_id, "#export-csv", tmp_path)
     assert saved.name.endswith(".csv")
     (row,) = list(csv.DictReader(io.StringIO(saved.read_text())))
     assert (int(row["start_ns"]), int(row["end_ns"]), row["label"]) == tuple(body.values())

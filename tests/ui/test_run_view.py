@@ -11,33 +11,19 @@ import sys
 import httpx
 import pytest
 
-from ingest.simulate import simulate_run, write_log
-
-from .browser import needs_chromium, open_browser, upload
+from .browser import exported, login_and_open, needs_chromium, open_browser, uploaded_run
 
 pytestmark = needs_chromium
 SECONDS = 120.0  # 24,000 samples at 200 Hz: the whole run is downsampled, a quarter less so
-DRAWN = "() => document.getElementById('plot')?.data?.length >= 28"
 
 
 @pytest.fixture
 def long_run(live_server, tmp_path):
     """A 120 s run uploaded over HTTP, its API, and its start and end."""
     base, tokens = live_server
-    log = tmp_path / "long.mcap"
-    write_log(simulate_run(SECONDS, seed=7, rate_hz=200.0), log, "mcap")
-    run_id = upload(base, tokens["admin"], log)
+    info = uploaded_run(base, tokens, tmp_path / "long.mcap", SECONDS, seed=7)
     headers = {"Authorization": f"Bearer {tokens['labeler']}"}
-    info = httpx.get(f"{base}/api/v1/runs/{run_id}", headers=headers).json()
-    return base, tokens, headers, run_id, info
-
-
-def login_and_open(page, base: str, token: str, run_id: str) -> None:
-    page.goto(f"{base}/")
-    page.fill("#token", token)
-    page.click("#login button")
-    page.click(f"tr[data-run='{run_id}']")
-    page.wait_for_function(DRAWN)
+    return base, tokens, headers, info["run_id"], info
 
 
 def view(page) -> dict:
@@ -177,7 +163,6 @@ def test_region_list_jumps_and_an_edge_drag_moves_the_label(long_run):
 
 
 def test_exported_labels_download_and_import_back(long_run, api_settings, tmp_path):
-    from playwright.sync_api import sync_playwright
 
     base, tokens, headers, run_id, info = long_run
     t0 = info["t_start_ns"]
@@ -192,17 +177,10 @@ def test_exported_labels_download_and_import_back(long_run, api_settings, tmp_pa
     ]
     for body in made:
         assert httpx.post(labels, headers=headers, json=body).status_code == 201
-    with sync_playwright() as pw:
-        browser, page = open_browser(pw, base, [])
-        login_and_open(page, base, tokens["labeler"], run_id)
-        with page.expect_download() as download:
-            page.click("#export-json")
-        saved = tmp_path / download.value.suggested_filename
-        download.value.save_as(saved)
-        browser.close()
-    exported = json.loads(saved.read_text())
+    saved = exported(base, tokens["labeler"], run_id, "#export-json", tmp_path)
+    got = json.loads(saved.read_text())
     key = lambda x: (x["start_ns"], x["end_ns"], x["label"])  # noqa: E731
-    assert sorted(map(key, exported)) == sorted(map(key, made))
+    assert sorted(map(key, got)) == sorted(map(key, made))
 
     for label in httpx.get(labels, headers=headers).json():  # empty the run, then import the file
         httpx.delete(f"{labels}/{label['label_id']}", headers=headers)
