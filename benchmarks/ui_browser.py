@@ -73,9 +73,10 @@ STRIP = """([since, timeout]) => new Promise((resolve) => {
   };
   requestAnimationFrame(check);
 })"""
+# The middle of the top plot, where the wheel zooms (the old UI has gaps between its plots).
 MIDDLE = """() => { const gd = document.getElementById('plot'), s = gd._fullLayout._size;
-  const r = gd.getBoundingClientRect();
-  return {x: r.left + s.l + s.w / 2, y: r.top + s.t + s.h / 2}; }"""
+  const r = gd.getBoundingClientRect(), ya = gd._fullLayout.yaxis;
+  return {x: r.left + s.l + s.w / 2, y: r.top + ya._offset + ya._length / 2}; }"""
 # The time of the latest input, from capture listeners that run before the UI's own.
 INPUTS = """for (const kind of ['click', 'keydown', 'wheel']) {
   document.addEventListener(kind, () => { window.inputAt = performance.now(); }, true);

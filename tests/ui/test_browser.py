@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import httpx
@@ -58,7 +59,9 @@ def test_label_a_run_in_the_browser(live_server, tmp_path):
             " && (document.getElementById('plot').layout.shapes || []).length > 0"
         )
         shapes = page.evaluate("() => document.getElementById('plot').layout.shapes")
-        assert any(abs(s["x0"] - (label["start_ns"] - t0) / 1e9) < 1e-6 for s in shapes)
+        (region,) = [s for s in shapes if s["name"] == "intentional_link5"]  # one path per label
+        starts = [float(m) for m in re.findall(r"M([-\d.e]+),", region["path"])]
+        assert any(abs(x - (label["start_ns"] - t0) / 1e9) < 1e-6 for x in starts)
 
         ax = axis(page)
         drag(page, ax, 0.35, 0.45)  # overlaps the label just made

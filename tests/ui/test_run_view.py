@@ -107,7 +107,7 @@ def test_region_list_jumps_and_an_edge_drag_moves_the_label(long_run):
     with sync_playwright() as pw:
         browser, page = open_browser(pw, base, [])
         login_and_open(page, base, tokens["labeler"], run_id)
-        rows = page.locator("#regions tr[data-label]")
+        rows = page.locator("#regions [data-label]")
         expect(rows).to_have_count(2)
         expect(rows.nth(1)).to_contain_text("incidental_link6")
         expect(rows.nth(1)).to_contain_text("1:00.00")  # start, end, length, annotator

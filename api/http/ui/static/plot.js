@@ -1,9 +1,9 @@
 // The run's plot: four stacked, time-aligned signal plots and the model's strip on top.
 //
 // Every change of the visible range — keys, the jump field, the region list, the toolbar,
-// "reset axes", the wheel, a drag in pan mode — ends in Plotly's relayout event, and that one
-// handler (`onRelayout`) asks the server for the detail of the range now shown. A fetch still
-// under way when a newer one starts is aborted, so a late answer never replaces a newer view.
+// "reset axes", the wheel, a drag in pan mode — ends in `request`, which asks the server for
+// the detail of that range. A fetch still under way when a newer one starts is aborted, so a
+// late answer never replaces a newer view.
 
 import { getJson, say } from "./api.js";
 import { LABEL_COLORS, LABEL_OPACITY, classColor } from "./palette.js";
@@ -25,8 +25,10 @@ export class RunPlot {
     this.end = info.t_end_ns;
     this.signals = null;
     this.strip = null;       // the heatmap trace of the model's segments, once they arrive
-    this.shapes = [];        // every label region, and the selection
-    this.drawn = [];         // those near the view: an hour holds thousands of labels
+    this.labels = [];        // label regions, the selected label and the selection:
+    this.selectedId = null;  // drawn as shapes (see shapes())
+    this.selection = null;
+    this.ghost = null;       // where an edge being dragged would put the label
     this.controller = null;  // the fetch under way, to abort when a newer range is asked for
     this.timer = null;
     this.config = config;
@@ -40,29 +42,33 @@ export class RunPlot {
     this.gd.on("plotly_relayout", (change) => this.onRelayout(change));
   }
 
-  // The one way code moves the view: Plotly redraws the axis, then onRelayout fetches.
+  // Keys, the jump field and the region list move the view here; the wheel, the toolbar and
+  // Plotly's own drags arrive through onRelayout. Both end in request(): the detail of the new
+  // range is fetched and drawn in one redraw (code moves skip Plotly's redraw of the old data).
   goTo(startNs, endNs) {
     const t0 = this.info.t_start_ns, t1 = this.info.t_end_ns;
     const width = Math.min(Math.max(endNs - startNs, MIN_SPAN_NS), t1 - t0);
     let start = Math.max(t0, startNs);
     if (start + width > t1) start = t1 - width;
-    const range = [this.x(start), this.x(start + width)];
-    const ticks = clockTicks(...range);
-    return Plotly.relayout(this.gd, { "xaxis.range": range, "xaxis.tickmode": ticks.tickmode,
-      "xaxis.tickvals": ticks.tickvals, "xaxis.ticktext": ticks.ticktext });
+    this.request(Math.round(start), Math.round(start + width), 0);
   }
 
-  whole() { return this.goTo(this.info.t_start_ns, this.info.t_end_ns); }
+  whole() { this.goTo(this.info.t_start_ns, this.info.t_end_ns); }
 
   onRelayout(change) {
     const keys = Object.keys(change);
     if (keys.some((k) => k.startsWith("xaxis.autorange"))) return this.whole();  // double click
     if (!keys.some((k) => k.startsWith("xaxis.range"))) return;  // shapes, selections, modes
     const [a, b] = this.gd.layout.xaxis.range;
-    this.start = this.ns(a);
-    this.end = this.ns(b);
+    this.request(this.ns(a), this.ns(b), SETTLE_MS);
+  }
+
+  // The one path to new detail: remember the range asked for, and fetch it once input settles.
+  request(startNs, endNs, settleMs) {
+    this.start = startNs;
+    this.end = endNs;
     clearTimeout(this.timer);
-    this.timer = setTimeout(() => this.fetch(), SETTLE_MS);
+    this.timer = setTimeout(() => this.fetch(), settleMs);
   }
 
   async fetch() {
@@ -106,7 +112,7 @@ export class RunPlot {
         title: { text: "time since the run's start (m:ss)" }, ...clockTicks(...range) },
       yaxis5: { domain: STRIP, fixedrange: true, showticklabels: false, showgrid: false, zeroline: false,
         ticks: "", title: { text: this.strip ? "model" : "", font: { size: 11 } } },
-      shapes: this.nearView(),
+      shapes: this.shapes(),
     };
     GROUPS.forEach((_, g) => {
       const top = PLOTS_TOP - g * (PLOTS_TOP / 4);
@@ -154,25 +160,41 @@ export class RunPlot {
 
   // Label regions span all four plots; the selection is drawn over all four as well.
   showLabels(labels, selectedId, selection) {
-    this.shapes = labels.map((l) => ({
-      type: "rect", xref: "x", yref: "paper", x0: this.x(l.start_ns), x1: this.x(l.end_ns), y0: 0, y1: PLOTS_TOP,
-      fillcolor: LABEL_COLORS[l.label], opacity: l.label_id === selectedId ? 0.5 : LABEL_OPACITY[l.label] || 0.25,
-      line: { width: l.label_id === selectedId ? 2 : 0, color: "#000000" }, layer: "below", name: l.label_id,
-    }));
-    if (selection) {
-      this.shapes.push({ type: "rect", xref: "x", yref: "paper", name: "selection", layer: "above",
-        x0: this.x(selection.start_ns), x1: this.x(selection.end_ns), y0: 0, y1: PLOTS_TOP,
-        fillcolor: "rgba(0,0,0,0.06)", line: { width: 1.5, dash: "dash", color: "#000000" } });
-    }
-    if (this.signals) Plotly.relayout(this.gd, { shapes: this.nearView() });
+    Object.assign(this, { labels, selectedId, selection });
+    this.redrawShapes();
   }
 
-  // The shapes within a view's width of the view, so a pan shows its neighbours at once.
-  nearView() {
+  redrawShapes() {
+    if (this.signals) Plotly.relayout(this.gd, { shapes: this.shapes() });
+  }
+
+  // One path shape per label name holds all its regions near the view (within a view's width,
+  // so a pan shows its neighbours at once): Plotly redraws every shape on every zoom, and an
+  // hour holds thousands of labels, so a shape per label would cost seconds per redraw.
+  shapes() {
     const width = this.x(this.end) - this.x(this.start);
     const a = this.x(this.start) - width, b = this.x(this.end) + width;
-    this.drawn = this.shapes.filter((s) => s.x1 >= a && s.x0 <= b);
-    return this.drawn;
+    const regions = {};
+    for (const l of this.labels) {
+      const x0 = this.x(l.start_ns), x1 = this.x(l.end_ns);
+      if (x1 >= a && x0 <= b) (regions[l.label] ||= []).push(`M${x0},0H${x1}V${PLOTS_TOP}H${x0}Z`);
+    }
+    const shapes = Object.entries(regions).map(([label, parts]) => ({
+      type: "path", path: parts.join(""), xref: "x", yref: "paper", name: label, layer: "below",
+      fillcolor: LABEL_COLORS[label], opacity: LABEL_OPACITY[label] || 0.25, line: { width: 0 },
+    }));
+    const chosen = this.labels.find((l) => l.label_id === this.selectedId);
+    const outline = (x0, x1, name, line) => ({ type: "rect", xref: "x", yref: "paper", name, layer: "above",
+      x0, x1, y0: 0, y1: PLOTS_TOP, fillcolor: "rgba(0,0,0,0.06)", line: { color: "#000000", ...line } });
+    if (chosen) shapes.push(outline(this.x(chosen.start_ns), this.x(chosen.end_ns), chosen.label_id, { width: 2 }));
+    if (this.selection) {
+      shapes.push(outline(this.x(this.selection.start_ns), this.x(this.selection.end_ns), "selection",
+        { width: 1.5, dash: "dash" }));
+    }
+    if (this.ghost) {
+      shapes.push(outline(this.x(this.ghost.start_ns), this.x(this.ghost.end_ns), "moving", { width: 2, dash: "dot" }));
+    }
+    return shapes;
   }
 
   // The pixel column of a time on the x axis, and the time under a pixel column.

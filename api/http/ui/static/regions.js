@@ -4,18 +4,56 @@ import { html, paintSwatches, show } from "./markup.js";
 import { LABEL_COLORS } from "./palette.js";
 import { clock } from "./time.js";
 
-export function renderRegions(element, labels, info, selectedId, onPick) {
-  const s = (ns) => (ns - info.t_start_ns) / 1e9;
-  const rows = [...labels].sort((a, b) => a.start_ns - b.start_ns).map((l) => html`
-    <tr class="clickable ${l.label_id === selectedId ? "selected" : ""}" data-label="${l.label_id}">
-      <td><i data-color="${l.label}"></i>${l.label}</td><td>${clock(s(l.start_ns), 2)}</td>
-      <td>${clock(s(l.end_ns), 2)}</td><td>${((l.end_ns - l.start_ns) / 1e9).toFixed(2)} s</td>
-      <td>${l.annotator}</td></tr>`);
-  show(element, html`<h3>Regions <small>(${labels.length})</small></h3>
-    ${labels.length ? html`<table><thead><tr><th>label</th><th>start</th><th>end</th><th>length</th>
-      <th>annotator</th></tr></thead><tbody>${rows}</tbody></table>` : html`<p>No labels yet.</p>`}`);
-  paintSwatches(element, LABEL_COLORS);
-  element.querySelectorAll("tr[data-label]").forEach((tr) => { tr.onclick = () => onPick(tr.dataset.label); });
+const ROW_PX = 22;  // every row is this tall, so only the rows in sight need drawing
+
+// An hour holds thousands of labels: the list draws only the rows scrolled into sight (a
+// spacer as tall as all of them keeps the scroll bar true), so it costs the same at any length.
+export class RegionList {
+  constructor(element, info, onPick) {
+    this.info = info;
+    this.labels = [];
+    this.selectedId = null;
+    show(element, html`<h3>Regions <small id="region-count"></small></h3>
+      <div class="region region-head"><span>label</span><span>start</span><span>end</span><span>length</span>
+        <span>annotator</span></div>
+      <div class="region-scroll"><div class="region-spacer"><div class="region-rows"></div></div></div>`);
+    this.count = element.querySelector("#region-count");
+    this.scroller = element.querySelector(".region-scroll");
+    this.spacer = element.querySelector(".region-spacer");
+    this.rows = element.querySelector(".region-rows");
+    this.scroller.addEventListener("scroll", () => this.draw());
+    this.rows.addEventListener("click", (event) => {
+      const row = event.target.closest("[data-label]");
+      if (row) onPick(row.dataset.label);
+    });
+  }
+
+  show(labels, selectedId) {
+    const newlySelected = selectedId && selectedId !== this.selectedId;
+    this.labels = [...labels].sort((a, b) => a.start_ns - b.start_ns);
+    this.selectedId = selectedId;
+    this.count.textContent = `(${labels.length})`;
+    this.spacer.style.height = `${this.labels.length * ROW_PX}px`;
+    const row = this.labels.findIndex((l) => l.label_id === selectedId) * ROW_PX;
+    const { scrollTop, clientHeight } = this.scroller;
+    if (newlySelected && (row < scrollTop || row + ROW_PX > scrollTop + clientHeight)) {
+      this.scroller.scrollTop = row - clientHeight / 3;  // a label picked on the plot comes into sight
+    }
+    this.draw();
+  }
+
+  draw() {
+    const s = (ns) => (ns - this.info.t_start_ns) / 1e9;
+    const first = Math.max(0, Math.floor(this.scroller.scrollTop / ROW_PX) - 5);
+    const shown = this.labels.slice(first, first + Math.ceil(this.scroller.clientHeight / ROW_PX) + 10);
+    this.rows.style.top = `${first * ROW_PX}px`;
+    show(this.rows, html`${shown.map((l) => html`
+      <div class="region clickable ${l.label_id === this.selectedId ? "selected" : ""}" data-label="${l.label_id}">
+        <span><i data-color="${l.label}"></i>${l.label}</span><span>${clock(s(l.start_ns), 2)}</span>
+        <span>${clock(s(l.end_ns), 2)}</span><span>${((l.end_ns - l.start_ns) / 1e9).toFixed(2)} s</span>
+        <span>${l.annotator}</span></div>`)}`);
+    paintSwatches(this.rows, LABEL_COLORS);
+  }
 }
 
 const GRAB_PX = 5;  // how close to an edge the mouse must be to take hold of it
@@ -59,13 +97,15 @@ export function dragEdges(plot, editor, onMoved) {
     const { label, edge } = held;
     held.ns = edge === "start_ns" ? Math.min(ns, label.end_ns - 5e6) : Math.max(ns, label.start_ns + 5e6);
     held.moved = true;
-    const index = plot.drawn.findIndex((s) => s.name === label.label_id);
-    if (index >= 0) Plotly.relayout(gd, { [`shapes[${index}].${edge === "start_ns" ? "x0" : "x1"}`]: plot.x(held.ns) });
+    plot.ghost = { start_ns: label.start_ns, end_ns: label.end_ns, [edge]: held.ns };
+    plot.redrawShapes();
   });
   window.addEventListener("mouseup", (event) => {
     if (!held) return;
     const { label, edge, ns, moved } = held;
     held = null;
+    plot.ghost = null;
+    plot.redrawShapes();
     swallowClick = true;
     setTimeout(() => { swallowClick = false; }, 0);
     if (moved && ns !== label[edge]) onMoved(label.label_id, { [edge]: ns });

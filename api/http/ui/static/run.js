@@ -5,10 +5,10 @@ import { LabelEditor } from "./labels.js";
 import { html, paintSwatches, show } from "./markup.js";
 import { CLASS_COLORS, LABELS, LABEL_COLORS } from "./palette.js";
 import { RunPlot } from "./plot.js";
-import { dragEdges, renderRegions } from "./regions.js";
+import { RegionList, dragEdges } from "./regions.js";
 import { clock, parseClock } from "./time.js";
 
-let current = null;  // {info, plot, editor, selection, selected} while a run view is open
+let current = null;  // {info, plot, editor, regions, selection, selected} while a run view is open
 
 export async function renderRun(view, runId) {
   const info = await getJson(`/runs/${path(runId)}`);
@@ -27,7 +27,8 @@ export async function renderRun(view, runId) {
 
   const plot = new RunPlot(document.getElementById("plot"), info);
   const editor = new LabelEditor(info);
-  current = { info, plot, editor, selection: null, selected: null };
+  const regions = new RegionList(document.getElementById("regions"), info, jumpToLabel);
+  current = { info, plot, editor, regions, selection: null, selected: null };
   // Nothing waits on the model: the signals and labels draw first, the strip when it comes.
   const champion = championOf("contact-3class").catch(() => null);
   await Promise.all([editor.refresh().then(drawLabels), plot.open()]);
@@ -83,9 +84,9 @@ function wire(plot, info) {
 }
 
 function drawLabels() {
-  const { info, plot, editor, selected, selection } = current;
+  const { plot, regions, editor, selected, selection } = current;
   plot.showLabels(editor.labels, selected, selection);
-  renderRegions(document.getElementById("regions"), editor.labels, info, selected, jumpToLabel);
+  regions.show(editor.labels, selected);
 }
 
 function jumpToLabel(id) {
