@@ -67,7 +67,7 @@ DETAIL = """([since, timeout]) => new Promise((resolve) => {
 STRIP = """([since, timeout]) => new Promise((resolve) => {
   const check = () => {
     const gd = document.getElementById('plot'), now = performance.now();
-    if (gd?.data?.some((t) => t.type === 'heatmap')) resolve(now - window[since]);
+    if (gd?.data?.some((t) => t.type === 'heatmap' && t.x.length)) resolve(now - window[since]);
     else if (now - window[since] > timeout) resolve(null);
     else requestAnimationFrame(check);
   };

@@ -32,7 +32,7 @@ def test_label_a_run_in_the_browser(live_server, tmp_path):
         page.click(f"tr[data-run='{run_id}']")
         page.wait_for_function(  # functions, not strings: the CSP forbids eval
             "() => document.getElementById('plot') && document.getElementById('plot').data"
-            " && document.getElementById('plot').data.length === 28"
+            " && document.getElementById('plot').data.length >= 28"
         )
         ax = axis(page)
         mouse_a, mouse_b = drag(page, ax, 0.30, 0.40)

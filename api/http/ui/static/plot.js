@@ -97,7 +97,10 @@ export class RunPlot {
           xaxis: "x", yaxis: g === 0 ? "y" : `y${g + 1}`, line: { width: 1 } });
       }
     });
-    if (this.strip) traces.push(this.strip);
+    // Always a strip trace, empty until the model's answer comes: adding a trace later would
+    // make Plotly draw the whole figure again instead of only the strip.
+    traces.push(this.strip || { type: "heatmap", name: "model", x: [], y: [], z: [[]], xaxis: "x", yaxis: "y5",
+      showscale: false, hoverinfo: "skip" });
     return Plotly.react(this.gd, traces, this.layout(), this.plotConfig());
   }
 

@@ -30,10 +30,10 @@ export async function renderRun(view, runId) {
   const regions = new RegionList(document.getElementById("regions"), info, jumpToLabel);
   current = { info, plot, editor, regions, selection: null, selected: null };
   // Nothing waits on the model: the signals and labels draw first, the strip when it comes.
-  const champion = championOf("contact-3class").catch(() => null);
+  championOf("contact-3class").catch(() => null)
+    .then((found) => { if (found && current?.info === info) predictions(info, found); });
   await Promise.all([editor.refresh().then(drawLabels), plot.open()]);
   wire(plot, info);
-  champion.then((found) => { if (found && current?.info === info) predictions(info, found); });
 }
 
 // Asked only of a model that exists, so that a run view without one logs no failed request.
