@@ -4,24 +4,22 @@ For each run length (default 10, 30 and 60 minutes) this simulates a log, ingest
 its ground-truth labels (so the label regions and the region list hold what a labelled run
 holds), and, once, trains a small champion so that the prediction strip is drawn too. Then
 ``contactlab serve`` runs on 127.0.0.1 and Debian's chromium (headless, Playwright) measures,
-for the current UI and for the UI of commit 208c8af (the baseline, its ``app.js`` served in
+for the current UI and for the UI of commit 208c8af (the baseline: its ``app.js`` served in
 place of today's through Playwright's routing, against the same server, in the same run):
-
-When the server answers /predictions with segments (issue 13), which the old UI cannot draw,
-the old UI is measured without a champion ("no strip").
 
   * open: a click on the run's row → the four plots drawn with the server's detail for the
     whole run (the old UI also waits for its prediction rectangles; the new one draws the strip
     when it arrives, reported as "strip");
   * +, →, wheel, reset: the input → the plot redrawn with detail fetched for the new range
-    (the first and last points drawn lie within 2 % of the visible range's ends; the old
-    UI's strip is its prediction rectangles, part of its open).
+    (the view differs from the one before the input, and the first and last points drawn lie
+    within 2 % of its ends).
 
-Times are taken inside the page (performance.now() at the input event, then every animation
-frame until the condition holds), medians of --repeats tries; "never" means not within
---timeout seconds (120 s for open and strip). Logs are simulated at 200 Hz: ingest
-resamples every log to 200 Hz, so the windows, signals and predictions are those of a 1 kHz
-log of the same length (a fifth of the file).
+Where the server answers /predictions with segments (issue 13), which the old UI cannot draw,
+the old UI is measured without a champion ("no strip"). Times are taken inside the page
+(performance.now() at the input event, then every animation frame until the condition holds),
+medians of --repeats tries; "never" means not within --timeout seconds (120 s for open and
+strip). Logs are simulated at 200 Hz: ingest resamples every log to 200 Hz, so the windows,
+signals and predictions are those of a 1 kHz log of the same length (a fifth of the file).
 
     python benchmarks/ui_browser.py [--minutes 10,30,60] [--repeats 3] [--workdir DIR]
 """
@@ -54,7 +52,9 @@ DETAIL = """([since, timeout]) => new Promise((resolve) => {
     if (!gd?._fullLayout?.xaxis || !gd.data || gd.data.length < 28) return false;
     const [a, b] = gd._fullLayout.xaxis.range, xs = gd.data[0].x, w = b - a;
     const near = (x, end) => Math.abs(x - end) <= 0.02 * w;
-    return xs.length > 0 && near(xs[0], a) && near(xs[xs.length - 1], b);
+    const before = window.rangeAt;
+    const moved = !before || Math.abs(before[0] - a) + Math.abs(before[1] - b) > 1e-3 * w;
+    return moved && xs.length > 0 && near(xs[0], a) && near(xs[xs.length - 1], b);
   };
   const check = () => {
     const now = performance.now(), t0 = window[since];
@@ -79,7 +79,11 @@ MIDDLE = """() => { const gd = document.getElementById('plot'), s = gd._fullLayo
   return {x: r.left + s.l + s.w / 2, y: r.top + ya._offset + ya._length / 2}; }"""
 # The time of the latest input, from capture listeners that run before the UI's own.
 INPUTS = """for (const kind of ['click', 'keydown', 'wheel']) {
-  document.addEventListener(kind, () => { window.inputAt = performance.now(); }, true);
+  document.addEventListener(kind, () => {
+    window.inputAt = performance.now();
+    const xa = document.getElementById('plot')?._fullLayout?.xaxis;
+    window.rangeAt = xa ? xa.range.slice() : null;  // the view before the input
+  }, true);
 }"""
 
 

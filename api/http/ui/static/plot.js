@@ -13,7 +13,7 @@ const GROUPS = ["tau_J", "tau_ext", "e", "e_dot"];
 const GROUP_TITLES = ["τ_J (Nm)", "τ_ext (Nm)", "e = q_d − q (rad)", "ė (rad/s)"];
 const STRIP = [0.965, 1];  // the prediction strip's share of the height, inside the plot area
 const PLOTS_TOP = 0.945;    // the signal plots (and label regions) end here, below the strip
-const SETTLE_MS = 60;       // wheel and key repeats within this time make one fetch
+const SETTLE_MS = 0;        // relayouts of one task (Plotly sends several at once) make one fetch
 const MIN_SPAN_NS = 50e6;   // 10 samples at 200 Hz: zooming stops here
 const MARGIN = { t: 34, l: 70, r: 12, b: 40 };
 
