@@ -60,8 +60,10 @@ const GRAB_PX = 5;  // how close to an edge the mouse must be to take hold of it
 
 // A mouse press within GRAB_PX of a label's start or end takes the edge instead of starting a
 // selection: the listeners sit on the plot's container in the capture phase, so Plotly's own
-// drag handlers never see that press. Releasing it calls onMoved(label_id, {start_ns|end_ns}).
-export function dragEdges(plot, editor, onMoved) {
+// drag handlers never see that press. Releasing it calls onMoved(label_id, {start_ns|end_ns});
+// releasing it where it was pressed is a click there (onClick(ns)), so a label a few pixels
+// wide can still be selected.
+export function dragEdges(plot, editor, onMoved, onClick) {
   const gd = plot.gd;
   let held = null;
   let swallowClick = false;  // the click that ends an edge drag is not a click on the label
@@ -72,12 +74,17 @@ export function dragEdges(plot, editor, onMoved) {
     const box = gd.getBoundingClientRect();
     const px = event.clientX - box.left, py = event.clientY - box.top;
     if (px < size.l || px > size.l + size.w || py < size.t || py > size.t + size.h) return null;
+    // Where two labels meet, the edge belongs to the one the mouse is inside.
+    const ns = plot.nsAtClient(event.clientX);
+    let found = null;
     for (const label of editor.labels) {
       for (const edge of ["start_ns", "end_ns"]) {
-        if (Math.abs(plot.pixelOf(label[edge]) - px) <= GRAB_PX) return { label, edge };
+        if (Math.abs(plot.pixelOf(label[edge]) - px) > GRAB_PX) continue;
+        if (label.start_ns <= ns && ns < label.end_ns) return { label, edge };
+        found ??= { label, edge };
       }
     }
-    return null;
+    return found;
   };
 
   gd.addEventListener("mousemove", (event) => {
@@ -88,10 +95,10 @@ export function dragEdges(plot, editor, onMoved) {
     if (!hit) return;
     event.stopPropagation();
     event.preventDefault();
-    held = { ...hit, ns: hit.label[hit.edge], moved: false };
+    held = { ...hit, ns: hit.label[hit.edge], moved: false, downX: event.clientX };
   }, true);
   window.addEventListener("mousemove", (event) => {
-    if (!held) return;
+    if (!held || (!held.moved && Math.abs(event.clientX - held.downX) < 2)) return;
     const ns = plot.nsAtClient(event.clientX);
     if (ns === null) return;
     const { label, edge } = held;
@@ -108,7 +115,8 @@ export function dragEdges(plot, editor, onMoved) {
     plot.redrawShapes();
     swallowClick = true;
     setTimeout(() => { swallowClick = false; }, 0);
-    if (moved && ns !== label[edge]) onMoved(label.label_id, { [edge]: ns });
+    if (!moved) onClick(plot.nsAtClient(event.clientX));
+    else if (ns !== label[edge]) onMoved(label.label_id, { [edge]: ns });
   }, true);
   gd.addEventListener("click", (event) => { if (swallowClick) event.stopPropagation(); }, true);
 }

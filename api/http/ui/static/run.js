@@ -65,7 +65,8 @@ function wire(plot, info) {
     if (ns !== null) selectLabel(current.editor.at(ns)?.label_id ?? null);
   });
   dragEdges(plot, current.editor, (id, edges) => change(() => current.editor.move(id, edges),
-    `moved the ${edges.start_ns !== undefined ? "start" : "end"} of ${current.editor.find(id).label}`));
+    `moved the ${edges.start_ns !== undefined ? "start" : "end"} of ${current.editor.find(id).label}`),
+    (ns) => selectLabel(current.editor.at(ns)?.label_id ?? null));
   document.getElementById("jump").onsubmit = (event) => {
     event.preventDefault();
     const seconds = parseClock(document.getElementById("jump-to").value);
