@@ -158,6 +158,9 @@ def prepare(work: Path, minutes: list[float], env: dict) -> dict[float, str]:
 
 
 def serve(data: Path, env: dict) -> tuple[subprocess.Popen, str, str]:
+    """``contactlab serve`` on a free port, as benchmarks/api.py starts it, and a token."""
+    import importlib.util
+
     token = json.loads(
         contactlab(
             "token",
@@ -172,35 +175,12 @@ def serve(data: Path, env: dict) -> tuple[subprocess.Popen, str, str]:
             env=env,
         )
     )["token"]
-    import socket
-
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
-    proc = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "api",
-            "serve",
-            "--no-worker",
-            "--data-dir",
-            str(data),
-            "--port",
-            str(port),
-        ],
-        env=env,
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.DEVNULL,
-    )
-    base = f"http://127.0.0.1:{port}"
-    for _ in range(600):
-        try:
-            httpx.get(f"{base}/api/v1/health")
-            return proc, base, token
-        except httpx.TransportError:
-            time.sleep(0.05)
-    raise SystemExit("server did not start")
+    spec = importlib.util.spec_from_file_location("bench_api", Path(__file__).with_name("api.py"))
+    assert spec is not None and spec.loader is not None
+    bench_api = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench_api)
+    proc, api = bench_api.serve(data, env)
+    return proc, api.removesuffix("/api/v1"), token
 
 
 def measure(
