@@ -57,7 +57,10 @@ LOSSES = ("triplet", "pairwise", "magnet", "ce")
 # Paper Table III (Conv1DNet + triplet, real time): k/N per class, source and target robot.
 PAPER_TABLE_III = {
     "source": {"failures": ("0/447", "6/19", "1/11"), "false_alarms": ("0/447", "1/19", "6/11")},
-    "target": {"failures": ("0/612", "17/34", "13/30"), "false_alarms": ("0/612", "13/34", "17/30")},
+    "target": {
+        "failures": ("0/612", "17/34", "13/30"),
+        "false_alarms": ("0/612", "13/34", "17/30"),
+    },
     "delay_ms": 50,
 }
 PAPER_TABLE_I = {  # test accuracy, paper Table I (their data, random 80/20 window split)
@@ -238,13 +241,15 @@ def protocol(args: argparse.Namespace) -> None:
         print(f"campaigns ingested and labelled in {prepared - started:.0f} s", flush=True)
         recipes = [(a, loss) for a in ARCHS for loss in LOSSES]
         recipes += [("baseline", "threshold"), ("baseline", "trees")]
-        reduced = {(a, loss): Reduced(args.grid_folds, 1, False) for a in ARCHS[1:] for loss in LOSSES}
+        smaller = Reduced(args.grid_folds, 1, False)
+        reduced = {(a, loss): smaller for a in ARCHS[1:] for loss in LOSSES}
         spec = ProtocolSpec(
             folds=args.folds,
             seeds=args.seeds,
             epochs=args.epochs,
             threads=args.threads,
             finetune_epochs=args.finetune_epochs,
+            transfer_event_folds=args.transfer_event_folds,
         )
         print(f"protocol: {spec}; other networks {reduced[('conv2d', 'ce')]}", flush=True)
 
@@ -257,8 +262,10 @@ def protocol(args: argparse.Namespace) -> None:
         print(f"\nfolds (run: fold): {json.dumps(summary['folds'])}")
         for row in rows:
             seconds = row["train_seconds_mean"] + row["score_seconds_mean"]
-            print(f"{row['arch']} + {row['loss']}: {row['models']} models, "
-                  f"{row['models'] * seconds:.0f} s fitting and scoring")
+            print(
+                f"{row['arch']} + {row['loss']}: {row['models']} models, "
+                f"{row['models'] * seconds:.0f} s fitting and scoring"
+            )
         conv1d = sum(
             r["models"] * (r["train_seconds_mean"] + r["score_seconds_mean"])
             for r in rows if r["arch"] == "conv1d"
@@ -326,6 +333,13 @@ def main() -> None:
     parser.add_argument("--epochs", type=int, help="default: 30, or 1 with --memory")
     parser.add_argument("--finetune-epochs", type=int, default=None)
     parser.add_argument("--threads", type=int, default=None)
+    parser.add_argument(
+        "--transfer-event-folds",
+        type=int,
+        default=None,
+        help="folds whose models are also "
+        "scored per event (stride 1) on the target campaign; default: all",
+    )
     parser.add_argument("--out", type=Path, default=None, help="folder for JSON and plot")
     parser.add_argument("--latency", action="store_true", help="time the artifact only")
     parser.add_argument("--memory", action="store_true", help="peak RSS of contactlab train")

@@ -41,6 +41,7 @@ class ProtocolSpec:
     epochs: int = 30
     events: bool = True  # score the test runs at stride 1, per event
     transfer_event_seeds: int = 1  # seeds whose models are also scored so on the transfer set
+    transfer_event_folds: int | None = None  # and folds (None: all)
     threads: int | None = None  # torch threads per training (None: the recipe's default)
     finetune_epochs: int | None = None  # DML head fine-tuning (None: the recipe's default)
 
@@ -240,7 +241,13 @@ def run_protocol(
                 test = score(predictor, contact_only, source, test_runs, spec.events)
                 other = None
                 if transfer is not None:
-                    events = spec.events and limit.transfer_events and seed < spec.transfer_event_seeds
+                    last = (
+                        spec.folds
+                        if spec.transfer_event_folds is None
+                        else spec.transfer_event_folds
+                    )
+                    seeded = seed < spec.transfer_event_seeds and fold < last
+                    events = spec.events and limit.transfer_events and seeded
                     other = score(predictor, contact_only, transfer, transfer.runs, events)
                 result = ModelResult(recipe, fold, seed, seconds, test, other)
                 result.score_seconds = time.perf_counter() - started - seconds

@@ -52,10 +52,9 @@ def _draws(replicates: int, runs: int, draws: int, seed: int) -> tuple[np.ndarra
     )
 
 
-def bootstrap(
-    hits: np.ndarray, counts: np.ndarray, draws: int = DRAWS, seed: int = 0
-) -> Interval:
-    """Mean and 95 % interval of pooled accuracy; ``hits`` (replicates, runs), ``counts`` (runs,)."""
+def bootstrap(hits: np.ndarray, counts: np.ndarray, draws: int = DRAWS, seed: int = 0) -> Interval:
+    """Mean and 95 % interval of pooled accuracy: ``hits`` (replicates, runs), ``counts``
+    (runs,)."""
     return paired(hits, None, counts, draws, seed)
 
 

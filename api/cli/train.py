@@ -98,12 +98,25 @@ def evaluate(ws: Workspace, output: Output, model_ref: str, dataset_ref: str, sp
     help="Leave-runs-out folds: each run tested once; intervals, baselines, events. "
     "Without it: one registered model per cell on the dataset's own split.",
 )
-@click.option("--transfer", "transfer_ref", default=None, help="With --folds: also score every "
-              "fold model on all of this dataset (NAME[@VERSION]), without retraining.")
-@click.option("--baselines/--no-baselines", default=True, show_default=True,
-              help="With --folds: the threshold and gradient-boosted-tree rows.")
-@click.option("--events/--no-events", default=True, show_default=True,
-              help="With --folds: score test runs causally at stride 1, per event.")
+@click.option(
+    "--transfer",
+    "transfer_ref",
+    default=None,
+    help="With --folds: also score every "
+    "fold model on all of this dataset (NAME[@VERSION]), without retraining.",
+)
+@click.option(
+    "--baselines/--no-baselines",
+    default=True,
+    show_default=True,
+    help="With --folds: the threshold and gradient-boosted-tree rows.",
+)
+@click.option(
+    "--events/--no-events",
+    default=True,
+    show_default=True,
+    help="With --folds: score test runs causally at stride 1, per event.",
+)
 @with_workspace
 def sweep(
     ws: Workspace,
