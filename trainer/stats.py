@@ -28,17 +28,6 @@ class Interval:
         return {"mean": self.mean, "low": self.low, "high": self.high}
 
 
-def per_run_correct(
-    correct: np.ndarray, run_ids: np.ndarray, runs: list[str]
-) -> tuple[np.ndarray, np.ndarray]:
-    """(right windows per run, windows per run) in the order of ``runs``."""
-    index = {r: i for i, r in enumerate(runs)}
-    at = np.array([index[r] for r in run_ids.tolist()], dtype=np.int64)
-    hits = np.bincount(at, weights=correct.astype(np.float64), minlength=len(runs))
-    counts = np.bincount(at, minlength=len(runs)).astype(np.float64)
-    return hits, counts
-
-
 def _score(hits: np.ndarray, counts: np.ndarray, reps: np.ndarray, runs: np.ndarray) -> float:
     chosen = hits[np.ix_(reps, runs)]
     return float(np.mean(chosen.sum(axis=1) / counts[runs].sum()))
