@@ -259,6 +259,7 @@ class Registry:
                     "run_id": mv.run_id,
                     "champion": int(mv.version) == champion,
                     "tags": dict(mv.tags),
+                    "recipe": self.client.get_run(mv.run_id).data.params if mv.run_id else {},
                     "metrics": metrics,
                     "comparison": json.loads(mv.tags[COMPARISON])
                     if COMPARISON in mv.tags

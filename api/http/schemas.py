@@ -245,6 +245,10 @@ class ModelVersionPublic(BaseModel):
     run_id: str
     champion: bool
     tags: dict[str, str]
+    recipe: dict[str, str] = Field(
+        description="the training run's parameters as MLflow holds them: arch, loss, target, "
+        "epochs, seed, head, …"
+    )
     metrics: dict[str, Any]
     comparison: dict[str, Any] | None = Field(
         None, description="the champion gate's verdict against the champion of its time"

@@ -138,3 +138,62 @@ def test_csv_export_link(live_server, tmp_path):
     assert saved.name.endswith(".csv")
     (row,) = list(csv.DictReader(io.StringIO(saved.read_text())))
     assert (int(row["start_ns"]), int(row["end_ns"]), row["label"]) == tuple(body.values())
+
+
+def test_models_page_shows_each_versions_recipe_and_confusion_table(
+    live_server, api_settings, tmp_path
+):
+    """A model trained for seconds on simulated runs: its row names the recipe, and its
+    confusion matrix is a table headed by the class names, holding the API's counts."""
+    from playwright.sync_api import expect, sync_playwright
+
+    from api.services.training import train_model
+    from api.services.workspace import Workspace
+    from trainer.train import TrainConfig
+
+    from ..trainer.simulated import build_source_and_target
+
+    base, tokens = live_server
+    ws = Workspace(api_settings)
+    build_source_and_target(ws, tmp_path, 20.0)
+    config = TrainConfig(arch="conv1d", loss="triplet", epochs=2, seed=5, classifier_epochs=5)
+    train_model(ws, "source", None, config)
+    ws.close()
+    headers = {"Authorization": f"Bearer {tokens['viewer']}"}
+    (version,) = httpx.get(f"{base}/api/v1/models/contact-3class/versions", headers=headers).json()
+    classes, matrix = version["metrics"]["classes"], version["metrics"]["confusion_matrix"]
+    assert sum(map(sum, matrix)) > 0  # a matrix of zeros would not tell the cells apart
+
+    with sync_playwright() as pw:
+        browser, page = open_browser(pw, base, [])
+        errors = watch_errors(page)
+        page.goto(f"{base}/")
+        page.fill("#token", tokens["viewer"])
+        page.click("#login button")
+        expect(page.locator("h2")).to_have_text("Runs")  # logged in: the hash is ours to set
+        page.goto(f"{base}/#/models")
+        row = page.locator("table[data-model='contact-3class'] tr[data-version='1']")
+        expect(row).to_be_visible()
+        recipe = row.locator("dl.recipe").inner_text().split("\n")
+        shown = dict(zip(recipe[::2], recipe[1::2], strict=True))
+        table = row.locator("table.confusion")
+        header = table.locator("thead th[scope=col]").all_inner_texts()
+        row_names = table.locator("tbody th[scope=row]").all_inner_texts()
+        cells = [
+            [int(n) for n in tr.locator("td").all_inner_texts()]
+            for tr in table.locator("tbody tr").all()
+        ]
+        assert page.evaluate("() => window.violations") == []
+        assert errors == []
+        browser.close()
+    assert shown == {
+        "arch": "conv1d",
+        "loss": "triplet",
+        "target": "3class",
+        "head": "finetune",
+        "epochs": "2",
+        "seed": "5",
+        "dataset": "source@1",
+    }
+    assert header == row_names == classes == ["non_contact", "intentional", "collision"]
+    assert cells == matrix

@@ -1,10 +1,12 @@
 // contactlab web UI: plain ES modules, no build step. Every rule lives on the server; these
 // files only call the API (/api/v1) and draw what it returns. app.js routes between pages;
-// run.js is the run view (plot.js, regions.js, labels.js), upload.js the resumable upload.
+// run.js is the run view (plot.js, regions.js, labels.js), upload.js the resumable upload,
+// models.js the models page.
 // Markup goes through markup.js's `html` tag only (see there why).
 
-import { api, getJson, logout, path, say, setToken, token } from "./api.js";
+import { getJson, logout, path, say, setToken, token } from "./api.js";
 import { html, show } from "./markup.js";
+import { renderModels } from "./models.js";
 import { LABELS } from "./palette.js";
 import { renderRun } from "./run.js";
 import { clock } from "./time.js";
@@ -21,7 +23,7 @@ async function route() {
   try {
     if (page === "run") return await renderRun(view, id);
     if (page === "datasets") return await renderDatasets();
-    if (page === "models") return await renderModels();
+    if (page === "models") return await renderModels(view);
     return await renderRuns();
   } catch (err) { say(err.message, "error"); }
 }
@@ -102,36 +104,4 @@ async function renderDatasets() {
       ${LABELS.map((l) => html`<th>${l}</th>`)}<th>ambiguous</th><th>label revision</th></tr>${rows}</table>`);
   }
   show(view, html`<h2>Datasets</h2>${datasets.length ? tables : html`<p>No dataset versions yet.</p>`}`);
-}
-
-async function image(route) {
-  const blob = await (await api(route)).blob();  // images need the token too
-  return URL.createObjectURL(blob);
-}
-
-async function renderModels() {
-  const names = await getJson("/models");
-  const tables = [];
-  const pictures = [];
-  for (const name of names) {
-    const versions = await getJson(`/models/${path(name)}/versions`);
-    const rows = versions.map((v) => html`<tr><td>${v.version}</td><td>${v.champion ? "★ champion" : ""}</td>
-        <td>${v.tags.recipe || ""}</td><td>${v.tags.dataset}@${v.tags.dataset_version}</td>
-        <td>${v.metrics.accuracy.toFixed(4)}</td><td>${v.metrics.contact_accuracy.toFixed(4)}</td>
-        <td><code>${JSON.stringify(v.metrics.confusion_matrix)}</code></td></tr>`);
-    pictures.push(...versions.filter((v) => v.champion).map((v) => [name, v.version]));
-    tables.push(html`<h3>${name}</h3><table><tr><th>version</th><th>champion</th><th>recipe</th><th>dataset</th>
-      <th>accuracy</th><th>contact accuracy</th><th>confusion (rows: true)</th></tr>${rows}</table>`);
-  }
-  show(view, names.length ? html`<h2>Models</h2>${tables}<div id="pictures"></div>`
-    : html`<h2>Models</h2><p>No models yet.</p>`);
-  for (const [name, version] of pictures) {
-    for (const plot of ["confusion_matrix.png", "embedding_pca.png", "training_curves.png"]) {
-      const img = document.createElement("img");
-      img.className = "plot";
-      img.alt = `${name} v${version} ${plot}`;
-      img.src = await image(`/models/${path(name)}/versions/${version}/plots/${plot}`);
-      document.getElementById("pictures").append(img);
-    }
-  }
 }
