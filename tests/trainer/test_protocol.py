@@ -8,12 +8,8 @@ import random
 import numpy as np
 import pytest
 
-from api.services.datasets import build_dataset
-from api.services.ingest import ingest_path
 from dataset.schema import WindowSpec
-from dataset.versions import BuildRequest, LabelInterval
-from ingest.simulate import simulate_run, write_log
-from labeling import import_labels
+from dataset.versions import LabelInterval
 from trainer.baselines import ThresholdDetector
 from trainer.data import Windows
 from trainer.errors import TrainerError
@@ -21,6 +17,8 @@ from trainer.events import Stream, class_intervals, score_stream, streams
 from trainer.folds import assign_folds, fold_runs
 from trainer.protocol import Corpus, ProtocolSpec, run_protocol
 from trainer.stats import bootstrap, paired
+
+from .simulated import build_source_and_target
 
 RUNS = [f"run-{i:02d}" for i in range(10)]
 
@@ -196,17 +194,7 @@ def small_datasets(tmp_path_factory):
 
     root = tmp_path_factory.mktemp("protocol")
     ws = Workspace(Settings(data_dir=root / "data"))
-    for robot, seeds in (("source", (1, 2, 3)), ("target", (7,))):
-        ids = []
-        for seed in seeds:
-            sim = simulate_run(12.0, seed=seed, robot=robot)
-            path = root / f"{robot}{seed}.bag"
-            write_log(sim, path, "rosbag1")
-            (outcome,) = ingest_path(ws, path, robot=robot)
-            with ws.session() as session:
-                import_labels(session, outcome.run.run_id, sim.truth, "truth")
-            ids.append(outcome.run.run_id)
-        build_dataset(ws, BuildRequest(robot, tuple(ids)))
+    build_source_and_target(ws, root, 12.0)
     ws.close()
     return root / "data"
 
