@@ -190,7 +190,12 @@ def _protocol(
 
     from ..services.training import run_protocol
 
+    # Baselines are deterministic: one fit per fold, where a network has one per fold and seed.
+    fits = sum(spec.folds * (1 if arch == "baseline" else spec.seeds) for arch, _ in recipes)
+    bar = output.bar(fits, "model", "protocol")
+
     def show(result: Any) -> None:
+        bar.update(1)
         line = result.line()
         test = line["test"]
         accuracy = "—" if test["accuracy"] is None else f"{test['accuracy']:.4f}"
@@ -201,7 +206,10 @@ def _protocol(
             f"({line['train_seconds']:.0f} s)",
         )
 
-    summary = run_protocol(ws, name, version, recipes, spec, transfer, show)
+    try:
+        summary = run_protocol(ws, name, version, recipes, spec, transfer, show)
+    finally:
+        bar.close()
     output.emit(summary, format_table(summary["table"]))
 
 
