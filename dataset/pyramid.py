@@ -228,6 +228,11 @@ class SignalPyramid:
                 if builder.samples == 0:
                     return False
                 self.write(run_id, builder.batches(run_id))
+            except Exception:
+                # On S3 the lock is no lock: a concurrent first use may have committed first.
+                if self.has_run(run_id):
+                    return False
+                raise
             finally:
                 builder.close()
             return True
@@ -237,8 +242,12 @@ class SignalPyramid:
         table = self._table(run_id)
         if table is None:
             return pyramid_schema().empty_table()
-        where = (pc.field("level") == level) & (pc.field("t_ns") >= start_ns)
-        where = where & (pc.field("t_ns") < end_ns)
+        # A bucket's two points are stamped with its first and last sample's times: widen the
+        # range to whole buckets, or one straddling an edge loses the extreme in its other half.
+        pad = (BUCKET_GROWTH**level - 1) * self.spec.period_ns if level else 0
+        lo, hi = max(start_ns - pad, -(2**63)), min(end_ns + pad, 2**63 - 1)  # int64 times
+        where = (pc.field("level") == level) & (pc.field("t_ns") >= lo)
+        where = where & (pc.field("t_ns") < hi)
         with reading(TABLE):
             data = table.to_pyarrow_dataset().to_table(filter=where, columns=["t_ns", *CHANNELS])
         return data.sort_by("t_ns")

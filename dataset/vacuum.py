@@ -62,8 +62,17 @@ def vacuum(
     fs, base = table_filesystem(store, *parts)
     # Live files a checkpoint holds (its older JSON commits cleaned up) count as named too.
     table = store.table(*parts)
+    # file_uris() are absolute: s3://bucket/prefix/… on S3 but a bare /path/… for a local table,
+    # whose table_uri is file:///path/: strip either root.
     root = table.table_uri.rstrip("/") + "/"
-    named = named_files(fs, base) | {unquote(uri.removeprefix(root)) for uri in table.file_uris()}
+    roots = (root, root.removeprefix("file://"))
+    live = set()
+    for uri in table.file_uris():
+        path = unquote(uri)
+        for prefix in roots:
+            path = path.removeprefix(prefix)
+        live.add(path)
+    named = named_files(fs, base) | live
     cutoff = datetime.now(UTC) - timedelta(hours=retention_hours)
     found = []
     for entry in fs.get_file_info(pafs.FileSelector(base, recursive=True)):

@@ -37,5 +37,6 @@ def models_list(ws: Workspace, output: Output) -> None:
             output.emit(
                 summary,
                 f"{name} v{row['version']:<3d} {mark:8s} {summary['dataset']}@"
-                f"{summary['dataset_version']}  accuracy {summary['accuracy']:.4f}",
+                f"{summary['dataset_version']}  accuracy "
+                + ("-" if summary["accuracy"] is None else f"{summary['accuracy']:.4f}"),
             )

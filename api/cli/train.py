@@ -136,6 +136,8 @@ def sweep(
     --folds evaluate it by leave-runs-out folds beside the two baselines."""
     name, version = parse_dataset_ref(dataset_ref)
     arch_names, loss_names = _names(archs, ARCHITECTURES), _names(losses, OBJECTIVES)
+    if folds is None and (transfer_ref or not baselines or not events):
+        raise click.BadParameter("--transfer, --no-baselines and --no-events need --folds")
     if folds is not None:
         from trainer.protocol import ProtocolSpec
 

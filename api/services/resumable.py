@@ -58,7 +58,8 @@ class Resumable:
     def offset(self) -> int:
         if self.state.complete:
             return self.state.length
-        return self.body.stat().st_size if self.body.exists() else 0
+        # No body and not complete: the last PATCH has moved it to be stored and is finishing.
+        return self.body.stat().st_size if self.body.exists() else self.state.length
 
     def save(self) -> None:
         """Written aside, then renamed: a reader never sees half a state file."""
@@ -123,8 +124,15 @@ def remove(logs_dir: Path, upload: Resumable) -> None:
 
 @contextmanager
 def patching(upload: Resumable) -> Iterator[None]:
-    """One PATCH of an upload at a time, across processes: a second one is refused (409)."""
-    with (upload.folder / "lock").open("w") as lock:
+    """One PATCH of an upload at a time, across processes: a second one is refused (409).
+
+    The state is read again under the lock: another request may have finished or removed the
+    upload since it was found."""
+    try:
+        lock = (upload.folder / "lock").open("w")
+    except FileNotFoundError:  # removed (tus termination) since it was found
+        raise UnknownUploadError(f"no upload {upload.state.id}") from None
+    with lock:
         try:
             fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
@@ -132,6 +140,7 @@ def patching(upload: Resumable) -> Iterator[None]:
                 f"upload {upload.state.id} is being written by another request; retry after it"
             ) from None
         try:
+            upload.state = find(upload.folder.parent, upload.state.id).state
             yield
         finally:
             fcntl.flock(lock, fcntl.LOCK_UN)

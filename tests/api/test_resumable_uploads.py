@@ -135,6 +135,9 @@ def test_bad_requests_are_refused_and_change_nothing(live_server, tmp_path: Path
     assert old.status_code == 412 and "Tus-Resumable must be 1.0.0" in old.json()["detail"]
     no_length = httpx.post(uploads, headers=TUS | auth(tokens))
     assert no_length.status_code == 422 and "Upload-Length" in no_length.json()["detail"]
+    for length in (b"9" * 5000, b"\xb2", b"-1"):  # too long for int(), '²', a sign
+        bad = httpx.post(uploads, headers=TUS | auth(tokens) | {"Upload-Length": length})
+        assert bad.status_code == 422 and "Upload-Length" in bad.json()["detail"]
     bad_meta = httpx.post(
         uploads, headers=TUS | auth(tokens) | {"Upload-Length": "10", "Upload-Metadata": "a !!"}
     )
@@ -168,4 +171,6 @@ def test_bad_requests_are_refused_and_change_nothing(live_server, tmp_path: Path
     assert httpx.head(url, headers=TUS | auth(tokens)).status_code == 404
     assert httpx.get(url, headers=auth(tokens)).status_code == 404
     assert stored(tmp_path / "data") == set()
-    assert httpx.get(f"{uploads}/../../tokens", headers=auth(tokens)).status_code in (401, 403, 404)
+    # httpx would collapse a literal "../" before sending: encode it so the route sees it.
+    for bad in ("%2e%2e%2f%2e%2e%2ftokens", "ABC", "0" * 31):
+        assert httpx.get(f"{uploads}/{bad}", headers=auth(tokens)).status_code == 404

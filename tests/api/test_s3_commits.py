@@ -206,3 +206,24 @@ def test_a_numbered_commit_fails_when_another_writer_took_its_version(where, tmp
     assert (
         atomic_write(store, parts, window_batches(2), schema, mode="overwrite", as_version=1) == 1
     )
+
+
+def test_vacuum_keeps_live_files_named_only_by_a_checkpoint(tmp_path):
+    """Once a checkpoint holds the early commits and their JSON files are cleaned up, a live
+    data file is named by no JSON commit: vacuum must still keep it."""
+    settings = Settings(data_dir=tmp_path / "data")
+    settings.layout.ensure()
+    store = settings.table_store()
+    schema = window_schema(WindowSpec(), fixed_size=False)
+    for _ in range(2):
+        atomic_write(store, ("windows",), window_batches(1), schema, mode="append")
+    store.table("windows").create_checkpoint()
+    log = settings.layout.windows_table / "_delta_log"
+    (log / f"{0:020d}.json").unlink()  # what log-retention cleanup does after a checkpoint
+    hour_ago = time.time() - 7200
+    for part in settings.layout.windows_table.glob("*.parquet"):
+        os.utime(part, (hour_ago, hour_ago))
+    from dataset.vacuum import vacuum
+
+    assert vacuum(store, ("windows",), 1.0, dry_run=False).files == []
+    assert store.table("windows").to_pyarrow_dataset().count_rows() == 8

@@ -137,3 +137,19 @@ def test_every_level_is_chosen_somewhere(tmp_path: Path) -> None:
         seen[out["level"]] = max(out["channels"]["tau_J_1"])
     assert sorted(seen) == list(range(LEVELS + 1))
     assert set(seen.values()) == {9.0}
+
+
+def test_a_bucket_straddling_the_views_edge_keeps_its_extremes(tmp_path: Path) -> None:
+    """A bucket's max, stamped with its first sample's time, lies before the view's start while
+    the spike itself lies inside the view: reading the level must still return it."""
+    size = BUCKET_GROWTH**3
+    n = 3 * size
+    t = T0 + np.arange(n, dtype=np.int64) * P
+    x = np.zeros((n, N_CHANNELS), np.float32)
+    channel = CHANNELS.index("tau_ext_3")
+    x[size + 110, channel] = 9.0  # the maximum first, then the minimum: max stored at the start
+    x[size + 3000, channel] = -5.0
+    pyramid = store_with(tmp_path, "r", t, x)
+    view = pyramid.read("r", 3, int(t[size + 100]), int(t[2 * size + 100]))
+    values = view.column("tau_ext_3").to_numpy()
+    assert values.max() == 9.0 and values.min() == -5.0

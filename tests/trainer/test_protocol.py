@@ -232,3 +232,5 @@ def test_sweep_with_folds_on_the_command_line(small_datasets):
     refused = CliRunner().invoke(main, [*args, "--folds", "4"])
     assert refused.exit_code == 2
     assert "4 folds need at least 4 runs; the dataset has 3" in refused.output
+    without_folds = CliRunner().invoke(main, args)  # --transfer means nothing without --folds
+    assert without_folds.exit_code == 2 and "need --folds" in without_folds.output

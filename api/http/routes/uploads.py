@@ -8,6 +8,7 @@ last byte arrives the log is stored and its ingest queued exactly as ``POST /run
 
 from __future__ import annotations
 
+import re
 from typing import Any
 
 from fastapi import APIRouter, Request
@@ -54,7 +55,9 @@ def _check_version(request: Request) -> None:
 
 def _header_int(request: Request, name: str) -> int:
     value = request.headers.get(name, "")
-    if not value.isdigit():
+    # ASCII digits only, and at most 19 of them: str.isdigit takes '²' and 5,000-digit numbers,
+    # which int() then refuses with a 500.
+    if not re.fullmatch(r"[0-9]{1,19}", value):
         raise BadUploadError(f"{name} must be a non-negative integer; got {value[:32] or 'none'}")
     return int(value)
 
