@@ -14,13 +14,13 @@ RUN if [ -n "$TORCH_INDEX_URL" ]; then \
     else \
         pip install "torch==${TORCH_VERSION}"; \
     fi
-COPY pyproject.toml README.md ./
+COPY pyproject.toml README.md constraints.txt ./
 COPY dataset ./dataset
 COPY ingest ./ingest
 COPY labeling ./labeling
 COPY trainer ./trainer
 COPY api ./api
-RUN pip install ".[train]"
+RUN pip install -c constraints.txt ".[train]"
 
 RUN useradd --create-home contactlab && mkdir -p /data && chown contactlab /data
 USER contactlab

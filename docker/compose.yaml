@@ -56,8 +56,8 @@ services:
 
   mlflow:
     build:
-      context: .
-      dockerfile: mlflow.Dockerfile
+      context: ..
+      dockerfile: docker/mlflow.Dockerfile
     command: >
       mlflow server --host 0.0.0.0 --port 5000 --workers 1
       --backend-store-uri postgresql+psycopg://contactlab:contactlab@postgres:5432/mlflow

@@ -1,16 +1,13 @@
 # The MLflow tracking server of compose.yaml: the stock image has neither a PostgreSQL driver
-# nor boto3, so this one installs MLflow with both, at the versions the tests run
-# (tests/api/test_compose.py keeps these pins equal to the installed ones).
-#   docker build -f docker/mlflow.Dockerfile -t contactlab-mlflow docker
+# nor boto3, so this one installs MLflow with both, at the versions of constraints.txt, the
+# file the tests' environment is installed with (tests/api/test_compose.py checks both).
+#   docker build -f docker/mlflow.Dockerfile -t contactlab-mlflow .
 FROM python:3.11-slim
 
-ARG MLFLOW_VERSION=3.18.0
-ARG PSYCOPG_VERSION=3.3.10
-ARG BOTO3_VERSION=1.45.1
 ENV PIP_NO_CACHE_DIR=1 PYTHONUNBUFFERED=1
 
-RUN pip install "mlflow==${MLFLOW_VERSION}" "psycopg[binary]==${PSYCOPG_VERSION}" \
-        "boto3==${BOTO3_VERSION}" \
+COPY constraints.txt /tmp/constraints.txt
+RUN pip install -c /tmp/constraints.txt mlflow "psycopg[binary]" boto3 \
     && useradd --create-home mlflow
 USER mlflow
 EXPOSE 5000

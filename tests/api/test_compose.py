@@ -16,7 +16,8 @@ from api.services.settings import Settings
 from dataset.storage import s3_options_from_env
 from tests.api.test_mlflow_server import MLFLOW_ENV, MLFLOW_FLAGS
 
-DOCKER = Path(__file__).parents[2] / "docker"
+ROOT = Path(__file__).parents[2]
+DOCKER = ROOT / "docker"
 COMPOSE = yaml.safe_load((DOCKER / "compose.yaml").read_text())
 SERVICES = COMPOSE["services"]
 
@@ -65,13 +66,37 @@ def test_mlflow_has_its_own_database_and_the_server_test_s_flags():
     assert f"lab/{bucket}" in SERVICES["buckets"]["entrypoint"]
 
 
-def test_the_mlflow_image_pins_the_versions_the_tests_run():
-    args = dict(re.findall(r"ARG (\w+)=(\S+)", (DOCKER / "mlflow.Dockerfile").read_text()))
-    assert args == {
-        "MLFLOW_VERSION": version("mlflow"),
-        "PSYCOPG_VERSION": version("psycopg"),
-        "BOTO3_VERSION": version("boto3"),
+def constraints() -> dict[str, str]:
+    """constraints.txt as {distribution: version}: the one place the shared pins live."""
+    lines = (ROOT / "constraints.txt").read_text().splitlines()
+    pins = [line.split("#")[0].strip() for line in lines]
+    return {
+        re.sub(r"\[.*\]", "", name): pinned
+        for name, _, pinned in (pin.partition("==") for pin in pins if pin)
     }
+
+
+def test_both_images_install_from_the_constraints_file_and_pin_nothing_else():
+    for dockerfile in ("mlflow.Dockerfile", "Dockerfile"):
+        text = (DOCKER / dockerfile).read_text()
+        assert re.search(r"^COPY .*constraints\.txt", text, re.M), dockerfile
+        installs = re.findall(r"pip install (?:--\S+ )*(.*)", text)
+        shared = [line for line in installs if "-c" in line.split()]
+        assert shared, f"{dockerfile} installs nothing with -c constraints.txt"
+        for line in shared:
+            assert "==" not in line, f"{dockerfile} pins a version of its own: {line}"
+    mlflow_build = SERVICES["mlflow"]["build"]
+    assert (DOCKER / mlflow_build["context"] / "constraints.txt").is_file()
+
+
+def test_the_tests_run_the_versions_the_constraints_pin():
+    # .ci/run and the README's test command install with -c constraints.txt; an environment
+    # installed otherwise runs other versions than the images, and this says which.
+    pinned = constraints()
+    assert {"mlflow", "psycopg", "boto3"} <= set(pinned)
+    assert {name: version(name) for name in pinned} == pinned
+    for setup in (ROOT / ".ci" / "run", ROOT / "README.md"):
+        assert "-c constraints.txt" in setup.read_text(), setup
 
 
 def test_api_and_worker_run_the_commands_the_tests_start():
