@@ -95,9 +95,9 @@ class Normalizer:
 
     def apply(self, x: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
         """Standardised ``x``, into ``out`` (which may be ``x`` itself) or one new array."""
-        out = np.subtract(x, self.mean, out=out, dtype=np.float32)
-        out /= self.std
-        return out
+        standardised: np.ndarray = np.subtract(x, self.mean, out=out, dtype=np.float32)
+        standardised /= self.std
+        return standardised
 
 
 def carve_validation(train: Windows, fraction: float = 0.2) -> tuple[Windows, Windows]:

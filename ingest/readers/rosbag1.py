@@ -56,10 +56,9 @@ def _u64(fields: dict[str, bytes], name: str) -> int:
 
 
 def _time(value: bytes) -> int:
-    sec: int
-    nsec: int
     sec, nsec = struct.unpack("<II", value)
-    return sec * 1_000_000_000 + nsec
+    stamp: int = sec * 1_000_000_000 + nsec
+    return stamp
 
 
 @dataclass

@@ -67,7 +67,7 @@ class ContactEvent:
         """Force magnitude (N) over ``t`` (s): raised-cosine rise and fall, flat in between."""
         x = t - self.start_s
         level = np.clip(np.minimum(x / self.rise_s, (self.duration_s - x) / self.fall_s), 0, 1)
-        force = self.peak_n * (0.5 - 0.5 * np.cos(np.pi * level))
+        force: np.ndarray = self.peak_n * (0.5 - 0.5 * np.cos(np.pi * level))
         if self.kind == "intentional":  # a hand is not a fixture: slow tremor
             force *= 1 + 0.1 * np.sin(2 * np.pi * 1.7 * x)
         return force

@@ -135,4 +135,7 @@ def joint_inertia(q: np.ndarray) -> np.ndarray:
 
 def quantize_torque(tau: np.ndarray) -> np.ndarray:
     """Round to the torque sensors' 13-bit resolution and clip to their range."""
-    return np.clip(np.round(tau / TORQUE_STEP) * TORQUE_STEP, -TORQUE_RANGE, TORQUE_RANGE)
+    quantized: np.ndarray = np.clip(
+        np.round(tau / TORQUE_STEP) * TORQUE_STEP, -TORQUE_RANGE, TORQUE_RANGE
+    )
+    return quantized
