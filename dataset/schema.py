@@ -33,6 +33,8 @@ LABELS = (
     "incidental_link5",
     "incidental_link6",
 )
+NO_CONTACT = LABELS[0]
+CONTACT_LABELS = LABELS[1:]  # what a recording's "contact" flag may stand for
 # The paper's three training classes: incidental contact is a collision.
 CLASSES_3 = ("non_contact", "intentional", "collision")
 LABEL_TO_CLASS_3 = {

@@ -1,7 +1,8 @@
 """Panda logs (ROS1 bags, rosbag2 folders, MCAP files) in, 28 × 28 windows out."""
 
+from .digest import log_digest, run_id_for
 from .errors import IngestError, InvalidLogError, NoPandaTopicError, UnsupportedLogError
-from .pipeline import LogPlan, RunInfo, RunIngest, log_digest, plan_log, run_id_for
+from .pipeline import LogPlan, RunInfo, RunIngest, plan_log
 from .readers import open_log
 
 __all__ = [

@@ -17,7 +17,7 @@ from rosbags.typesys.store import Typestore
 
 from .errors import InvalidLogError, LayoutError
 from .layout import MessageLayout, derive_layout
-from .readers.base import RawBatch
+from .readers.base import ROW_DTYPE, RawBatch
 from .shapes import PandaShape
 
 VECTOR_NAMES = ("tau_J", "tau_ext", "q", "q_d", "dq", "dq_d")
@@ -145,3 +145,25 @@ class BulkDecoder:
         for i, raw in enumerate(payloads):
             stamps[i], vectors[i] = self._reference(bytes(raw))
         return DecodedBatch(stamps, vectors)
+
+
+class RowDecoder:
+    """Rows a reader has already parsed into numbers (a CSV recording's): each message is the
+    six joint vectors as 42 little-endian float64s, in VECTOR_NAMES order, with no stamp of
+    its own (the pipeline then takes the reader's time)."""
+
+    fallback_messages = 0  # nothing to fall back from: the bulk path is the only path
+
+    def decode(self, batch: RawBatch) -> DecodedBatch:
+        n = len(batch)
+        if batch.matrix is not None:
+            values = np.ascontiguousarray(batch.matrix).view(ROW_DTYPE)
+        else:
+            values = np.frombuffer(b"".join(batch.payloads()), ROW_DTYPE)
+        if values.size != n * len(VECTOR_NAMES) * N_JOINTS:
+            raise InvalidLogError(
+                f"a row holds {values.size // max(n, 1)} values, expected "
+                f"{len(VECTOR_NAMES) * N_JOINTS}"
+            )
+        vectors = values.reshape(n, len(VECTOR_NAMES), N_JOINTS).astype(np.float64)
+        return DecodedBatch(np.zeros(n, np.int64), vectors)

@@ -7,7 +7,6 @@ windows table (one commit) without ever holding the log in memory.
 
 from __future__ import annotations
 
-import hashlib
 from collections.abc import Callable, Iterator
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
@@ -18,9 +17,11 @@ import pyarrow as pa
 
 from dataset.schema import N_CHANNELS, WindowSpec, window_schema
 
-from .decode import BulkDecoder, DecodedBatch
+from .decode import BulkDecoder, DecodedBatch, RowDecoder
+from .digest import log_digest, log_size, run_id_for
 from .errors import InvalidLogError, NoPandaTopicError
 from .readers import LogReader, Topic, open_log
+from .readers.base import ROWS_ENCODING
 from .resample import Quality, Timeline, Windower
 from .shapes import (
     PandaShape,
@@ -58,6 +59,8 @@ class RunInfo:
     t_end_ns: int | None = None
     quality: Quality = field(default_factory=Quality)
     bulk_fraction: float = 0.0
+    # Intervals the log carries itself (a CSV recording's label column), as a truth file has them.
+    labels: list[dict[str, object]] = field(default_factory=list)
 
     def as_dict(self) -> dict[str, object]:
         return {
@@ -73,30 +76,6 @@ class RunInfo:
             "t_end_ns": self.t_end_ns,
             "quality": self.quality.as_dict(),
         }
-
-
-def log_digest(path: Path) -> str:
-    """sha256 over a file, or over a rosbag2 folder's files in name order."""
-    digest = hashlib.sha256()
-    files = sorted(p for p in path.rglob("*") if p.is_file()) if path.is_dir() else [path]
-    for file in files:
-        if path.is_dir():
-            digest.update(str(file.relative_to(path)).encode() + b"\0")
-        with file.open("rb") as f:
-            while chunk := f.read(1 << 22):
-                digest.update(chunk)
-    return digest.hexdigest()
-
-
-def log_size(path: Path) -> int:
-    """Bytes of a log file, or of a rosbag2 folder's files."""
-    if path.is_dir():
-        return sum(p.stat().st_size for p in path.rglob("*") if p.is_file())
-    return path.stat().st_size
-
-
-def run_id_for(digest: str, topic: str) -> str:
-    return hashlib.sha256(f"{digest}:{topic}".encode()).hexdigest()[:16]
 
 
 def panda_topics(reader: LogReader, topic: str | None) -> list[Topic]:
@@ -133,7 +112,9 @@ class RunIngest:
         self.shape: PandaShape = shape_for(topic.msgtype)  # type: ignore[assignment]
         self.source_bytes = log_size(reader.path)
 
-    def decoder(self) -> BulkDecoder:
+    def decoder(self) -> BulkDecoder | RowDecoder:
+        if self.topic.encoding == ROWS_ENCODING:
+            return RowDecoder()
         msgtype = normalize_msgtype(self.topic.msgtype)
         if self.topic.msgdef.strip():
             typestore = typestore_from_definition(msgtype, self.topic.msgdef)
@@ -142,7 +123,7 @@ class RunIngest:
         return BulkDecoder(typestore, self.shape, msgtype, self.topic.encoding)
 
     def sample_batches(
-        self, decoder: BulkDecoder, progress: Progress | None
+        self, decoder: BulkDecoder | RowDecoder, progress: Progress | None
     ) -> Iterator[tuple[np.ndarray, np.ndarray]]:
         """(times, channels) in log order, decoded per reader batch (a bag chunk, say) and
         gathered to about BATCH_MESSAGES so the timeline's numpy work amortises."""
@@ -280,20 +261,28 @@ class LogPlan:
 
 
 def plan_log(
-    path: str | Path, *, topic: str | None = None, spec: WindowSpec = WindowSpec()
+    path: str | Path,
+    *,
+    topic: str | None = None,
+    spec: WindowSpec = WindowSpec(),
+    contact_label: str | None = None,
 ) -> LogPlan:
-    """Open ``path``, choose its Panda topics and start fingerprinting it; close it after."""
+    """Open ``path``, choose its Panda topics and start fingerprinting it; close it after.
+
+    ``contact_label`` says what a log's own "contact" labels stand for (a CSV recording's
+    1s); a log that has some and is not told is refused here, before anything is stored."""
     path = Path(path)
     reader = open_log(path)
     reader.open()
     try:
         topics = panda_topics(reader, topic)
+        labels = [reader.labels(t, contact_label) for t in topics]
     except BaseException:
         reader.close()
         raise
     digest = _HASHER.submit(log_digest, path)
     runs = []
-    for t in topics:
+    for t, carried in zip(topics, labels, strict=True):
         info = RunInfo(
             run_id="",  # set by LogPlan.resolve once the digest is known
             source=str(path.resolve()),
@@ -302,6 +291,7 @@ def plan_log(
             msgtype=normalize_msgtype(t.msgtype),
             digest="",
             messages_expected=t.count,
+            labels=carried,
         )
         runs.append(RunIngest(reader, t, info, spec))
     return LogPlan(reader, runs, digest)

@@ -64,7 +64,13 @@ FRANKA_ROBOT_STATE = PandaShape(  # franka_ros2: joint vectors nested in sensor_
 )
 # frankapy's franka-interface (ROS1) names the vectors as franka_ros does.
 FRANKAPY_ROBOT_STATE = replace(FRANKA_STATE, msgtype="franka_interface_msgs/msg/RobotState")
-SHAPES = {s.msgtype: s for s in (FRANKA_STATE, FRANKA_ROBOT_STATE, FRANKAPY_ROBOT_STATE)}
+# The paper's authors' CSV recordings name their columns as franka_ros names the fields
+# (tau_J0…tau_J6, q0…, …), but for tau_ext. Not a ROS message (ros_version 0): their reader
+# hands on rows already parsed into numbers.
+CSV_ROW = replace(
+    FRANKA_STATE, msgtype="contactInterpretation/msg/LabeledRow", ros_version=0, tau_ext="tau_ext"
+)
+SHAPES = {s.msgtype: s for s in (FRANKA_STATE, FRANKA_ROBOT_STATE, FRANKAPY_ROBOT_STATE, CSV_ROW)}
 
 
 def normalize_msgtype(name: str) -> str:

@@ -15,6 +15,10 @@ from api.services.workspace import Workspace
 from ingest.simulate import SimulatedRun, simulate_run, write_log
 
 SUFFIX = {"rosbag1": ".bag", "mcap": ".mcap", "rosbag2": ""}
+# The two real Panda recordings beside the repository (shared/real-sample, see its README),
+# with the label a 1 in each one's label column stands for (a contact on the file's link).
+REAL_SAMPLE = Path(__file__).resolve().parents[2] / "shared" / "real-sample"
+REAL_FILES = {"link5_c2_5.csv": "incidental_link5", "link6_b2_4.csv": "incidental_link6"}
 
 # Automatic retraining stays off unless a test turns it on (tests/api/test_retrain.py does):
 # a retrain firing in the background of an unrelated test would change what it sees.
@@ -31,6 +35,14 @@ LOG_VARIANTS = {
     "mcap-cdr-unchunked": ("mcap", {"compression": "none"}),
     "mcap-ros1": ("mcap", {"encoding": "ros1"}),
 }
+
+
+def real_sample(name: str) -> Path:
+    """One of the real recordings; the test is skipped where the folder is not checked out."""
+    path = REAL_SAMPLE / name
+    if not path.is_file():
+        pytest.skip(f"{path} is not here (the real sample lies beside the repository)")
+    return path
 
 
 @pytest.fixture(scope="session")

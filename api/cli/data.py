@@ -9,6 +9,7 @@ import click
 import pyarrow.parquet as pq
 
 from dataset import WindowSpec
+from dataset.schema import CONTACT_LABELS
 from labeling import list_runs, require_run
 
 from ..services.ingest import ingest_path, run_summary
@@ -149,6 +150,12 @@ def simulate_campaign(settings: Settings, output: Output, **opts: Any) -> None:
     show_default=True,
     help="Samples between window starts.",
 )
+@click.option(
+    "--contact-label",
+    type=click.Choice(CONTACT_LABELS),
+    default=None,
+    help="The label a 1 in a CSV recording's label column stands for (its 0s: non_contact).",
+)
 @with_workspace
 def ingest(
     ws: Workspace,
@@ -157,12 +164,16 @@ def ingest(
     robot: str,
     topic: str | None,
     stride: int,
+    contact_label: str | None,
 ) -> None:
-    """Ingest Panda logs (ROS1 bags, rosbag2 folders, MCAP files) into the windows table."""
+    """Ingest Panda logs (ROS1 bags, rosbag2 folders, MCAP files, the paper's authors' CSV
+    recordings with their labels) into the windows table."""
     if ws.settings.ray_address and len(paths) > 1:
         from ..services.ingest import ingest_many_on_ray
 
-        for summary in ingest_many_on_ray(ws, list(paths), topic=topic, robot=robot, stride=stride):
+        for summary in ingest_many_on_ray(
+            ws, list(paths), topic=topic, robot=robot, stride=stride, contact_label=contact_label
+        ):
             output.emit(
                 summary,
                 f"ingested run {summary['run_id']} ({summary['topic']}, "
@@ -177,13 +188,16 @@ def ingest(
             robot=robot,
             spec=WindowSpec(stride=stride),
             progress=output.ingest_bar,
+            contact_label=contact_label,
         ):
             summary = run_summary(outcome.run) | {"created": outcome.created}
+            summary |= {"labels_added": outcome.labels_added}
             verb = "ingested" if outcome.created else "already ingested"
+            labelled = f", {outcome.labels_added} labels" if outcome.labels_added else ""
             output.emit(
                 summary,
                 f"{verb} {path}: run {outcome.run.run_id} "
-                f"({outcome.run.topic}, {outcome.run.windows} windows)",
+                f"({outcome.run.topic}, {outcome.run.windows} windows{labelled})",
             )
 
 

@@ -29,7 +29,8 @@ from ..services.uploads import (
 )
 from ..services.workspace import Workspace
 
-FIELDS = {"robot": 64, "topic": 256}  # the form's text fields and their longest values
+# The form's text fields and their longest values.
+FIELDS = {"robot": 64, "topic": 256, "contact_label": 64}
 
 
 async def receive_upload(request: Request, logs_dir: Path, limit_bytes: int) -> Received:

@@ -47,9 +47,11 @@ class IngestJob:
     topic: str | None = None
     log_uri: str | None = None  # on S3: where a worker on another machine fetches the log
     log_entry: str | None = None
+    contact_label: str | None = None  # what a CSV recording's 1s stand for
 
     def key(self) -> str:
-        return f"{self.digest}:{self.robot}:{self.topic}"
+        label = f":{self.contact_label}" if self.contact_label else ""  # old keys unchanged
+        return f"{self.digest}:{self.robot}:{self.topic}{label}"
 
     def params(self) -> dict[str, Any]:
         return asdict(self)

@@ -222,6 +222,7 @@ class Worker:
             topic=job.topic,
             robot=job.robot,
             progress=self._progress(job_id),
+            contact_label=job.contact_label,
         )
         return {
             "run_ids": [o.run.run_id for o in outcomes],

@@ -14,12 +14,14 @@ import pyarrow as pa
 from dataset import WindowSpec
 from dataset.pyramid import PyramidBuilder, SignalPyramid
 from ingest import IngestError, LogPlan, RunIngest, plan_log
-from labeling import Run, add_run, get_run
+from labeling import Run, add_run, get_run, import_labels
 
 from .workspace import Workspace
 
 # Windows held while waiting for the digest: bounded, so a slow disk never means unbounded memory.
 PREFETCH_BYTES = 64 << 20
+# Who added the labels a log carries itself (a CSV recording's): as ``label import`` names it.
+CARRIED_LABELS_ANNOTATOR = "import"
 
 ProgressFactory = Callable[[RunIngest], Callable[[int], None] | None]
 
@@ -28,6 +30,7 @@ ProgressFactory = Callable[[RunIngest], Callable[[int], None] | None]
 class IngestOutcome:
     run: Run
     created: bool  # False: the same log and topic were ingested before; nothing changed
+    labels_added: int = 0  # the intervals the log carried itself (a CSV recording's)
 
 
 def ingest_path(
@@ -38,10 +41,12 @@ def ingest_path(
     robot: str = "panda",
     spec: WindowSpec = WindowSpec(),
     progress: ProgressFactory | None = None,
+    contact_label: str | None = None,
 ) -> list[IngestOutcome]:
-    """Ingest every Panda topic of one log. A failure leaves table and runs as they were."""
+    """Ingest every Panda topic of one log, with the labels it carries (a CSV recording's,
+    ``contact_label`` naming its 1s). A failure leaves table, runs and labels as they were."""
     try:
-        plan = plan_log(path, topic=topic, spec=spec)
+        plan = plan_log(path, topic=topic, spec=spec, contact_label=contact_label)
         try:
             return [
                 _ingest_run(ws, plan, job, robot, progress(job) if progress else None)
@@ -69,7 +74,7 @@ def _ingest_run(
     with ws.session() as session:
         existing = get_run(session, info.run_id)
     if existing is not None:
-        windows.close()
+        windows.close()  # its labels too are as they were: edited since, perhaps, and kept so
         return IngestOutcome(existing, created=False)
     # Windows without a run row are what a killed ingest leaves; start clean.
     if ws.windows.run_window_count(info.run_id):
@@ -83,15 +88,16 @@ def _ingest_run(
         # and both are removed again if either the pyramid or the row fails.
         try:
             pyramid.write(info.run_id, builder.batches(info.run_id))
-            with ws.session() as session:
+            with ws.session() as session:  # the run and its carried labels: one transaction
                 run = add_run(session, _run_row(ws, job, robot, version))
+                added = import_labels(session, info.run_id, info.labels, CARRIED_LABELS_ANNOTATOR)
         except BaseException:
             ws.windows.delete_run(info.run_id)
             pyramid.delete_run(info.run_id)
             raise
     finally:
         builder.close()
-    return IngestOutcome(run, created=True)
+    return IngestOutcome(run, created=True, labels_added=len(added))
 
 
 def _prefetch(windows: Iterator[pa.RecordBatch], digest: Future[str]) -> list[pa.RecordBatch]:
@@ -153,14 +159,26 @@ def run_summary(run: Run) -> dict[str, object]:
 
 
 def ingest_on_worker(
-    settings_json: str, path: str, topic: str | None, robot: str, stride: int
+    settings_json: str,
+    path: str,
+    topic: str | None,
+    robot: str,
+    stride: int,
+    contact_label: str | None = None,
 ) -> list[dict[str, object]]:
     """One log's ingest, in whatever process runs it (a Ray task); returns run summaries."""
     from .settings import Settings
 
     ws = Workspace(Settings.model_validate_json(settings_json))
     try:
-        outcomes = ingest_path(ws, path, topic=topic, robot=robot, spec=WindowSpec(stride=stride))
+        outcomes = ingest_path(
+            ws,
+            path,
+            topic=topic,
+            robot=robot,
+            spec=WindowSpec(stride=stride),
+            contact_label=contact_label,
+        )
         return [
             run_summary(o.run) | {"created": o.created, "worker_pid": os.getpid()} for o in outcomes
         ]
@@ -169,7 +187,13 @@ def ingest_on_worker(
 
 
 def ingest_many_on_ray(
-    ws: Workspace, paths: list[Path], *, topic: str | None, robot: str, stride: int
+    ws: Workspace,
+    paths: list[Path],
+    *,
+    topic: str | None,
+    robot: str,
+    stride: int,
+    contact_label: str | None = None,
 ) -> Iterator[dict[str, object]]:
     """Bulk ingest as Ray tasks, one log each (``CONTACTLAB_RAY_ADDRESS``), in completion order.
 
@@ -185,7 +209,10 @@ def ingest_many_on_ray(
     aws = {k: v for k, v in os.environ.items() if k.startswith("AWS_")}
     task = ray.remote(num_cpus=1, runtime_env={"env_vars": aws} if aws else None)(ingest_on_worker)
     settings_json = ws.settings.model_dump_json()
-    pending = [task.remote(settings_json, str(p.resolve()), topic, robot, stride) for p in paths]
+    pending = [
+        task.remote(settings_json, str(p.resolve()), topic, robot, stride, contact_label)
+        for p in paths
+    ]
     while pending:
         done, pending = ray.wait(pending, num_returns=1)
         yield from ray.get(done[0])

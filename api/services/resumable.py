@@ -29,7 +29,7 @@ from .errors import UnknownUploadError, UploadOffsetError, UploadTooLargeError
 from .uploads import CHUNK, BadUploadError, Received, new_staging
 
 TUS_PREFIX = ".tus-"
-METADATA_LIMITS = {"filename": 255, "robot": 64, "topic": 256}
+METADATA_LIMITS = {"filename": 255, "robot": 64, "topic": 256, "contact_label": 64}
 _ID = re.compile(r"[0-9a-f]{32}")
 
 
@@ -192,5 +192,7 @@ def staged_for_store(logs_dir: Path, upload: Resumable) -> Received:
     with body.open("rb") as f:
         while chunk := f.read(CHUNK * 4):
             digest.update(chunk)
-    fields = {k: v for k, v in upload.state.metadata.items() if k in ("robot", "topic")}
+    fields = {
+        k: v for k, v in upload.state.metadata.items() if k in METADATA_LIMITS and k != "filename"
+    }
     return Received(staging, body, digest.hexdigest(), fields)

@@ -25,12 +25,13 @@ from dataset.storage import copy_to_store
 from ingest import open_log
 from ingest.errors import UnsupportedLogError
 from ingest.pipeline import panda_topics
-from ingest.readers import MCAP_MAGIC, ROSBAG1_MAGIC
+from ingest.readers import MCAP_MAGIC, ROSBAG1_MAGIC, SNIFF_BYTES, csv_header_line
 
 from .errors import UploadTooLargeError
 from .workspace import Workspace
 
 CHUNK = 1 << 20
+SINGLE_FILES = ("bag", "mcap", "csv")  # stored as logs/<digest>.<kind>; the others unpack
 STAGING_PREFIX = ".incoming-"
 
 
@@ -75,11 +76,14 @@ def stored_for_ingest(ws: Workspace, received: Received) -> dict[str, Any]:
     settings = ws.settings
     robot = received.fields.get("robot") or "panda"
     topic = received.fields.get("topic") or None
+    contact_label = received.fields.get("contact_label") or None
     limits = ArchiveLimits(
         settings.archive_size_factor * settings.upload_limit_bytes, settings.archive_max_files
     )
-    stored = store_upload(received, settings.layout.logs_dir, limits, topic)
+    stored = store_upload(received, settings.layout.logs_dir, limits, topic, contact_label)
     params = {"path": str(stored.path), "robot": robot, "topic": topic, "digest": stored.digest}
+    if contact_label is not None:
+        params["contact_label"] = contact_label
     if settings.storage_url and not ws.tables.is_local:
         uri = f"{settings.storage_url.rstrip('/')}/logs/{stored.entry.name}"
         if stored.created:
@@ -89,7 +93,11 @@ def stored_for_ingest(ws: Workspace, received: Received) -> dict[str, Any]:
 
 
 def store_upload(
-    received: Received, logs_dir: Path, limits: ArchiveLimits, topic: str | None
+    received: Received,
+    logs_dir: Path,
+    limits: ArchiveLimits,
+    topic: str | None,
+    contact_label: str | None = None,
 ) -> StoredLog:
     """Unpack and check the log in staging, then move it into the store (once, atomically).
 
@@ -98,7 +106,7 @@ def store_upload(
     staging, name = received.staging, received.digest
     try:
         kind = sniff(received.body)
-        if kind in ("bag", "mcap"):
+        if kind in SINGLE_FILES:
             entry, staged = logs_dir / f"{name}.{kind}", staging / f"{name}.{kind}"
             received.body.rename(staged)
         else:
@@ -107,21 +115,23 @@ def store_upload(
                 unpack(received.body, kind, staged, limits)
             received.body.unlink()
         if entry.exists():  # stored before: check it as it is, never touch it
-            path = entry if kind in ("bag", "mcap") else rosbag2_root(entry)
-            check_log(path, topic)
+            path = entry if kind in SINGLE_FILES else rosbag2_root(entry)
+            check_log(path, topic, contact_label)
             return StoredLog(path, entry, name, created=False)
-        root = staged if kind in ("bag", "mcap") else rosbag2_root(staged)
-        check_log(root, topic)
+        root = staged if kind in SINGLE_FILES else rosbag2_root(staged)
+        check_log(root, topic, contact_label)
         created = _place(staged, entry)
         return StoredLog(entry / root.relative_to(staged), entry, name, created)
     finally:
         remove_staging(staging, logs_dir)
 
 
-def check_log(path: Path, topic: str | None) -> None:
-    """A quick look, so a log that cannot be ingested is refused now rather than queued."""
+def check_log(path: Path, topic: str | None, contact_label: str | None = None) -> None:
+    """A quick look, so a log that cannot be ingested is refused now rather than queued: its
+    Panda topics, and the labels it carries (a CSV recording's, read whole: they are small)."""
     with open_log(path) as reader:
-        panda_topics(reader, topic)
+        for found in panda_topics(reader, topic):
+            reader.labels(found, contact_label)
 
 
 def _place(staged: Path, entry: Path) -> bool:
@@ -162,7 +172,7 @@ def remove_partial_uploads(logs_dir: Path) -> None:
 
 def sniff(path: Path) -> str:
     with path.open("rb") as f:
-        head = f.read(512)
+        head = f.read(SNIFF_BYTES)
     if head.startswith(ROSBAG1_MAGIC):
         return "bag"
     if head.startswith(MCAP_MAGIC):
@@ -171,10 +181,13 @@ def sniff(path: Path) -> str:
         return "zip"
     if len(head) >= 262 and head[257:262] == b"ustar":
         return "tar"
+    if csv_header_line(head) is not None:  # which CSV layout, check_log says
+        return "csv"
     if not head:
         raise UnsupportedLogError("the upload is empty")
     raise UnsupportedLogError(
-        "not a ROS1 bag (.bag), an MCAP file (.mcap) or a rosbag2 folder as .zip/.tar"
+        "not a ROS1 bag (.bag), an MCAP file (.mcap), a rosbag2 folder as .zip/.tar or the "
+        "authors' CSV recording (.csv)"
     )
 
 

@@ -13,6 +13,10 @@ import numpy as np
 from ..errors import ReaderNotOpenError
 
 T = TypeVar("T")
+# Topic.encoding of messages a reader has already parsed into numbers (a CSV recording's):
+# each is one row of float64s in this byte order.
+ROWS_ENCODING = "rows"
+ROW_DTYPE = np.dtype("<f8")
 
 
 @dataclass(frozen=True)
@@ -20,7 +24,7 @@ class Topic:
     name: str
     msgtype: str  # as the log spells it
     msgdef: str  # embedded definition text; "" when the log has none
-    encoding: str  # "ros1" or "cdr"
+    encoding: str  # "ros1", "cdr" or ROWS_ENCODING
     count: int
 
 
@@ -67,6 +71,12 @@ class LogReader(Protocol):
         """The same messages in batches; readers that can skip per-message work override it."""
         ...
 
+    def labels(self, topic: Topic, contact_label: str | None) -> list[dict[str, object]]:
+        """Label intervals the log itself carries (a CSV recording's label column); [] if none.
+
+        ``contact_label`` names the label that the log's "contact" flag stands for."""
+        ...
+
     def __enter__(self) -> Self: ...
 
     def __exit__(
@@ -102,6 +112,9 @@ class ReaderBase:
                 times, payloads = [], []
         if times:
             yield RawBatch(np.array(times, np.int64), payloads)
+
+    def labels(self, topic: Topic, contact_label: str | None) -> list[dict[str, object]]:
+        return []  # ROS logs carry no labels
 
     def open(self) -> None:
         raise NotImplementedError

@@ -9,6 +9,7 @@ from fastapi.responses import Response
 from starlette.concurrency import run_in_threadpool
 
 from dataset.pyramid import SignalPyramid
+from dataset.schema import CONTACT_LABELS
 from dataset.signals import run_signals
 from labeling import (
     Run,
@@ -73,10 +74,16 @@ UPLOAD_SCHEMA = {
         "file": {
             "type": "string",
             "format": "binary",
-            "description": ".bag, .mcap, or a rosbag2 folder as .zip/.tar",
+            "description": ".bag, .mcap, a rosbag2 folder as .zip/.tar, or a .csv recording "
+            "of the paper's authors (its label column becomes the run's labels)",
         },
         "robot": {"type": "string", "maxLength": FIELDS["robot"], "default": "panda"},
         "topic": {"type": "string", "maxLength": FIELDS["topic"]},
+        "contact_label": {
+            "type": "string",
+            "enum": list(CONTACT_LABELS),
+            "description": "what a 1 in a .csv recording's label column stands for",
+        },
     },
 }
 UPLOAD_FORM = {

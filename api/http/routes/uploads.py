@@ -92,8 +92,8 @@ def tus_options(ws: WorkspaceDep) -> Response:
 )
 def create_upload(request: Request, ws: WorkspaceDep, _: Labeler) -> Response:
     """Create an upload of ``Upload-Length`` bytes (headers ``Tus-Resumable: 1.0.0``,
-    ``Upload-Length``, ``Upload-Metadata``: base64 ``filename`` and optionally ``robot`` and
-    ``topic``, as in ``POST /runs``); over the upload limit: 413."""
+    ``Upload-Length``, ``Upload-Metadata``: base64 ``filename`` and optionally ``robot``,
+    ``topic`` and ``contact_label``, as in ``POST /runs``); over the upload limit: 413."""
     _check_version(request)
     length = _header_int(request, "Upload-Length")
     metadata = resumable.parse_metadata(request.headers.get("upload-metadata", ""))
