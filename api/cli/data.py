@@ -17,8 +17,10 @@ from ..services.settings import Settings
 from ..services.workspace import Workspace
 from .main import Output, common, main, with_workspace
 
-FORMATS = ("rosbag1", "rosbag2", "mcap")  # as ingest.simulate names them (not imported: numpy
-ROBOTS = ("source", "target")  # and scipy would load for every command); a test keeps them equal
+# As ingest.simulate names them (not imported: numpy and scipy would load for every command);
+# a test keeps them equal.
+FORMATS = ("rosbag1", "rosbag2", "mcap")
+ROBOTS = ("source", "target", "random")
 
 
 @main.command()
@@ -32,7 +34,13 @@ ROBOTS = ("source", "target")  # and scipy would load for every command); a test
     help="Seconds of robot time.",
 )
 @click.option("--seed", type=int, default=0, show_default=True)
-@click.option("--robot", type=click.Choice(ROBOTS), default="source", show_default=True)
+@click.option(
+    "--robot",
+    type=click.Choice(ROBOTS),
+    default="source",
+    show_default=True,
+    help="random: an arm drawn from --seed (see the README's Randomised robots).",
+)
 @click.option(
     "--rate",
     type=click.FloatRange(min=50, max=5000),
@@ -99,9 +107,17 @@ def simulate(settings: Settings, output: Output, **opts: Any) -> None:
 
 @main.command("simulate-campaign")
 @click.argument("out", type=click.Path(path_type=Path))
-@click.option("--robot", type=click.Choice(ROBOTS), required=True)
 @click.option(
-    "--runs", type=int, default=None, help="Logs to write [default: source 10, target 8]."
+    "--robot",
+    type=click.Choice(ROBOTS),
+    required=True,
+    help="random: every log its own arm and task, drawn from its seed, in the manifest.",
+)
+@click.option(
+    "--runs",
+    type=int,
+    default=None,
+    help="Logs to write [default: source 10, target 8, random 10].",
 )
 @click.option("--duration", type=float, default=120.0, show_default=True, help="Seconds per log.")
 @click.option("--seed", type=int, default=0, show_default=True, help="Log i gets seed K*10000+i.")

@@ -7,7 +7,8 @@ is written under a hidden name and renamed when complete, and ``manifest.json`` 
 so an interrupted campaign leaves no file that looks finished.
 
 The standard benchmark campaigns are the defaults: a source campaign of 10 × 120 s (seed 0:
-about 180 events per contact class) and a target campaign of 8 × 120 s.
+about 180 events per contact class) and a target campaign of 8 × 120 s. A ``random`` campaign
+gives every log its own arm and task (``randomised``), recorded in the log's manifest entry.
 """
 
 from __future__ import annotations
@@ -20,11 +21,12 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 
 from .errors import CampaignError
-from .profiles import PROFILES
+from .profiles import RANDOM, ROBOTS
+from .randomised import random_task
 from .scenario import plan_run
 from .writers import FORMATS, write_log, write_truth
 
-DEFAULT_RUNS = {"source": 10, "target": 8}
+DEFAULT_RUNS = {"source": 10, "target": 8, RANDOM: 10}
 DEFAULT_DURATION_S = 120.0
 SEED_STRIDE = 10_000
 SUFFIX = {"rosbag1": ".bag", "rosbag2": "", "mcap": ".mcap"}
@@ -42,8 +44,8 @@ class CampaignSpec:
     rate_hz: float = 1000.0
 
     def validate(self) -> None:
-        if self.robot not in PROFILES:
-            raise CampaignError(f"unknown robot {self.robot!r}; choose from {', '.join(PROFILES)}")
+        if self.robot not in ROBOTS:
+            raise CampaignError(f"unknown robot {self.robot!r}; choose from {', '.join(ROBOTS)}")
         if not 1 <= self.runs < SEED_STRIDE:
             raise CampaignError(f"--runs must be between 1 and {SEED_STRIDE - 1}, not {self.runs}")
         if not self.duration_s >= 5:  # NaN too
@@ -69,8 +71,14 @@ def write_campaign(
     for i in range(spec.runs):
         seed, fmt = spec.seed * SEED_STRIDE + i, spec.formats[i % len(spec.formats)]
         name = f"{spec.robot}-{i:03d}{SUFFIX[fmt]}"
+        task = random_task(seed) if spec.robot == RANDOM else "pick_place"
         sim = plan_run(
-            spec.duration_s, seed=seed, robot=spec.robot, rate_hz=spec.rate_hz, held=spec.held
+            spec.duration_s,
+            seed=seed,
+            robot=spec.robot,
+            rate_hz=spec.rate_hz,
+            held=spec.held,
+            task=task,
         )
         partial = out / f".{name}.partial"
         shutil.rmtree(partial, ignore_errors=True)
@@ -90,6 +98,8 @@ def write_campaign(
             "messages": messages,
             "events": {"intentional": counts["intentional"], "incidental": counts["incidental"]},
         }
+        if spec.robot == RANDOM:  # the arm it was drawn: enough to simulate it again
+            entry |= {"task": task, "profile": asdict(sim.profile)}
         logs.append(entry)
         yield entry
     totals = Counter[str]()

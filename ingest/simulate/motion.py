@@ -1,6 +1,7 @@
 """The arm's desired motion: minimum-jerk joint segments between pick and place poses.
 
-Peak joint speeds stay under the paper's 0.7 rad/s; ``task="hold"`` holds the ready pose.
+Peak joint speeds stay under the paper's 0.7 rad/s; ``task="hold"`` holds the profile's home
+pose (the ready pose, but for a randomised robot's).
 """
 
 from __future__ import annotations
@@ -28,7 +29,7 @@ def plan_segments(
     duration_s: float, profile: RobotProfile, rng: np.random.Generator, task: str
 ) -> list[Segment]:
     """Minimum-jerk segments of a repeated pick-and-place cycle (one still one for "hold")."""
-    ready = panda.Q_READY
+    ready = np.array(profile.home)
     if task == "hold":
         return [(0.0, 1.0, ready, ready)]
     pick, place = ready + np.array(profile.pick), ready + np.array(profile.place)

@@ -1,10 +1,16 @@
-"""The two simulated Pandas: what differs between two arms of the same type."""
+"""The simulated Pandas: what differs between two arms of the same type.
+
+``PROFILES`` are the two fixed arms of the benchmarks (source and target); ``RANDOM`` names a
+robot drawn afresh from each run's seed (``randomised.random_profile``).
+"""
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 
-__all__ = ["PROFILES", "RobotProfile"]
+from .panda import Q_READY
+
+__all__ = ["PROFILES", "RANDOM", "ROBOTS", "RobotProfile", "robot_key"]
 
 
 @dataclass(frozen=True)
@@ -29,6 +35,7 @@ class RobotProfile:
     pick: tuple[float, ...]  # joint offsets from the ready pose
     place: tuple[float, ...]
     dwell_s: tuple[float, float]  # grasp/release pause range
+    home: tuple[float, ...] = tuple(float(v) for v in Q_READY)  # held, and the cycle's start
 
 
 PROFILES = {
@@ -73,3 +80,12 @@ PROFILES = {
         dwell_s=(0.1, 0.4),
     ),
 }
+
+RANDOM = "random"
+ROBOTS = (*PROFILES, RANDOM)  # what ``--robot`` offers
+
+
+def robot_key(name: str) -> int:
+    """The robot's part of every random stream's key: the same seed on two robots gives two
+    independent runs (a random robot is one more robot, its draw keyed by the seed too)."""
+    return list(ROBOTS).index(name)

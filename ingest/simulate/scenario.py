@@ -22,7 +22,8 @@ import numpy as np
 
 from .contacts import ground_truth, place_contacts, schedule_contacts
 from .motion import plan_segments
-from .profiles import PROFILES
+from .profiles import PROFILES, RANDOM, ROBOTS, robot_key
+from .randomised import random_profile
 from .simulation import SimulatedRun, Simulation
 
 __all__ = ["TASKS", "RunOptions", "plan_run", "simulate_run"]
@@ -42,16 +43,18 @@ def plan_run(
     held: bool = False,
     payload_error_kg: float = 0.0,
 ) -> Simulation:
-    """Plan ``duration_s`` seconds; ``pauses`` are (start, length) s of recording gaps."""
-    if robot not in PROFILES:
-        raise ValueError(f"unknown robot profile {robot!r}; choose from {', '.join(PROFILES)}")
+    """Plan ``duration_s`` seconds; ``pauses`` are (start, length) s of recording gaps.
+
+    ``robot``: one of ``PROFILES``, or ``"random"`` for an arm drawn from ``seed``."""
+    if robot not in ROBOTS:
+        raise ValueError(f"unknown robot profile {robot!r}; choose from {', '.join(ROBOTS)}")
     if task not in TASKS:
         raise ValueError(f"unknown task {task!r}; choose from {', '.join(TASKS)}")
     if duration_s <= 0 or rate_hz <= 0:
         raise ValueError("duration and rate must be positive")
-    profile = PROFILES[robot]
+    profile = random_profile(seed) if robot == RANDOM else PROFILES[robot]
     # The robot is part of the key: the same seed on two robots gives two independent runs.
-    key = (seed, list(PROFILES).index(robot))
+    key = (seed, robot_key(robot))
     rng = np.random.default_rng([*key, 0])
     segments = plan_segments(duration_s, profile, rng, task)
     events = schedule_contacts(duration_s, rng, task)

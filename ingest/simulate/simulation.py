@@ -20,7 +20,7 @@ from scipy import signal
 from . import panda
 from .contacts import ContactEvent, contact_torque
 from .motion import Segment, trajectory
-from .profiles import PROFILES, RobotProfile
+from .profiles import RobotProfile, robot_key
 
 __all__ = ["ARRAYS", "CHUNK_SAMPLES", "SimulatedRun", "Simulation"]
 
@@ -104,7 +104,7 @@ class Simulation:
     @property
     def key(self) -> tuple[int, int]:
         """The random streams' root: the seed and the robot."""
-        return self.seed, list(PROFILES).index(self.profile.name)
+        return self.seed, robot_key(self.profile.name)
 
     @property
     def samples(self) -> int:
@@ -113,7 +113,7 @@ class Simulation:
     def chunks(self, size: int = CHUNK_SAMPLES) -> Iterator[SimulatedRun]:
         """The run's messages in log order, about ``size`` at a time (no events or truth)."""
         p, dt, n = self.profile, 1.0 / self.rate_hz, self.samples
-        inertia = panda.joint_inertia(panda.Q_READY)
+        inertia = panda.joint_inertia(np.array(p.home))
         err_filters = _error_filters(p, inertia, dt)
         err_state = [[np.zeros(max(len(a), len(b)) - 1) for b, a in f] for f in err_filters]
         ext_b, ext_a = signal.butter(1, EXT_FILTER_HZ, fs=self.rate_hz)

@@ -39,8 +39,8 @@ def test_the_cli_and_the_http_schema_offer_exactly_the_vocabulary() -> None:
 
 
 def test_the_simulate_command_offers_the_simulators_formats_and_robots() -> None:
-    from ingest.simulate import FORMATS, PROFILES
+    from ingest.simulate import FORMATS, ROBOTS
 
     assert choices("simulate", "fmt") == list(FORMATS)
-    assert choices("simulate", "robot") == list(PROFILES)
+    assert choices("simulate", "robot") == list(ROBOTS)
     assert choices("evaluate", "split") == list(SPLITS)
