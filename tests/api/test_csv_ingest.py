@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import httpx
 import numpy as np
 import pytest
 
@@ -145,3 +146,21 @@ def test_post_runs_refuses_a_bad_csv_with_its_reason(case, api, tmp_path, data_d
     assert not [p for p in (data_dir / "logs").iterdir() if not p.name.startswith(".")]
     assert api("GET", "/runs", role="viewer").json() == []
     assert api("GET", "/jobs", role="viewer").json() == []
+
+
+@pytest.mark.parametrize("database_url", ["sqlite"], indirect=True)
+def test_a_resumable_upload_carries_the_contact_label(live_server):
+    from tests.api.test_resumable_uploads import create, finished, patch
+
+    base, tokens = live_server
+    body = real_sample(LINK5).read_bytes()
+    url = create(base, tokens, len(body), filename=LINK5, contact_label=REAL_FILES[LINK5])
+    assert patch(url, tokens, 0, body).status_code == 204
+    job = finished(base, url, tokens)
+    assert job["state"] == "succeeded", job
+    (run,) = job["result"]["runs"]
+    labels = httpx.get(
+        f"{base}/api/v1/runs/{run['run_id']}/labels",
+        headers={"Authorization": f"Bearer {tokens['viewer']}"},
+    ).json()
+    assert {i["label"] for i in labels} == {"non_contact", REAL_FILES[LINK5]}
