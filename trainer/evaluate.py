@@ -92,13 +92,11 @@ def metrics(y_true: np.ndarray, y_pred: np.ndarray, classes: tuple[str, ...]) ->
 
 
 def plot_confusion(result: dict[str, Any], path: Path, title: str) -> Path:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from matplotlib.figure import Figure  # not pyplot: no GUI state, and quicker to import
 
     matrix = np.array(result["confusion_matrix"])
-    fig, ax = plt.subplots(figsize=(4.8, 4.2))
+    fig = Figure(figsize=(4.8, 4.2))
+    ax = fig.subplots()
     ax.imshow(matrix, cmap="Blues")
     ax.set_xticks(range(len(result["classes"])), result["classes"], rotation=35, ha="right")
     ax.set_yticks(range(len(result["classes"])), result["classes"])
@@ -116,7 +114,6 @@ def plot_confusion(result: dict[str, Any], path: Path, title: str) -> Path:
     ax.set_title(title)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
-    plt.close(fig)
     return path
 
 
@@ -124,15 +121,13 @@ def plot_embedding(
     embeddings: np.ndarray, y: np.ndarray, classes: tuple[str, ...], path: Path, title: str
 ) -> Path:
     """PCA of the test embeddings coloured by class (the paper's Fig. 5)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from matplotlib.figure import Figure  # not pyplot: no GUI state, and quicker to import
 
     centred = embeddings - embeddings.mean(axis=0)
     _, _, vt = np.linalg.svd(centred, full_matrices=False)
     xy = centred @ vt[:2].T
-    fig, ax = plt.subplots(figsize=(5, 4.2))
+    fig = Figure(figsize=(5, 4.2))
+    ax = fig.subplots()
     for i, name in enumerate(classes):
         sel = y == i
         if sel.any():
@@ -143,17 +138,14 @@ def plot_embedding(
     ax.set_title(title)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
-    plt.close(fig)
     return path
 
 
 def plot_curves(history: dict[str, list[float]], path: Path, title: str) -> Path:
-    import matplotlib
+    from matplotlib.figure import Figure  # not pyplot: no GUI state, and quicker to import
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, (left, right) = plt.subplots(1, 2, figsize=(8, 3.2))
+    fig = Figure(figsize=(8, 3.2))
+    left, right = fig.subplots(1, 2)
     left.plot(history.get("train_loss", []), label="train")
     left.plot(history.get("val_loss", []), label="validation")
     left.set_xlabel("epoch")
@@ -168,7 +160,6 @@ def plot_curves(history: dict[str, list[float]], path: Path, title: str) -> Path
     fig.suptitle(title)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
-    plt.close(fig)
     return path
 
 

@@ -10,7 +10,9 @@ there is none stops the robot, so trading those for accuracy elsewhere is not an
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass
+from fractions import Fraction
 from typing import Any
 
 import numpy as np
@@ -39,6 +41,16 @@ class Comparison:
         return asdict(self)
 
 
+def mcnemar_exact(b: int, c: int) -> float:
+    """Exact two-sided McNemar p: twice the smaller tail of Bin(b + c, 1/2), at most 1, in
+    integers (as scipy's binomtest at 1/2 gives it, without importing scipy.stats: seconds)."""
+    n = b + c
+    if n == 0:
+        return 1.0
+    tail = sum(math.comb(n, i) for i in range(min(b, c) + 1))
+    return min(1.0, float(Fraction(2 * tail, 2**n)))
+
+
 def compare(
     y_true: np.ndarray,
     new_pred: np.ndarray,
@@ -47,15 +59,13 @@ def compare(
     alpha: float = ALPHA,
 ) -> Comparison:
     """Promote only if the new version is significantly better and raises no more false alarms."""
-    from scipy.stats import binomtest
-
     y_true, new_pred, champion_pred = (np.asarray(a) for a in (y_true, new_pred, champion_pred))
     if not (len(y_true) == len(new_pred) == len(champion_pred)) or len(y_true) == 0:
         raise ValueError("the gate needs both models' predictions on the same, non-empty windows")
     new_right, champion_right = new_pred == y_true, champion_pred == y_true
     b = int((new_right & ~champion_right).sum())
     c = int((~new_right & champion_right).sum())
-    p = float(binomtest(b, b + c, 0.5).pvalue) if b + c else 1.0
+    p = mcnemar_exact(b, c)
     negatives = y_true == NON_CONTACT
     alarms = int((negatives & (new_pred != NON_CONTACT)).sum())
     champion_alarms = int((negatives & (champion_pred != NON_CONTACT)).sum())

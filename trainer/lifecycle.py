@@ -194,6 +194,8 @@ def register(
         "champion_reason": reason,
         "comparison": comparison,
         "train_seconds": round(fitted["train_seconds"], 2),
+        # The network's epochs (selection scoring included), for the throughput benchmark.
+        "epoch_seconds": [round(s, 3) for s in fitted["history"].get("epoch_seconds", [])],
         "recipe": fitted["config"],
     }
 

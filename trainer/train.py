@@ -17,6 +17,8 @@ from __future__ import annotations
 
 import copy
 import random
+import sys
+import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field
@@ -103,12 +105,22 @@ def deterministic(threads: int, dev: torch.device) -> Iterator[None]:
     before = torch.get_num_threads(), torch.are_deterministic_algorithms_enabled()
     torch.set_num_threads(threads)
     # CUDA's deterministic cuBLAS needs an environment variable set before start-up: warn there.
-    torch.use_deterministic_algorithms(True, warn_only=dev.type != "cpu")
+    _use_deterministic(True, warn_only=dev.type != "cpu")
     try:
         yield
     finally:
         torch.set_num_threads(before[0])
-        torch.use_deterministic_algorithms(before[1])
+        _use_deterministic(before[1], warn_only=False)
+
+
+def _use_deterministic(mode: bool, warn_only: bool) -> None:
+    """``torch.use_deterministic_algorithms``, which first imports TorchInductor to set its
+    flag too (2-4 s of every training command here). Nothing compiles with Inductor in this
+    process unless it is loaded, so until then the kernel flag alone is set."""
+    if "torch._inductor.config" in sys.modules:
+        torch.use_deterministic_algorithms(mode, warn_only=warn_only)
+    else:
+        torch._C._set_deterministic_algorithms(mode, warn_only=warn_only)
 
 
 def balanced_batches(
@@ -177,7 +189,8 @@ def _train(
         config.loss, n_classes, config.seed, margin=config.margin, squared=config.squared
     ).to(dev)
     joint = objective.joint_classifier
-    history: dict[str, list[float]] = {"train_loss": [], "val_loss": [], "val_f1": []}
+    keys = ("train_loss", "val_loss", "val_f1", "epoch_seconds")
+    history: dict[str, list[float]] = {key: [] for key in keys}
     scorer = nn.Sequential(embedder, classifier) if joint else embedder
 
     params = [*embedder.parameters(), *objective.parameters()]
@@ -187,6 +200,7 @@ def _train(
     rng = np.random.default_rng(config.seed)
     best, best_f1, waited = None, -1.0, 0
     for epoch in range(config.epochs):
+        started = time.perf_counter()
         if objective.needs_refresh:
             objective.refresh(embed(embedder, x_fit), y_fit)
         scorer.train()
@@ -206,6 +220,7 @@ def _train(
         history["train_loss"].append(float(np.mean(losses)) if losses else float("nan"))
         history["val_loss"].append(_batched_objective(objective, val_out, y_val, config))
         history["val_f1"].append(f1)
+        history["epoch_seconds"].append(time.perf_counter() - started)
         if progress:
             progress(
                 (epoch + 1) / config.epochs * (1.0 if joint else 0.8),

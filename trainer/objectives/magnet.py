@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import numpy as np
 import torch
-from sklearn.cluster import KMeans
 
 from .base import Objective
 
@@ -35,6 +34,8 @@ class MagnetObjective(Objective):
 
     def refresh(self, embeddings: torch.Tensor, labels: torch.Tensor) -> None:
         """K-means per class on ``embeddings`` (the training set, detached)."""
+        from sklearn.cluster import KMeans  # here: scikit-learn takes seconds to import
+
         data = embeddings.detach().cpu().numpy()
         classes = labels.cpu().numpy()
         centres, owners = [], []
