@@ -14,6 +14,26 @@ also scored on the whole target campaign without retraining. The Conv1DNet row r
     python benchmarks/train.py [--campaigns DIR] [--folds 5] [--seeds 3] [--grid-folds 2]
                                [--epochs 30] [--finetune-epochs 10] [--threads N] [--out DIR]
 
+``--throughput`` reports windows/s per epoch of ``contactlab train`` beside a bare loop of the
+same network at the same batch size and threads, and the command's fixed cost
+(``benchmarks/train_throughput.py``), on about 3,300 fit windows.
+
+    python benchmarks/train.py --throughput [--epochs 4]
+
+``--scoring`` times stride-1 scoring of the target campaign (8 × 120 s, written into
+``--campaigns`` if missing) by one Conv1DNet model: the path before (``evaluate.classify`` over
+each stream's windows) beside ``stride_one.stream_classes``, and checks they agree window by
+window (``benchmarks/train_scoring.py``).
+
+    python benchmarks/train.py --scoring [--campaigns DIR] [--epochs 3]
+
+``--ray`` runs one small grid of ``sweep --folds`` (Conv1DNet + CE and + triplet, the trees;
+``--folds`` × ``--seeds`` at ``--epochs``, default 2, ``--threads`` 1) in this process and as
+Ray tasks on a loopback head of ``--num-cpus`` CPUs, checks the tables agree, and projects
+the wall time for N such nodes (``benchmarks/train_ray.py``).
+
+    python benchmarks/train.py --ray --folds 2 --seeds 2 [--num-cpus 2]
+
 ``--latency`` instead times a Conv1DNet + triplet TorchScript artifact on one CPU thread. With
 ``--memory`` it reports the peak resident memory of ``contactlab train`` (a child process,
 measured by /usr/bin/time) on datasets of 5,000, 20,000 and 80,000 labelled windows. Those
@@ -202,12 +222,14 @@ def memory(sizes: list[int], epochs: int) -> None:
         shutil.rmtree(root, ignore_errors=True)
 
 
-def campaign_datasets(ws: Workspace, campaigns: Path) -> None:
+def campaign_datasets(
+    ws: Workspace, campaigns: Path, robots: tuple[str, ...] = ("source", "target")
+) -> None:
     """Ingest the standard campaigns (writing any that is missing), label them from their
     truth files and build the datasets ``source`` and ``target`` (all runs, split by run)."""
     from ingest.simulate.campaign import DEFAULT_RUNS, CampaignSpec, read_manifest, write_campaign
 
-    for robot in ("source", "target"):
+    for robot in robots:
         folder = campaigns / robot
         if not (folder / "manifest.json").exists():
             for entry in write_campaign(folder, CampaignSpec(robot, DEFAULT_RUNS[robot])):
@@ -324,13 +346,78 @@ def latency_only() -> None:
         shutil.rmtree(root, ignore_errors=True)
 
 
+def sibling(name: str) -> Any:
+    """A module beside this file (this folder is off ``sys.path``: its api.py and ingest.py
+    would hide the packages of those names)."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location(name, Path(__file__).with_name(f"{name}.py"))
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def scoring(campaigns: Path, epochs: int) -> None:
+    """Stride-1 scoring of the target campaign by one Conv1DNet + CE fold-style model."""
+    root = Path(tempfile.mkdtemp(prefix="contactlab-train-score-"))
+    ws = Workspace(Settings(data_dir=root / "data"))
+    try:
+        make_datasets(ws, root)  # "source": the model's training data (4 short runs)
+        campaign_datasets(ws, campaigns, ("target",))  # replaces make_datasets' "target"
+        sibling("train_scoring").report(ws, "source", "target", epochs)
+    finally:
+        ws.close()
+        shutil.rmtree(root, ignore_errors=True)
+
+
+def ray_grid(args: argparse.Namespace) -> None:
+    """One small grid of ``sweep --folds``, in process and on a loopback Ray head."""
+    from trainer.protocol import ProtocolSpec
+
+    root = Path(tempfile.mkdtemp(prefix="contactlab-train-ray-"))
+    ws = Workspace(Settings(data_dir=root / "data"))
+    try:
+        make_datasets(ws, root)
+    finally:
+        ws.close()
+    spec = ProtocolSpec(
+        folds=args.folds,
+        seeds=args.seeds,
+        epochs=args.epochs or 2,
+        threads=args.threads or 1,
+        finetune_epochs=args.finetune_epochs,
+    )
+    recipes = [("conv1d", loss) for loss in ("ce", "triplet")] + [("baseline", "trees")]
+    try:
+        sibling("train_ray").report(root / "data", root, recipes, spec, args.num_cpus)
+    finally:
+        shutil.rmtree(root, ignore_errors=True)
+
+
+def throughput(epochs: int) -> None:
+    root = Path(tempfile.mkdtemp(prefix="contactlab-train-tp-"))
+    ws = Workspace(Settings(data_dir=root / "data"))
+    try:
+        make_datasets(ws, root)
+        tiled_dataset(ws, "source", "throughput", 4700)  # 4,380 train windows, 8 runs
+    finally:
+        ws.close()
+    try:
+        sibling("train_throughput").report(root / "data", "throughput", epochs)
+    finally:
+        shutil.rmtree(root, ignore_errors=True)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--campaigns", type=Path, default=Path("benchmark-campaigns"))
     parser.add_argument("--folds", type=int, default=5)
     parser.add_argument("--seeds", type=int, default=3)
     parser.add_argument("--grid-folds", type=int, default=2, help="folds for Conv2D/FaceNet")
-    parser.add_argument("--epochs", type=int, help="default: 30, or 1 with --memory")
+    parser.add_argument(
+        "--epochs", type=int, help="default 30; --memory 1, --throughput 4, --scoring 3"
+    )
     parser.add_argument("--finetune-epochs", type=int, default=None)
     parser.add_argument("--threads", type=int, default=None)
     parser.add_argument(
@@ -343,10 +430,20 @@ def main() -> None:
     parser.add_argument("--out", type=Path, default=None, help="folder for JSON and plot")
     parser.add_argument("--latency", action="store_true", help="time the artifact only")
     parser.add_argument("--memory", action="store_true", help="peak RSS of contactlab train")
+    parser.add_argument("--throughput", action="store_true", help="train command vs bare loop")
+    parser.add_argument("--scoring", action="store_true", help="stride-1 scoring, old vs new")
+    parser.add_argument("--ray", action="store_true", help="a small grid in process and on Ray")
+    parser.add_argument("--num-cpus", type=int, default=2, help="--ray: the loopback head's CPUs")
     parser.add_argument("--sizes", default="5000,20000,80000")
     args = parser.parse_args()
     if args.memory:
         memory([int(n) for n in args.sizes.split(",")], args.epochs or 1)
+    elif args.ray:
+        ray_grid(args)
+    elif args.scoring:
+        scoring(args.campaigns, args.epochs or 3)
+    elif args.throughput:
+        throughput(args.epochs or 4)
     elif args.latency:
         latency_only()
     else:

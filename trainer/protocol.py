@@ -5,8 +5,9 @@ Every recipe — each network × objective, and the two baselines — is fitted 
 (accuracy, contact-vs-none accuracy, confusion counts, non-contact false alarms) and, run
 causally at stride 1 over the test runs' own samples, per event (``events``). With a transfer
 dataset (another robot's), every fold model is also scored on all of it without retraining.
-Fold models are evaluation instruments, not products: nothing is registered. ``report`` turns
-the scores into the tables, with intervals from ``stats``.
+Fold models are evaluation instruments, never promoted (``--register`` logs them apart:
+``fold_models``); ``protocol_ray`` runs the cells as Ray tasks. ``report`` turns the scores
+into the tables, with intervals from ``stats``.
 """
 
 from __future__ import annotations
@@ -14,7 +15,7 @@ from __future__ import annotations
 import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -29,8 +30,21 @@ from .errors import TrainerError
 from .events import EventCounts, Stream, class_intervals, score_stream, streams
 from .folds import assign_folds, fold_runs
 
+if TYPE_CHECKING:
+    from .export import Deployable
+
 Recipe = tuple[str, str]  # (arch, loss), or ("baseline", "threshold" | "trees")
 Predictor = Callable[[np.ndarray], np.ndarray]
+
+
+@dataclass(frozen=True)
+class Fitted:
+    """A fitted recipe: classes of windows, and of a stream's stride-1 windows (``stride_one``)."""
+
+    windows: Predictor
+    stream: Predictor
+    contact_only: bool
+    model: Deployable | None = None  # a network's (baselines: None)
 
 
 @dataclass(frozen=True)
@@ -111,12 +125,11 @@ class Scores:
     contact_only: bool = False
 
 
-def score(
-    predictor: Predictor, contact_only: bool, corpus: Corpus, runs: list[str], events: bool
-) -> Scores:
+def score(fitted: Fitted, corpus: Corpus, runs: list[str], events: bool) -> Scores:
+    contact_only = fitted.contact_only
     mask = np.isin(corpus.windows.run_ids.astype(str), runs)
     data = corpus.windows.subset(mask)
-    predicted = predictor(data.x)
+    predicted = fitted.windows(data.x)
     y = (data.y != 0).astype(np.int64) if contact_only else data.y
     k = 2 if contact_only else len(corpus.classes)
     confusion = np.zeros((k, k), dtype=int)
@@ -138,20 +151,21 @@ def score(
         for run in runs:
             for stream in corpus.streams.get(run, []):
                 counted = score_stream(
-                    stream, predictor(stream.x), corpus.intervals.get(run, []),
+                    stream, fitted.stream(stream.x), corpus.intervals.get(run, []),
                     corpus.period_ns, contact_only=contact_only,
                 )  # fmt: skip
                 scores.events.add(counted)
     return scores
 
 
-def fit(recipe: Recipe, data: Windows, seed: int, spec: ProtocolSpec) -> tuple[Predictor, bool]:
-    """A fitted predictor for one recipe and seed: (windows → classes, contact_only)."""
+def fit(recipe: Recipe, data: Windows, seed: int, spec: ProtocolSpec) -> Fitted:
+    """One recipe fitted on ``data`` with ``seed``."""
     kind, name = recipe
     if kind == "baseline":
         baseline = BASELINES[name]().fit(data, seed)
-        return baseline.predict, baseline.contact_only
+        return Fitted(baseline.predict, baseline.predict, baseline.contact_only)
     from .evaluate import classify
+    from .stride_one import stream_classes
     from .train import TrainConfig, train
 
     extra: dict[str, Any] = {} if spec.threads is None else {"threads": spec.threads}
@@ -161,7 +175,7 @@ def fit(recipe: Recipe, data: Windows, seed: int, spec: ProtocolSpec) -> tuple[P
         arch=kind, loss=name, target=spec.target, epochs=spec.epochs, seed=seed, **extra
     )
     model = train(config, data, classes_for(spec.target)).model
-    return (lambda x: classify(model, x)), False
+    return Fitted(lambda x: classify(model, x), lambda x: stream_classes(model, x), False, model)
 
 
 @dataclass(frozen=True)
@@ -182,6 +196,7 @@ class ModelResult:
     test: Scores
     transfer: Scores | None = None
     score_seconds: float = 0.0
+    model: Deployable | None = None  # the fitted network, when asked to keep it
 
     def line(self) -> dict[str, Any]:
         """A one-line JSON summary (the sweep prints one per fitted model)."""
@@ -203,6 +218,72 @@ class ModelResult:
         return out
 
 
+@dataclass(frozen=True)
+class Cell:
+    """One fit of the protocol: a recipe on one fold with one seed."""
+
+    recipe: Recipe
+    fold: int
+    seed: int
+    transfer_events: bool  # also score the transfer dataset per event
+
+
+def plan(
+    runs: list[str],
+    recipes: list[Recipe],
+    spec: ProtocolSpec,
+    reduced: Mapping[Recipe, Reduced] | None = None,
+) -> tuple[dict[str, int], list[Cell]]:
+    """The folds of ``runs`` and every cell to fit, fold-major. ``reduced`` fits a recipe on
+    only its first folds and seeds (the folds stay those of ``spec.folds``), maybe without
+    event scoring on the transfer set. Baselines are deterministic: once per fold."""
+    if spec.seeds < 1:
+        raise TrainerError(f"--seeds must be at least 1, not {spec.seeds}")
+    folds = assign_folds(runs, spec.folds)
+    full = Reduced(spec.folds, spec.seeds)
+    limits = {r: (reduced or {}).get(r, full) for r in recipes}
+    for recipe in recipes:
+        if recipe[0] == "baseline":
+            limits[recipe] = Reduced(limits[recipe].folds, 1, limits[recipe].transfer_events)
+    last = spec.folds if spec.transfer_event_folds is None else spec.transfer_event_folds
+    cells = []
+    for fold in range(spec.folds):
+        for seed in range(spec.seeds):
+            for recipe in recipes:
+                limit = limits[recipe]
+                if fold >= limit.folds or seed >= limit.seeds:
+                    continue
+                seeded = seed < spec.transfer_event_seeds and fold < last
+                events = spec.events and limit.transfer_events and seeded
+                cells.append(Cell(recipe, fold, seed, events))
+    return folds, cells
+
+
+def run_cell(
+    cell: Cell,
+    folds: dict[str, int],
+    source: Corpus,
+    transfer: Corpus | None,
+    spec: ProtocolSpec,
+    keep_model: bool = False,
+) -> ModelResult:
+    """One cell fitted on its fold's training runs, scored on its test runs (and the transfer
+    dataset); with ``keep_model``, the result holds the fitted network."""
+    train_runs, test_runs = fold_runs(folds, cell.fold)
+    train_data = source.windows.subset(np.isin(source.windows.run_ids.astype(str), train_runs))
+    started = time.perf_counter()
+    fitted = fit(cell.recipe, train_data, cell.seed, spec)
+    seconds = time.perf_counter() - started
+    test = score(fitted, source, test_runs, spec.events)
+    other = None
+    if transfer is not None:
+        other = score(fitted, transfer, transfer.runs, cell.transfer_events)
+    result = ModelResult(cell.recipe, cell.fold, cell.seed, seconds, test, other)
+    result.score_seconds = time.perf_counter() - started - seconds
+    result.model = fitted.model if keep_model else None
+    return result
+
+
 def run_protocol(
     source: Corpus,
     recipes: list[Recipe],
@@ -210,48 +291,15 @@ def run_protocol(
     transfer: Corpus | None = None,
     on_result: Callable[[ModelResult], None] | None = None,
     reduced: Mapping[Recipe, Reduced] | None = None,
+    keep_models: bool = False,
 ) -> tuple[dict[str, int], list[ModelResult]]:
-    """Fit every recipe on every fold × seed; returns (the folds, every model's scores).
-
-    ``reduced`` fits a recipe on only its first folds and seeds, and may skip its event
-    scoring on the transfer set (a cheaper row of a table; the folds themselves stay those
-    of ``spec.folds``). The baselines are deterministic given their training windows, so they
-    are fitted once per fold.
-    """
-    if spec.seeds < 1:
-        raise TrainerError(f"--seeds must be at least 1, not {spec.seeds}")
-    folds = assign_folds(source.runs, spec.folds)
-    full = Reduced(spec.folds, spec.seeds)
-    limits = {r: (reduced or {}).get(r, full) for r in recipes}
-    for recipe in recipes:
-        if recipe[0] == "baseline":
-            limits[recipe] = Reduced(limits[recipe].folds, 1, limits[recipe].transfer_events)
+    """Fit every recipe on every fold × seed in this process (``plan``); returns (the folds,
+    every model's scores, in plan order)."""
+    folds, cells = plan(source.runs, recipes, spec, reduced)
     results = []
-    for fold in range(spec.folds):  # fold-major: an early stop still has every recipe
-        train_runs, test_runs = fold_runs(folds, fold)
-        train_data = source.windows.subset(np.isin(source.windows.run_ids.astype(str), train_runs))
-        for seed in range(spec.seeds):
-            for recipe in recipes:
-                limit = limits[recipe]
-                if fold >= limit.folds or seed >= limit.seeds:
-                    continue
-                started = time.perf_counter()
-                predictor, contact_only = fit(recipe, train_data, seed, spec)
-                seconds = time.perf_counter() - started
-                test = score(predictor, contact_only, source, test_runs, spec.events)
-                other = None
-                if transfer is not None:
-                    last = (
-                        spec.folds
-                        if spec.transfer_event_folds is None
-                        else spec.transfer_event_folds
-                    )
-                    seeded = seed < spec.transfer_event_seeds and fold < last
-                    events = spec.events and limit.transfer_events and seeded
-                    other = score(predictor, contact_only, transfer, transfer.runs, events)
-                result = ModelResult(recipe, fold, seed, seconds, test, other)
-                result.score_seconds = time.perf_counter() - started - seconds
-                results.append(result)
-                if on_result:
-                    on_result(result)
+    for cell in cells:
+        result = run_cell(cell, folds, source, transfer, spec, keep_models)
+        results.append(result)
+        if on_result:
+            on_result(result)
     return folds, results

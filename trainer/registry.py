@@ -92,6 +92,11 @@ class Registry:
             self.client.create_experiment(name, artifact_location=artifact_root.resolve().as_uri())
         )
 
+    def experiment(self, name: str) -> str:
+        """The id of experiment ``name``, made on first use (its artifacts under its name)."""
+        self._use()
+        return self._experiment(name, self.artifact_root / name)
+
     def _use(self) -> None:
         """Point MLflow's module-level functions (start_run, artifacts) at this registry."""
         self.mlflow.set_tracking_uri(self.uri)

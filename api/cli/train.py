@@ -31,6 +31,13 @@ EPOCHS = click.option("--epochs", type=click.IntRange(min=1), default=30, show_d
     show_default=True,
     help="DML: classifier on frozen embeddings, or then fine-tuned jointly.",
 )
+@click.option(
+    "--batch-size",
+    type=click.IntRange(min=4),
+    default=64,
+    show_default=True,
+    help="Windows per training batch (part of the recipe).",
+)
 @with_workspace
 def train(
     ws: Workspace,
@@ -42,6 +49,7 @@ def train(
     epochs: int,
     seed: int,
     head: str,
+    batch_size: int,
 ) -> None:
     """Train on a dataset version, evaluate on its test split, register the model."""
     from trainer.train import TrainConfig
@@ -49,7 +57,10 @@ def train(
     from ..services.training import train_model
 
     name, version = parse_dataset_ref(dataset_ref)
-    config = TrainConfig(arch=arch, loss=loss, target=target, epochs=epochs, seed=seed, head=head)
+    config = TrainConfig(
+        arch=arch, loss=loss, target=target, epochs=epochs, seed=seed, head=head,
+        batch_size=batch_size,
+    )  # fmt: skip
     with output.fraction_bar(f"training {arch} + {loss}") as progress:
         result = train_model(ws, name, version, config, progress)
     m = result["metrics"]
@@ -117,6 +128,18 @@ def evaluate(ws: Workspace, output: Output, model_ref: str, dataset_ref: str, sp
     show_default=True,
     help="With --folds: score test runs causally at stride 1, per event.",
 )
+@click.option(
+    "--threads",
+    type=click.IntRange(min=1),
+    default=None,
+    help="With --folds: torch threads per fit (part of the recipe; default: this machine's). "
+    "On Ray, 1 lets each CPU fit a model.",
+)
+@click.option(
+    "--register",
+    is_flag=True,
+    help="With --folds: log the fold models to their own MLflow experiment (never promoted).",
+)
 @with_workspace
 def sweep(
     ws: Workspace,
@@ -131,21 +154,25 @@ def sweep(
     transfer_ref: str | None,
     baselines: bool,
     events: bool,
+    threads: int | None,
+    register: bool,
 ) -> None:
     """Train the grid of architectures × objectives × seeds (on Ray when configured), or with
     --folds evaluate it by leave-runs-out folds beside the two baselines."""
     name, version = parse_dataset_ref(dataset_ref)
     arch_names, loss_names = _names(archs, ARCHITECTURES), _names(losses, OBJECTIVES)
-    if folds is None and (transfer_ref or not baselines or not events):
-        raise click.BadParameter("--transfer, --no-baselines and --no-events need --folds")
+    if folds is None and (transfer_ref or not baselines or not events or register or threads):
+        raise click.BadParameter(
+            "--transfer, --no-baselines, --no-events, --threads and --register need --folds"
+        )
     if folds is not None:
         from trainer.protocol import ProtocolSpec
 
         recipes = [(a, loss) for a in arch_names for loss in loss_names]
         recipes += [("baseline", b) for b in BASELINES] if baselines else []
         transfer = parse_dataset_ref(transfer_ref) if transfer_ref else None
-        spec = ProtocolSpec(folds, seeds, target, epochs, events)
-        _protocol(ws, output, name, version, recipes, spec, transfer)
+        spec = ProtocolSpec(folds, seeds, target, epochs, events, threads=threads)
+        _protocol(ws, output, name, version, recipes, spec, transfer, register)
         return
     from trainer.sweep import grid
 
@@ -187,6 +214,7 @@ def _protocol(
     recipes: list[tuple[str, str]],
     spec: Any,
     transfer: tuple[str, int | None] | None,
+    register: bool,
 ) -> None:
     from trainer.report import format_table
 
@@ -209,7 +237,7 @@ def _protocol(
         )
 
     try:
-        summary = run_protocol(ws, name, version, recipes, spec, transfer, show)
+        summary = run_protocol(ws, name, version, recipes, spec, transfer, show, register=register)
     finally:
         bar.close()
     output.emit(summary, format_table(summary["table"]))

@@ -99,24 +99,48 @@ def run_protocol(
     transfer: tuple[str, int | None] | None = None,
     on_result: Callable[[Any], None] | None = None,
     reduced: dict[tuple[str, str], Any] | None = None,
+    register: bool = False,
 ) -> dict[str, Any]:
     """``sweep --folds``: every recipe on the same leave-runs-out folds and seeds, scored per
-    window and per event, optionally on a transfer dataset too; the folds, models and table."""
+    window and per event, optionally on a transfer dataset too; the folds, models and table.
+    On the Ray cluster the settings name, each (recipe, fold, seed) is a task. ``register``
+    logs the fold models to their own MLflow experiment (``trainer.fold_models``)."""
+    from dataset.versions import get_manifest
     from trainer import protocol, report
+    from trainer.data import classes_for
+    from trainer.protocol_ray import CorpusRef, run_protocol_on_ray
 
-    def corpus(name: str, v: int | None) -> protocol.Corpus:
-        labels = labels_of_version(ws, name, v) if spec.events else None
-        return protocol.load_corpus(ws.tables, name, v, spec.target, labels)
+    def ref(name: str, v: int | None) -> CorpusRef:
+        found = get_manifest(ws.tables, name, v)["version"]
+        labels = labels_of_version(ws, name, found) if spec.events else None
+        return CorpusRef(ws.tables, name, found, labels)
 
-    source = corpus(dataset, version)
-    other = corpus(*transfer) if transfer else None
-    folds, results = protocol.run_protocol(source, recipes, spec, other, on_result, reduced)
-    rows = report.table(results, source.classes)
-    return {
+    source = ref(dataset, version)
+    other = ref(*transfer) if transfer else None
+    address = ws.settings.ray_address
+    if address:
+        folds, results, _ = run_protocol_on_ray(
+            address, source, recipes, spec, other, on_result, reduced, keep_models=register
+        )
+    else:
+        other_corpus = None if other is None else other.load(spec.target)
+        folds, results = protocol.run_protocol(
+            source.load(spec.target), recipes, spec, other_corpus, on_result, reduced,
+            keep_models=register,
+        )  # fmt: skip
+    summary = {
         "dataset": source.name,
         "dataset_version": source.version,
         "transfer": None if other is None else {"dataset": other.name, "version": other.version},
         "folds": folds,
         "seeds": spec.seeds,
-        "table": rows,
+        "table": report.table(results, classes_for(spec.target)),
     }
+    if register:
+        from trainer.fold_models import log_fold_models
+
+        registry = registry_for(ws.settings)
+        summary["fold_models"] = log_fold_models(
+            registry, ws.tables, source.name, source.version, results, classes_for(spec.target)
+        )
+    return summary

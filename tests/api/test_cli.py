@@ -71,8 +71,11 @@ def test_simulate_runs_and_windows_print_their_shapes(built, tmp_path: Path) -> 
 
 def test_train_evaluate_and_sweep_print_their_shapes(built) -> None:
     cli, _, _ = built
-    (trained,) = cli.json("train", "--dataset", "d@1", "--epochs", "1")
+    (trained,) = cli.json("train", "--dataset", "d@1", "--epochs", "1", "--batch-size", "32")
     assert SHAPES["train"] <= trained.keys() and trained["metrics"].keys() >= METRICS
+    assert trained["recipe"]["batch_size"] == 32  # part of the recipe
+    (epoch,) = trained["epoch_seconds"]  # one network epoch, timed (the throughput benchmark)
+    assert 0 < epoch < trained["train_seconds"]
     assert (trained["dataset"], trained["dataset_version"]) == ("d", 1)
     ref = f"{trained['model']}@{trained['version']}"
     (scored,) = cli.json("evaluate", "--model", ref, "--dataset", "d", "--split", "all")

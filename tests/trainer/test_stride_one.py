@@ -1,0 +1,93 @@
+"""Stride-1 scoring: the shared-convolution path gives what the per-window path gives."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from api.services.settings import Settings
+from api.services.training import labels_of_version
+from api.services.workspace import Workspace
+from trainer.data import load_windows
+from trainer.evaluate import classify
+from trainer.events import EventCounts, score_stream
+from trainer.export import Deployable
+from trainer.protocol import load_corpus
+from trainer.stride_one import shares_convolutions, stream_classes, stream_probabilities
+from trainer.train import TrainConfig, train
+
+from .simulated import build_source_and_target
+
+CLASSES = ("non_contact", "intentional", "collision")
+
+
+@pytest.fixture(scope="module")
+def run_and_model(tmp_path_factory):
+    """A Conv1DNet + CE model trained briefly on three source runs, and the target run's
+    stride-1 streams with its labels."""
+    root = tmp_path_factory.mktemp("stride-one")
+    ws = Workspace(Settings(data_dir=root / "data"))
+    build_source_and_target(ws, root, 12.0)
+    data = load_windows(ws.tables, "source", 1, "train", "3class")
+    config = TrainConfig(arch="conv1d", loss="ce", epochs=2, seed=0, min_epochs=1)
+    model = train(config, data, CLASSES).model
+    corpus = load_corpus(ws.tables, "target", 1, "3class", labels_of_version(ws, "target", 1))
+    ws.close()
+    return corpus, model
+
+
+def test_shared_convolutions_give_the_per_window_classes_on_a_whole_run(run_and_model):
+    corpus, model = run_and_model
+    assert shares_convolutions(model)
+    (run,) = corpus.runs
+    streams = corpus.streams[run]
+    assert sum(len(s.x) for s in streams) > 2000  # the whole 12 s run, at stride 1
+    before, after = EventCounts(), EventCounts()
+    every = []
+    for stream in streams:
+        old = classify(model, stream.x)
+        new = stream_classes(model, stream.x)
+        np.testing.assert_array_equal(new, old)
+        every.append(new)
+        with torch.no_grad():
+            reference = model(torch.from_numpy(np.array(stream.x[:500]))).numpy()
+        np.testing.assert_allclose(stream_probabilities(model, stream.x)[:500], reference,
+                                   rtol=0, atol=1e-6)  # fmt: skip
+        intervals = corpus.intervals[run]
+        before.add(score_stream(stream, old, intervals, corpus.period_ns))
+        after.add(score_stream(stream, new, intervals, corpus.period_ns))
+    assert after == before
+    assert len(np.unique(np.concatenate(every))) > 1  # a model that tells classes apart
+
+
+def test_a_window_chunk_boundary_changes_nothing(run_and_model, monkeypatch):
+    from trainer import stride_one
+
+    corpus, model = run_and_model
+    stream = max(corpus.streams[corpus.runs[0]], key=lambda s: len(s.x))
+    whole = stream_probabilities(model, stream.x)
+    monkeypatch.setattr(stride_one, "CHUNK", 97)  # many chunks, none aligned with the pooling
+    chunked = stream_probabilities(model, stream.x)
+    # Other shapes may sum in another order: the last bit may differ, never the class.
+    np.testing.assert_allclose(chunked, whole, rtol=0, atol=1e-6)
+    np.testing.assert_array_equal(chunked.argmax(axis=1), classify(model, stream.x))
+
+
+def test_a_model_with_more_in_front_of_its_network_takes_the_per_window_path(run_and_model):
+    corpus, model = run_and_model
+    stream = corpus.streams[corpus.runs[0]][0]
+
+    class WindowStartOffset(Deployable):  # an input transform that looks at the window
+        def embed(self, x: torch.Tensor) -> torch.Tensor:
+            return super().embed(x - x[:, :1])
+
+    shifted = WindowStartOffset(model.embedder, model.classifier, model.mean, model.std)
+    assert not shares_convolutions(shifted)
+    np.testing.assert_array_equal(stream_classes(shifted, stream.x), classify(shifted, stream.x))
+    extra = Deployable(model.embedder, model.classifier, model.mean, model.std)
+    extra.register_buffer("offset", torch.zeros(28))  # unknown to the shortcut: not taken
+    assert not shares_convolutions(extra)
+    scripted = torch.jit.script(model)
+    assert not shares_convolutions(scripted)
+    np.testing.assert_array_equal(stream_classes(scripted, stream.x), classify(model, stream.x))
