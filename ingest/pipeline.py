@@ -16,12 +16,12 @@ from pathlib import Path
 import numpy as np
 import pyarrow as pa
 
-from dataset.schema import N_CHANNELS, WindowSpec, window_schema
+from dataset.schema import WindowSpec, window_schema
 
 from .decode import BulkDecoder, DecodedBatch
 from .errors import InvalidLogError, NoPandaTopicError
 from .readers import LogReader, Topic, open_log
-from .resample import Quality, Timeline, Windower
+from .resample import Quality, WindowBatch
 from .shapes import (
     PandaShape,
     bundled_typestore,
@@ -29,13 +29,9 @@ from .shapes import (
     shape_for,
     typestore_from_definition,
 )
+from .stream import MAX_GAP_NS, SampleStream, window_channels
 
 BATCH_MESSAGES = 16_384
-# A gap longer than this many grid periods (or source periods, whichever is longer) ends a segment.
-GAP_PERIODS = 3
-# ... and so does any gap longer than this, whatever the source rate: interpolating across
-# more than a contact's duration invents a signal (a log sampled hourly has no "gaps" otherwise).
-MAX_GAP_NS = 50_000_000
 # Windows a log may yield per KiB of its bytes. A real Panda log at 1 kHz gives about one per
 # 30 KiB; a sparse or tiny log that would expand beyond this is refused, not stored.
 MAX_WINDOWS_PER_KIB = 16
@@ -168,57 +164,27 @@ class RunIngest:
         if self.topic.count == 0:
             raise InvalidLogError(f"{self.reader.path.name}: topic {self.topic.name} is empty")
         decoder = self.decoder()
-        timeline = Timeline(self.spec.duration_ns)
-        windower: Windower | None = None
-        pending: list[tuple[np.ndarray, np.ndarray]] = []
+        stream = SampleStream(self.spec)
         schema = window_schema(self.spec)
         info = self.info
         for samples in self.sample_batches(decoder, progress):
-            t, x = timeline.push(*samples)
-            if windower is None:
-                # Wait for enough samples to know the source period, which sets the gap limit.
-                pending.append((t, x))
-                if timeline.nominal_period_ns is None:
-                    continue
-                windower = Windower(self.spec, self._gap_ns(timeline.nominal_period_ns))
-                for pt, px in pending:
-                    yield from self._record(windower, pt, px, schema)
-                pending = []
-            else:
-                yield from self._record(windower, t, x, schema)
-        t, x = timeline.finish()
-        if windower is None:
-            nominal = timeline.nominal_period_ns or self.spec.period_ns
-            windower = Windower(self.spec, self._gap_ns(nominal))
-            for pt, px in pending:
-                yield from self._record(windower, pt, px, schema)
-        yield from self._record(windower, t, x, schema)
-        info.quality = timeline.quality
-        info.quality.segments = windower.segments
-        info.samples = windower.grid_samples
+            yield from self._record(stream.push(*samples), schema)
+        yield from self._record(stream.finish(), schema)
+        info.quality = stream.quality
+        info.t_start_ns, info.t_end_ns = stream.first_ns, stream.last_ns
+        info.samples = stream.grid_samples
         total = max(info.quality.messages, 1)
         info.bulk_fraction = 1.0 - decoder.fallback_messages / total
         if info.windows == 0:
             raise InvalidLogError(
                 f"{self.reader.path.name}: topic {self.topic.name} is too short: "
-                f"{info.samples} samples at {self.spec.rate_hz} Hz in {windower.segments} "
+                f"{info.samples} samples at {self.spec.rate_hz} Hz in {stream.segments} "
                 f"segment(s) (a gap over {MAX_GAP_NS // 1_000_000} ms ends one), none holds a "
                 f"{self.spec.samples}-sample window"
             )
 
-    def _gap_ns(self, nominal_ns: float) -> int:
-        return min(int(GAP_PERIODS * max(self.spec.period_ns, nominal_ns)), MAX_GAP_NS)
-
-    def _record(
-        self, windower: Windower, t: np.ndarray, x: np.ndarray, schema: pa.Schema
-    ) -> Iterator[pa.RecordBatch]:
-        if len(t) == 0:
-            return
+    def _record(self, windows: WindowBatch, schema: pa.Schema) -> Iterator[pa.RecordBatch]:
         info = self.info
-        if info.t_start_ns is None:
-            info.t_start_ns = int(t[0])
-        info.t_end_ns = int(t[-1])
-        windows = windower.push(t, x)
         if len(windows.t_start_ns) == 0:
             return
         info.windows += len(windows.t_start_ns)
@@ -247,13 +213,7 @@ class RunIngest:
 def _samples(decoded: DecodedBatch, log_times: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Sample times (header stamp when set, else log time) and the 28 channels."""
     t = np.where(decoded.stamp_ns > 0, decoded.stamp_ns, log_times)
-    v = decoded.vectors  # tau_J, tau_ext, q, q_d, dq, dq_d
-    x = np.empty((len(t), N_CHANNELS))
-    x[:, 0:7] = v[:, 0]
-    x[:, 7:14] = v[:, 1]
-    x[:, 14:21] = v[:, 3] - v[:, 2]  # e = q_d - q
-    x[:, 21:28] = v[:, 5] - v[:, 4]  # e_dot = dq_d - dq
-    return t, x
+    return t, window_channels(decoded.vectors)
 
 
 @dataclass
