@@ -5,16 +5,22 @@ holds samples back only until the source period is known, since the period sets 
 ends a segment. Ingest uses it at the table's stride over a whole log; the detector at stride 1,
 a sample at a time, with a reorder horizon of a few milliseconds instead of a whole window, so
 that a sample waits no longer than transport can reorder it. ``window_channels`` turns the six joint
-vectors of a Panda state message into the 28 window channels.
+vectors of a Panda state message into the 28 window channels, ``message_channels`` the fields
+of one message, as a client sends them.
 """
 
 from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any
 
 import numpy as np
 
 from dataset.schema import N_CHANNELS, N_JOINTS, WindowSpec
 
+from .errors import InvalidLogError
 from .resample import Quality, Timeline, WindowBatch, Windower, _concat
+from .shapes import SHAPES, shape_for
 
 # A gap longer than this many grid periods (or source periods, whichever is longer) ends a segment.
 GAP_PERIODS = 3
@@ -88,3 +94,25 @@ def window_channels(vectors: np.ndarray) -> np.ndarray:
     x[:, 14:21] = vectors[:, 3] - vectors[:, 2]  # e = q_d - q
     x[:, 21:28] = vectors[:, 5] - vectors[:, 4]  # e_dot = dq_d - dq
     return x
+
+
+def message_channels(msgtype: str, message: Mapping[str, Any]) -> np.ndarray:
+    """The 28 channels of one Panda state message given as its fields (nested mappings, as
+    JSON gives them: ``{"tau_J": [...], ...}`` or ``{"measured_joint_state": {...}}``)."""
+    shape = shape_for(msgtype)
+    if shape is None:
+        known = ", ".join(SHAPES)
+        raise InvalidLogError(f"not a Panda state message type: {msgtype!r}; known: {known}")
+    vectors = np.empty((1, len(shape.fields), N_JOINTS))
+    for i, path in enumerate(shape.fields.values()):
+        value: Any = message
+        for part in path.split("."):
+            if not isinstance(value, Mapping) or part not in value:
+                raise InvalidLogError(f"{msgtype} message without field {path}")
+            value = value[part]
+        try:
+            vectors[0, i] = np.asarray(value, np.float64)
+        except (TypeError, ValueError) as err:
+            raise InvalidLogError(f"{msgtype} field {path} is not {N_JOINTS} numbers") from err
+    row: np.ndarray = window_channels(vectors)[0]
+    return row

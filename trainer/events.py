@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from dataset.schema import N_CHANNELS, WindowSpec
+from dataset.schema import LABEL_TO_CLASS_3, N_CHANNELS, WindowSpec
 from dataset.versions import LabelInterval
 
 NON_CONTACT = 0  # class 0 of every target is non_contact
@@ -123,6 +123,14 @@ def score_stream(
     counts.alarm_episodes = int(np.sum(alarms & ~np.r_[False, alarms[:-1]]))
     counts.quiet_minutes = counts.quiet_windows * period_ns / 60e9
     return counts
+
+
+def label_classes(classes: tuple[str, ...]) -> dict[str, int]:
+    """Each of the five labels' class index under ``classes`` (five labels or three classes)."""
+    return {
+        label: classes.index(label if label in classes else LABEL_TO_CLASS_3[label])
+        for label in LABEL_TO_CLASS_3
+    }
 
 
 def class_intervals(
