@@ -4,7 +4,19 @@ Importing the package registers every command; ``main`` is the console script.
 """
 
 # Each import registers its commands on the group.
-from . import data, dataset, demo, jobs, label, models, serve, tables, token, train  # noqa: F401
+from . import (  # noqa: F401
+    data,
+    dataset,
+    demo,
+    detect,
+    jobs,
+    label,
+    models,
+    serve,
+    tables,
+    token,
+    train,
+)
 from .main import main
 
 __all__ = ["main"]

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import click
+
 from ..services.workspace import Workspace
 from .main import Output, main, with_workspace
 
@@ -40,3 +42,19 @@ def models_list(ws: Workspace, output: Output) -> None:
                 f"{summary['dataset_version']}  accuracy "
                 + ("-" if summary["accuracy"] is None else f"{summary['accuracy']:.4f}"),
             )
+
+
+@models.command("choose-policy")
+@click.argument("model_ref", metavar="NAME@VERSION")
+@with_workspace
+def models_choose_policy(ws: Workspace, output: Output, model_ref: str) -> None:
+    """Choose the version's decision policy on its training runs and record it with it."""
+    from ..services.detect_policy import choose_policy
+
+    chosen = choose_policy(ws, model_ref)
+    output.emit(
+        {k: chosen[k] for k in ("model", "version", "policy", "chosen_on", "runs")},
+        f"{chosen['model']} v{chosen['version']}: {chosen['policy']}, chosen on "
+        f"{chosen['runs']} training runs of {chosen['chosen_on']['dataset']}@"
+        f"{chosen['chosen_on']['version']}",
+    )

@@ -46,6 +46,11 @@ class Model:
     policy: Policy
     tags: dict[str, str] = field(default_factory=dict)  # the version's, as registered
 
+    def warm(self) -> None:
+        """A few forward passes first: TorchScript optimises a graph on its first calls."""
+        for _ in range(3):
+            self.probabilities(np.zeros((1, self.spec.samples * N_CHANNELS), np.float32))
+
     def probabilities(self, features: np.ndarray) -> np.ndarray:
         import torch
 

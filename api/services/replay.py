@@ -75,22 +75,22 @@ def replay(
 ) -> Replay:
     out = Replay()
     first: int | None = None
-    started = time.perf_counter()
-    last = 0
+    detector.model.warm()
+    started, last = 0.0, 0
     for t, x in samples:
         stamp = int(t[-1])
-        first = stamp if first is None else first
+        if first is None:  # the clock starts at the first sample, once the log is open
+            first, started = stamp, time.perf_counter()
         last = max(last, stamp)
-        if realtime:
-            due = started + (stamp - first) / 1e9
-            wait = due - time.perf_counter()
-            if wait > 0:
-                time.sleep(wait)
-            out.lag_s.append(max(0.0, time.perf_counter() - due))
+        due = started + (stamp - first) / 1e9
+        if realtime and (wait := due - time.perf_counter()) > 0:
+            time.sleep(wait)
         begun = time.perf_counter()
         step = detector.push(t, x)
         if len(step.t_ns):
             out.step_s.append(time.perf_counter() - begun)
+        if realtime:
+            out.lag_s.append(max(0.0, time.perf_counter() - due))
         _closed(out, step.closed, on_event)
     _closed(out, detector.finish().closed, on_event)
     out.steps = detector.windows
@@ -129,9 +129,7 @@ def _ms(value: float | None) -> float | None:
     return None if value is None else round(float(value), 4)
 
 
-def scores(
-    detector: Detector, run_id: str, intervals: Iterable[LabelInterval]
-) -> dict[str, Any]:
+def scores(detector: Detector, run_id: str, intervals: Iterable[LabelInterval]) -> dict[str, Any]:
     """The protocol's event figures (failures, false alarms, delay per class) of the replay."""
     from trainer.events import EventCounts, class_intervals, label_classes, score_stream
     from trainer.events import summary as event_summary

@@ -51,3 +51,13 @@ def test_chosen_on_the_train_runs_only_recorded_and_used(served, served_ws):
     assert rates[1] <= rates[0]  # longer debouncing never raises more alarms here
     assert np.isfinite(rates).all()
 
+
+def test_models_choose_policy_prints_what_it_stored(served):
+    from tests.conftest import Cli
+
+    cli = Cli(served.settings.data_dir)
+    (line,) = cli.json("models", "choose-policy", MODEL)
+    assert line["chosen_on"] == {"dataset": "source", "version": 1, "split": "train"}
+    assert Policy.parse(line["policy"]) is not None and line["runs"] == 2
+    result = cli("models", "choose-policy", "contact-3class@9")
+    assert result.exit_code == 2 and "no model contact-3class@9" in result.stderr
