@@ -40,6 +40,8 @@ def summary_text(summary: dict[str, Any]) -> str:
 @main.command()
 @click.argument("log", required=False, type=click.Path(exists=True, path_type=Path))
 @click.option("--model", "model_ref", help="NAME@VERSION or NAME@champion.")
+@click.option("--url", help="A server's ws://HOST/api/v1/models/NAME/detect[?version=V] instead.")
+@click.option("--token", envvar="CONTACTLAB_TOKEN", help="An API token (viewer), for --url.")
 @click.option("--realtime", is_flag=True, help="Pace the samples by the log's clock.")
 @click.option("--topic", help="The Panda state topic, where the log has several.")
 @click.option("--policy", help="argmax or debounce:K (default: the version's recorded one).")
@@ -54,6 +56,8 @@ def detect(
     output: Output,
     log: Path | None,
     model_ref: str | None,
+    url: str | None,
+    token: str | None,
     realtime: bool,
     topic: str | None,
     policy: str | None,
@@ -62,8 +66,10 @@ def detect(
     """Stream a log through a model at stride 1: each event as it ends, then a summary."""
     if log is None:
         raise click.BadParameter("give the LOG to replay")
+    if url is not None:
+        return over_websocket(output, url, token, log, topic, realtime, policy)
     if model_ref is None:
-        raise click.BadParameter("give --model NAME@VERSION or NAME@champion")
+        raise click.BadParameter("give --model NAME@VERSION or NAME@champion (or --url)")
     import torch
 
     from trainer.decision import Policy
@@ -97,4 +103,42 @@ def detect(
     }
     if intervals:
         summary["scores"] = rp.scores(detector, run_id, intervals)
+    output.emit(summary, summary_text(summary))
+
+
+def over_websocket(
+    output: Output,
+    url: str,
+    token: str | None,
+    log: Path,
+    topic: str | None,
+    realtime: bool,
+    policy: str | None,
+) -> None:
+    """The same replay, decided by a server: latency is end to end, frame sent to decision."""
+    import numpy as np
+
+    from ..services.detect_client import detect_url, stream
+    from ..services.replay import LogSamples
+
+    run = stream(
+        detect_url(url, policy),
+        token,
+        LogSamples(log, topic),
+        realtime=realtime,
+        on_event=lambda e: output.emit(e, event_text(Event(**e))),
+    )
+    p50, p99 = np.percentile(run.latency_s, [50, 99]) * 1e3 if run.latency_s else (None, None)
+    summary = {
+        "model": run.ready["model"],
+        "version": run.ready["version"],
+        "policy": run.ready["policy"],
+        "steps": run.windows,
+        "step_latency_ms": {
+            "p50": None if p50 is None else round(float(p50), 4),
+            "p99": None if p99 is None else round(float(p99), 4),
+        },
+        "events": run.summary.get("events", {}),
+        "dropped_samples": run.summary.get("dropped_samples", 0),
+    }
     output.emit(summary, summary_text(summary))

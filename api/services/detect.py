@@ -167,11 +167,21 @@ class Detector:
 
     def finish(self) -> Step:
         """The windows of the samples still held back, and the last event closed."""
-        batch = self.samples.finish()
+        batch = self.flush()
         probs = self.model.probabilities(batch.features) if len(batch.t_start_ns) else _none(self)
         step = self.decide(batch, probs)
-        self._close(step.closed, self._end_of_segment())
+        step.closed += self.end()
         return step
+
+    def flush(self) -> WindowBatch:
+        """The windows of the samples still held back (``decide`` them, then ``end``)."""
+        return self.samples.finish()
+
+    def end(self) -> list[Event]:
+        """The event still open, closed where the stream ends."""
+        closed: list[Event] = []
+        self._close(closed, self._end_of_segment())
+        return closed
 
     def streams(self, run_id: str = "") -> list[tuple[Stream, np.ndarray]]:
         """Each segment's windows as the protocol scores them, with the reported classes."""

@@ -2,10 +2,10 @@
 
 from fastapi import APIRouter
 
-from . import datasets, health, jobs, models, retrain, runs, tokens, uploads
+from . import datasets, detect, health, jobs, models, retrain, runs, tokens, uploads
 
 api_router = APIRouter(prefix="/api/v1")
-for module in (health, runs, uploads, jobs, datasets, models, retrain, tokens):
+for module in (health, runs, uploads, jobs, datasets, models, detect, retrain, tokens):
     api_router.include_router(module.router)
 
 __all__ = ["api_router"]
