@@ -24,9 +24,10 @@ def protocol_figures(ws, run_id: str) -> dict:
         ws.tables, "source", 1, "3class", labels_of_version(ws, "source", 1)
     )
     model = load_model(ws, MODEL)
-    scores = protocol.score(
-        lambda x: model.probabilities(x).argmax(axis=1), False, corpus, [run_id], True
-    )
+    def argmax(x: np.ndarray) -> np.ndarray:
+        return model.probabilities(x).argmax(axis=1)
+
+    scores = protocol.score(protocol.Fitted(argmax, argmax, False), corpus, [run_id], True)
     assert scores.events is not None
     return summary(scores.events, corpus.classes)
 
