@@ -4,7 +4,7 @@ follows for N such nodes.
 
 Both runs fit the same cells at the same thread count (``--threads``, default 1: a Ray task
 holds one CPU), so their tables are the same; the benchmark checks it. The projection for N
-nodes schedules the cells' measured times (longest first) on N × CPUs workers and adds what
+nodes schedules the cells' in-process times (longest first) on N × CPUs workers and adds what
 the Ray run cost beyond its own schedule (connecting, starting workers, each worker loading the
 datasets once): a model of the wall time, not a measurement of a cluster.
 """
@@ -90,7 +90,7 @@ def report(data_dir: Path, temp: Path, recipes: list[tuple[str, str]], spec: Pro
            cpus: int) -> None:  # fmt: skip
     load = " ".join(f"{x:.2f}" for x in os.getloadavg())
     print(f"grid: {recipes}, {spec}; load average {load}", flush=True)
-    in_process, here, _ = timed_protocol(Settings(data_dir=data_dir), recipes, spec)
+    in_process, here, alone = timed_protocol(Settings(data_dir=data_dir), recipes, spec)
     print(f"in process: {in_process:.1f} s", flush=True)
     head, address = start_head(temp, cpus)
     try:
@@ -108,10 +108,12 @@ def report(data_dir: Path, temp: Path, recipes: list[tuple[str, str]], spec: Pro
     print(f"Ray, one loopback node of {cpus} CPUs: {on_ray:7.1f} s "
           f"(in process ÷ Ray {in_process / on_ray:.2f}×)")  # fmt: skip
     overhead = max(0.0, on_ray - makespan(cells, cpus))
-    print(f"cells sum {sum(cells):.1f} s, longest {max(cells):.1f} s; Ray's cost beyond its "
-          f"schedule {overhead:.1f} s\n")  # fmt: skip
+    print(f"cells on Ray: sum {sum(cells):.1f} s, longest {max(cells):.1f} s; in process: sum "
+          f"{sum(alone):.1f} s, longest {max(alone):.1f} s; Ray's cost beyond its schedule "
+          f"{overhead:.1f} s\n")  # fmt: skip
+    # A node of a cluster fits its cells at the speed of one cell alone (the in-process times).
     print(f"{'nodes':>5s} {'workers':>8s} {'projected wall s':>17s} {'÷ in process':>13s}")
     for nodes in (1, 2, 4, 8, 16):
-        wall = overhead + makespan(cells, nodes * cpus)
+        wall = overhead + makespan(alone, nodes * cpus)
         print(f"{nodes:5d} {nodes * cpus:8d} {wall:17.1f} {in_process / wall:12.2f}×")
     print(f"load average after: {' '.join(f'{x:.2f}' for x in os.getloadavg())}")

@@ -38,6 +38,8 @@ CHUNK = 16384  # windows per pass over the stream's samples (shared path): bound
 def stream_classes(model: Deployable | torch.jit.ScriptModule, x: np.ndarray) -> np.ndarray:
     """The class of each stride-1 window ``x[i]`` (n, samples, channels), where window i + 1
     is window i moved on by one sample (an ``events.Stream``'s ``x``)."""
+    if len(x) == 0:
+        return np.empty(0, dtype=np.int64)
     classes: np.ndarray = stream_probabilities(model, x).argmax(axis=1)
     return classes
 
@@ -45,7 +47,7 @@ def stream_classes(model: Deployable | torch.jit.ScriptModule, x: np.ndarray) ->
 def stream_probabilities(model: Deployable | torch.jit.ScriptModule, x: np.ndarray) -> np.ndarray:
     """The class probabilities (n, classes) of stride-1 windows, as ``stream_classes``."""
     with torch.inference_mode():
-        if shares_convolutions(model):
+        if shares_convolutions(model) and len(x):
             return _shared(model, x)
         return _general(model, x)
 

@@ -88,6 +88,7 @@ def test_a_model_with_more_in_front_of_its_network_takes_the_per_window_path(run
     extra = Deployable(model.embedder, model.classifier, model.mean, model.std)
     extra.register_buffer("offset", torch.zeros(28))  # unknown to the shortcut: not taken
     assert not shares_convolutions(extra)
+    assert stream_classes(model, stream.x[:0]).shape == (0,)  # nothing to score
     scripted = torch.jit.script(model)
     assert not shares_convolutions(scripted)
     np.testing.assert_array_equal(stream_classes(scripted, stream.x), classify(model, stream.x))
