@@ -100,6 +100,11 @@ class Batcher:
         self._queue: queue.SimpleQueue[tuple[np.ndarray, asyncio.Future[np.ndarray]]] = (
             queue.SimpleQueue()
         )
+        import torch
+
+        # Batches of a few dozen windows: one intra-op thread, not a pool spinning against the
+        # event loop for the same cores (on a loaded machine it is the pool that loses).
+        torch.set_num_threads(1)
         model.warm()
         threading.Thread(target=self._serve, name="contactlab-detect", daemon=True).start()
 
