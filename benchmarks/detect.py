@@ -129,8 +129,10 @@ async def one_stream(
         async def read() -> int:
             async for text in ws:
                 m = json.loads(text)
-                if m["type"] == "decisions" and m["frame"] in sent:
-                    latencies.append((time.perf_counter() - sent.pop(m["frame"])) * 1e3)
+                if m["type"] == "decisions":
+                    now = time.perf_counter()
+                    for frame in [f for f in sent if f <= m["frame"]]:  # cut together
+                        latencies.append((now - sent.pop(frame)) * 1e3)
                 elif m["type"] == "summary":
                     return int(m["dropped_samples"])
             return -1

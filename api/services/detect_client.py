@@ -5,7 +5,7 @@ the log's clock, or ``batch`` at a time as fast as the server keeps up: the clie
 most half the server's queue in flight (it reads ``samples`` processed back from every
 decisions message), so an unpaced replay loses nothing. Each decisions message names the
 frame that completed its windows; the time from sending that frame to receiving its decisions
-is the end-to-end latency.
+is the end-to-end latency (of every frame up to it: a server behind cuts queued frames as one).
 """
 
 from __future__ import annotations
@@ -122,8 +122,9 @@ def _read(
             if kind == "decisions":
                 run.windows += len(message["t_ns"])
                 processed[0] = message["samples"]
-                if message["frame"] in sent_at:
-                    run.latency_s.append(time.perf_counter() - sent_at.pop(message["frame"]))
+                now = time.perf_counter()
+                for frame in [f for f in sent_at if f <= message["frame"]]:  # cut together
+                    run.latency_s.append(now - sent_at.pop(frame))
             elif kind == "event" and message.pop("state") == "closed" and on_event:
                 on_event(message)
             elif kind == "behind":

@@ -25,7 +25,13 @@ from dataset.errors import BadInputError
 from labeling import AuthError, authenticate, has_role
 
 from ...services.detect import Detector, Model, Step, load_model
-from ...services.detect_stream import QUEUE_FRAMES, RECORD, Batcher, decode_frame
+from ...services.detect_stream import (
+    MAX_FRAME_SAMPLES,
+    QUEUE_FRAMES,
+    RECORD,
+    Batcher,
+    decode_frame,
+)
 from ...services.detect_stream import decisions_message as decisions
 from ...services.errors import one_line, status_for
 from ...services.workspace import Workspace
@@ -169,19 +175,22 @@ class Connection:
         }
 
     async def _process(self) -> None:
-        while True:
-            item = await self.frames.get()
-            if isinstance(item, BaseException):
-                raise item
-            if item is None:
-                break
-            frame, t, x = item
+        end: Any = False
+        while end is False:
+            first = await self.frames.get()
+            taken, end = self._waiting(first)
+            if not taken:
+                continue
+            frame = taken[-1][0]
+            t = np.concatenate([f[1] for f in taken])
+            x = np.concatenate([f[2] for f in taken])
             self.samples += len(t)
             batch = self.detector.cut(t, x)
-            if len(batch.t_start_ns) == 0:
-                continue
-            probs = await self.batcher.probabilities(batch.features)
-            await self._send(self.detector.decide(batch, probs), frame)
+            if len(batch.t_start_ns):
+                probs = await self.batcher.probabilities(batch.features)
+                await self._send(self.detector.decide(batch, probs), frame)
+        if isinstance(end, BaseException):
+            raise end
         batch = self.detector.flush()
         if len(batch.t_start_ns):
             probs = await self.batcher.probabilities(batch.features)
@@ -189,6 +198,19 @@ class Connection:
         await self._send(Step(*(np.empty(0),) * 4, opened=[], closed=self.detector.end()), 0)
         await self.websocket.send_text(json.dumps(self._counts("summary")))
         await self.websocket.close(1000)
+
+    def _waiting(self, first: Any) -> tuple[list[Any], Any]:
+        """``first`` and the frames queued behind it, cut as one (a client behind pays the
+        resampler's per-call cost once); the end or error met on the way, else False."""
+        taken: list[Any] = []
+        item = first
+        while True:
+            if item is None or isinstance(item, BaseException):
+                return taken, item
+            taken.append(item)
+            if self.frames.empty() or sum(len(f[1]) for f in taken) >= MAX_FRAME_SAMPLES:
+                return taken, False
+            item = self.frames.get_nowait()
 
     async def _send(self, step: Step, frame: int) -> None:
         if len(step.t_ns):
