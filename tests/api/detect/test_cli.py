@@ -24,6 +24,7 @@ def protocol_figures(ws, run_id: str) -> dict:
         ws.tables, "source", 1, "3class", labels_of_version(ws, "source", 1)
     )
     model = load_model(ws, MODEL)
+
     def argmax(x: np.ndarray) -> np.ndarray:
         return model.probabilities(x).argmax(axis=1)
 
