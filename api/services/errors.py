@@ -62,6 +62,10 @@ class NotCancellableError(BadInputError):
     """The job has finished, or runs work that cannot be stopped half-way."""
 
 
+class NoPredictionsError(BadInputError):
+    """Nothing to rank label suggestions by: the model has no champion, or the run no windows."""
+
+
 # (error, HTTP status, CLI exit code); the first row an error matches wins: subclasses first.
 ERRORS: tuple[tuple[type[Exception], int, int], ...] = (
     (UnknownRunError, 404, 2),
@@ -73,6 +77,7 @@ ERRORS: tuple[tuple[type[Exception], int, int], ...] = (
     (UnknownUploadError, 404, 2),
     (LabelConflictError, 409, 2),
     (NotCancellableError, 409, 2),
+    (NoPredictionsError, 409, 2),
     (UploadOffsetError, 409, 2),
     (TusVersionError, 412, 2),
     (UploadContentTypeError, 415, 2),

@@ -64,14 +64,24 @@ def run_predictions(
     ws: Workspace, run: Run, model: str, start_ns: int, end_ns: int
 ) -> dict[str, Any]:
     """The champion of ``model`` on ``run``, as segments clipped to [start_ns, end_ns)."""
+    version, segments = champion_segments(ws, run, model)
+    return clipped(segments, model, version, start_ns, end_ns)
+
+
+def champion_version(ws: Workspace, model: str) -> int:
+    """The version number of ``model``'s champion; UnknownModelError if it has none."""
     from trainer.registry import ModelRef
 
-    registry = registry_for(ws.settings)
-    version, _ = registry.version(ModelRef(model, None, "champion"))
+    return registry_for(ws.settings).version(ModelRef(model, None, "champion"))[0]
+
+
+def champion_segments(ws: Workspace, run: Run, model: str) -> tuple[int, pa.Table]:
+    """The champion's version and its segments over the whole run: scored on first ask."""
+    version = champion_version(ws, model)
     segments = cached_segments(ws.tables, model, version, run.run_id)
     if segments is None:
         segments = _compute_once(ws, run, model, version)
-    return clipped(segments, model, version, start_ns, end_ns)
+    return version, segments
 
 
 def _parts(model: str, version: int, run_id: str) -> tuple[str, ...]:

@@ -2,10 +2,10 @@
 
 from fastapi import APIRouter
 
-from . import datasets, health, jobs, models, retrain, runs, tokens, uploads
+from . import datasets, health, jobs, models, retrain, runs, suggestions, tokens, uploads
 
 api_router = APIRouter(prefix="/api/v1")
-for module in (health, runs, uploads, jobs, datasets, models, retrain, tokens):
+for module in (health, runs, uploads, jobs, datasets, models, retrain, tokens, suggestions):
     api_router.include_router(module.router)
 
 __all__ = ["api_router"]
