@@ -25,7 +25,7 @@ export class LabelEditor {
 
   async create(span, label) {
     let created = null;
-    const body = { start_ns: span.start_ns, end_ns: span.end_ns, label };
+    const body = { start_ns: exact(span, "start_ns"), end_ns: exact(span, "end_ns"), label };
     await this.act(async () => { created = await (await api(this.base, { method: "POST", json: body })).json(); },
       () => api(`${this.base}/${created.label_id}`, { method: "DELETE" }));
     return created;

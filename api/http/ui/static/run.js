@@ -6,6 +6,7 @@ import { html, paintSwatches, show } from "./markup.js";
 import { CLASS_COLORS, LABELS, LABEL_COLORS } from "./palette.js";
 import { RunPlot } from "./plot.js";
 import { RegionList, dragEdges } from "./regions.js";
+import { LabelNext, labelFor, spanOf } from "./suggestions.js";
 import { clock, parseClock } from "./time.js";
 
 let current = null;  // {info, plot, editor, regions, selection, selected} while a run view is open
@@ -18,20 +19,21 @@ export async function renderRun(view, runId) {
     <div class="legend" id="class-legend"></div>
     <div class="keys">Drag across the plot to select a time range, then press 1–5 to label it. Click a
       label to select it: 1–5 relabels, Delete removes; drag its edge to move it. u: undo · ←/→: pan ·
-      +/−: zoom · 0: whole run · n: next unlabelled stretch.</div>
+      +/−: zoom · 0: whole run · n: next unlabelled stretch · j: next suggestion to label · a: accept its class.</div>
     <div class="toolbar"><form id="jump"><label>Jump to <input id="jump-to" size="9" placeholder="m:ss"></label>
       <button>Go</button></form>
       <span>Export labels: <a href="#" id="export-csv">CSV</a> · <a href="#" id="export-json">JSON</a></span></div>
-    <div class="run-view"><div id="plot"></div><aside id="regions"></aside></div>`);
+    <div class="run-view"><div id="plot"></div><aside id="regions"></aside></div>
+    <div id="label-next"></div>`);
   paintSwatches(view, LABEL_COLORS);
 
   const plot = new RunPlot(document.getElementById("plot"), info);
   const editor = new LabelEditor(info);
   const regions = new RegionList(document.getElementById("regions"), info, jumpToLabel);
-  current = { info, plot, editor, regions, selection: null, selected: null };
+  current = { info, plot, editor, regions, selection: null, selected: null, next: null };
   // Nothing waits on the model: the signals and labels draw first, the strip when it comes.
   championOf("contact-3class").catch(() => null)
-    .then((found) => { if (found && current?.info === info) predictions(info, found); });
+    .then((found) => { if (found && current?.info === info) { predictions(info, found); labelNext(info, found); } });
   await Promise.all([editor.refresh().then(drawLabels), plot.open()]);
   wire(plot, info);
 }
@@ -51,6 +53,34 @@ function predictions(info, champion) {
   getJson(`/runs/${info.run_id}/predictions?${query}`)
     .then((answer) => { if (current?.info === info) current.plot.showPredictions(answer, champion); })
     .catch((err) => say(`predictions: ${err.message}`, "error"));
+}
+
+function labelNext(info, champion) {
+  current.next = new LabelNext(document.getElementById("label-next"), info, champion, goToSuggestion);
+  current.next.refresh();
+}
+
+// j: the next suggestion, selected, so that a accepts it and 1–5 label it otherwise.
+function goToSuggestion(suggestion) {
+  if (!suggestion) return say(current.next ? "nothing left to suggest" : "no champion: no suggestions", "error");
+  current.selection = spanOf(suggestion);
+  current.selected = null;
+  const pad = Math.max((suggestion.end_ns - suggestion.start_ns) / 2, 1e9);
+  current.plot.goTo(suggestion.start_ns - pad, suggestion.end_ns + pad);
+  drawLabels();
+  say(`the champion says ${suggestion.predicted} here: a accepts, 1–5 labels it otherwise`);
+}
+
+function acceptSuggestion() {
+  const suggestion = current.next?.current();
+  if (!suggestion) return say("press j to go to a suggestion first", "error");
+  const label = labelFor(suggestion);
+  if (!label) return say(`${suggestion.predicted} is more than one label: press 1–5 for the one it is`, "error");
+  return change(async () => {
+    const created = await current.editor.create(spanOf(suggestion), label);
+    current.selection = null;
+    current.selected = created.label_id;  // selected: 1–5 relabels it, Delete removes it
+  }, `accepted ${label}`);
 }
 
 function wire(plot, info) {
@@ -120,6 +150,7 @@ async function change(doIt, message) {
   try {
     await doIt();
     say(message);
+    current.next?.refresh();
   } catch (err) { say(err.message, "error"); }
   drawLabels();
 }
@@ -141,6 +172,7 @@ function deleteSelected() {
 async function undo() {
   try { say((await current.editor.undo()) ? "undone" : "nothing to undo"); }
   catch (err) { say(err.message, "error"); }
+  current.next?.refresh();
   drawLabels();
 }
 
@@ -171,6 +203,8 @@ document.addEventListener("keydown", (event) => {
   else if (event.key === "-") plot.goTo(plot.start - width / 2, plot.end + width / 2);
   else if (event.key === "0" || event.key === "Home") plot.whole();
   else if (event.key === "n") nextUnlabelled();
+  else if (event.key === "j") goToSuggestion(current.next?.next());
+  else if (event.key === "a") acceptSuggestion();
   else return;
   event.preventDefault();
 });
