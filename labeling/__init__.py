@@ -1,6 +1,6 @@
 """The label store: runs, label intervals and their revisions (SQLite or PostgreSQL)."""
 
-from .db import make_engine, migrate, session_factory
+from .db import make_engine, migrate, session_factory, startup_lock
 from .errors import (
     AuthError,
     InvalidLabelError,
@@ -70,6 +70,7 @@ __all__ = [
     "require_run",
     "revoke_token",
     "session_factory",
+    "startup_lock",
     "token_count",
     "update_label",
 ]

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import sqlite3
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 from sqlalchemy import Connection, Engine, create_engine, event, inspect, text
@@ -72,18 +74,33 @@ def current_revision(engine: Engine) -> str | None:
         return _revision(connection)
 
 
-# pg_advisory_xact_lock key of schema upgrades ("contactlab" in ASCII): one process migrates,
+# pg_advisory_xact_lock key of start-up work ("contactlab" in ASCII): one process migrates,
 # the others wait for it and then find the schema current.
 MIGRATION_LOCK = 0x636F6E746163746C
+
+
+@contextmanager
+def startup_lock(engine: Engine) -> Iterator[Connection]:
+    """A transaction that one process at a time holds, for the work every process would
+    otherwise race to do first on a fresh database (schema upgrades, the model registry's own).
+
+    SQLite: the transaction begins with ``BEGIN IMMEDIATE`` (see ``make_engine``), the file's
+    write lock. PostgreSQL: a transaction-scoped advisory lock. Either waits up to 120 s, longer
+    than a request's lock wait: a first upgrade takes seconds.
+    """
+    with engine.begin() as connection:
+        if connection.dialect.name == "postgresql":
+            connection.execute(text("SET LOCAL lock_timeout = '120s'"))
+            connection.execute(text("SELECT pg_advisory_xact_lock(:key)"), {"key": MIGRATION_LOCK})
+        yield connection
 
 
 def migrate(engine: Engine) -> None:
     """Bring the schema to the newest Alembic revision (Alembic loads only when needed).
 
-    Processes starting together on a fresh PostgreSQL database would each create
-    ``alembic_version`` and all but one fail; a transaction-scoped advisory lock lets one
-    upgrade while the others wait, then re-read the revision under the lock and find it done.
-    (SQLite needs none: the upgrade's transaction begins with ``BEGIN IMMEDIATE``.)
+    Processes starting together on a fresh database would each create ``alembic_version`` and
+    all but one fail: under ``startup_lock`` one upgrades while the others wait, then re-read
+    the revision and find it done.
     """
     if current_revision(engine) == SCHEMA_REVISION:
         return
@@ -92,13 +109,9 @@ def migrate(engine: Engine) -> None:
 
     config = Config()
     config.set_main_option("script_location", str(MIGRATIONS))
-    with engine.begin() as connection:
-        if connection.dialect.name == "postgresql":
-            # A first upgrade takes a few seconds: wait longer than a request's lock_timeout.
-            connection.execute(text("SET LOCAL lock_timeout = '120s'"))
-            connection.execute(text("SELECT pg_advisory_xact_lock(:key)"), {"key": MIGRATION_LOCK})
-            if _revision(connection) == SCHEMA_REVISION:
-                return
+    with startup_lock(engine) as connection:
+        if _revision(connection) == SCHEMA_REVISION:
+            return
         config.attributes["connection"] = connection
         command.upgrade(config, "head")
 

@@ -8,6 +8,8 @@ from functools import cache
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from labeling import make_engine, startup_lock
+
 from .settings import Settings
 from .workspace import Workspace
 
@@ -20,15 +22,27 @@ Progress = Callable[[float, str], None]
 
 def registry_for(settings: Settings) -> Registry:
     uri = settings.mlflow_uri or f"sqlite:///{(settings.data_dir / 'mlflow.db').resolve()}"
-    return _registry(uri, (settings.data_dir / "mlartifacts").resolve())
+    return _registry(
+        uri, (settings.data_dir / "mlartifacts").resolve(), settings.resolved_database_url
+    )
 
 
 @cache
-def _registry(uri: str, artifact_root: Path) -> Registry:
-    """One registry per tracking URI: opening MLflow's store checks its schema, which is slow."""
+def _registry(uri: str, artifact_root: Path, database_url: str) -> Registry:
+    """One registry per tracking URI, opened once per process under the database's start-up
+    lock: opening MLflow's store runs MLflow's own migrations on a fresh store, and processes
+    doing that at once break it for good (``table … already exists``). Workers sharing the
+    database share that lock, so one initialises the store and the others find it ready."""
     from trainer.registry import Registry
 
-    return Registry(uri, artifact_root)
+    engine = make_engine(database_url, pool_size=1)
+    try:
+        with startup_lock(engine):
+            registry = Registry(uri, artifact_root)
+            registry.names()  # the model registry's tables too, before any job writes to them
+    finally:
+        engine.dispose()
+    return registry
 
 
 def train_model(
