@@ -11,15 +11,17 @@ past its size or entry cap.
 from __future__ import annotations
 
 import errno
+import fcntl
 import os
 import shutil
 import tarfile
+import time
 import uuid
 import zipfile
 import zlib
 from dataclasses import dataclass, field
 from pathlib import Path, PurePosixPath
-from typing import Any, BinaryIO
+from typing import Any, BinaryIO, TextIO
 
 from dataset.storage import copy_to_store
 from ingest import open_log
@@ -32,6 +34,10 @@ from .workspace import Workspace
 
 CHUNK = 1 << 20
 STAGING_PREFIX = ".incoming-"
+CREATING_PREFIX = ".creating-"  # a staging folder before its owner's lock is taken
+OWNER = ".owner"  # flock'ed by the process the staging folder belongs to
+UNOWNED_GRACE_S = 3600.0
+_HELD: dict[Path, TextIO] = {}  # this process's staging folders: their locked owner files
 
 
 class BadArchiveError(UnsupportedLogError):
@@ -139,9 +145,19 @@ def _place(staged: Path, entry: Path) -> bool:
 
 
 def new_staging(logs_dir: Path) -> Path:
+    """A private staging folder, locked by this process until ``remove_staging``.
+
+    The owner's lock is taken inside a ``.creating-`` folder that is then renamed, so a
+    ``.incoming-`` folder never exists unlocked while its process lives."""
     logs_dir.mkdir(parents=True, exist_ok=True)
-    staging = logs_dir / f"{STAGING_PREFIX}{uuid.uuid4().hex}"
-    staging.mkdir()
+    name = uuid.uuid4().hex
+    creating = logs_dir / f"{CREATING_PREFIX}{name}"
+    creating.mkdir()
+    owner = (creating / OWNER).open("w")
+    fcntl.flock(owner, fcntl.LOCK_EX)
+    staging = logs_dir / f"{STAGING_PREFIX}{name}"
+    creating.rename(staging)
+    _HELD[staging] = owner
     return staging
 
 
@@ -151,13 +167,40 @@ def remove_staging(staging: Path, logs_dir: Path) -> None:
     if resolved.parent != logs_dir.resolve() or not resolved.name.startswith(STAGING_PREFIX):
         raise ValueError(f"refusing to remove {staging.name!r}: not an upload's staging folder")
     shutil.rmtree(resolved, ignore_errors=True)
+    owner = _HELD.pop(staging, None)
+    if owner is not None:
+        owner.close()  # the lock goes with the descriptor
 
 
 def remove_partial_uploads(logs_dir: Path) -> None:
-    """On start-up: what an upload or unpack cut short by a dying process left behind."""
-    if logs_dir.exists():
-        for leftover in [*logs_dir.glob(".incoming-*"), *logs_dir.glob(".unpack-*")]:
-            shutil.rmtree(leftover) if leftover.is_dir() else leftover.unlink(missing_ok=True)
+    """On start-up: what an upload or unpack cut short by a dying process left behind.
+
+    Uploads of live processes, this data dir's other servers and workers included, stay: their
+    staging folder's owner file is locked (``flock``, released by the kernel when its process
+    dies). A folder with no owner file is an older version's, or a ``.creating-`` one a moment
+    old: it goes once it is an hour old."""
+    if not logs_dir.exists():
+        return
+    for pattern in (f"{STAGING_PREFIX}*", f"{CREATING_PREFIX}*", ".unpack-*"):
+        for leftover in logs_dir.glob(pattern):
+            if not leftover.is_dir():
+                leftover.unlink(missing_ok=True)
+            elif not _owned(leftover):
+                shutil.rmtree(leftover, ignore_errors=True)
+
+
+def _owned(folder: Path) -> bool:
+    """Whether a live process holds ``folder`` (or may be about to: a young unowned one)."""
+    try:
+        owner = (folder / OWNER).open("r")
+    except FileNotFoundError:
+        return time.time() - folder.stat().st_mtime < UNOWNED_GRACE_S
+    with owner:
+        try:
+            fcntl.flock(owner, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            return True
+    return False
 
 
 def sniff(path: Path) -> str:
