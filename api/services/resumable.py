@@ -3,11 +3,11 @@
 Each upload has its own folder, ``logs/.tus-<uuid>``, holding ``state.json`` (length,
 metadata, and once complete its job or its error) and ``body``, the bytes received so far: the
 upload's offset is the body's size, so a PATCH cut off mid-way keeps what arrived, and a
-restarted server still knows where every upload stands (start-up removes ``.incoming-``
-staging folders, not these). When the last byte arrives the body moves into a fresh
-``.incoming-`` staging folder and goes the way of a ``POST /runs`` upload. Removing an upload
-only ever removes its own ``.tus-`` folder.
-"""
+restarted server still knows where every upload stands. When the last byte arrives the body is
+linked into a fresh ``.incoming-`` staging folder and goes the way of a ``POST /runs`` upload;
+the upload keeps its own link until its outcome is saved, so a server that dies while storing
+it leaves every byte, and the next request about the upload finishes it. Removing an upload
+only ever removes its own ``.tus-`` folder."""
 
 from __future__ import annotations
 
@@ -58,8 +58,22 @@ class Resumable:
     def offset(self) -> int:
         if self.state.complete:
             return self.state.length
-        # No body and not complete: the last PATCH has moved it to be stored and is finishing.
-        return self.body.stat().st_size if self.body.exists() else self.state.length
+        try:
+            return self.body.stat().st_size
+        except FileNotFoundError:  # completed (and its body let go) since its state was read
+            return self.state.length
+
+    @property
+    def unfinished(self) -> bool:
+        """Every byte is here but the log was never stored: its server died while storing it,
+        or the database was busy. Storing it again is safe: the same bytes are the same job."""
+        return not self.state.complete and self.offset == self.state.length
+
+    def finished(self, job_id: str | None, error: str | None) -> None:
+        """Record the outcome, then let go of the body (the store has its own link)."""
+        self.state.complete, self.state.job_id, self.state.error = True, job_id, error
+        self.save()
+        self.body.unlink(missing_ok=True)
 
     def save(self) -> None:
         """Written aside, then renamed: a reader never sees half a state file."""
@@ -111,7 +125,18 @@ def find(logs_dir: Path, upload_id: str) -> Resumable:
     folder = logs_dir / f"{TUS_PREFIX}{upload_id}"
     if not _ID.fullmatch(upload_id) or not (folder / "state.json").is_file():
         raise UnknownUploadError(f"no upload {upload_id[:64]}")
-    return Resumable(folder, UploadState(**json.loads((folder / "state.json").read_text())))
+    upload = Resumable(folder, _read_state(folder))
+    if not upload.state.complete and not upload.body.exists():
+        upload.state = _read_state(folder)  # it may have completed since
+        if not upload.state.complete:
+            # Its bytes were lost (a server older than this one died while storing it): the
+            # upload starts again at offset 0, which HEAD tells the client.
+            upload.body.touch()
+    return upload
+
+
+def _read_state(folder: Path) -> UploadState:
+    return UploadState(**json.loads((folder / "state.json").read_text()))
 
 
 def remove(logs_dir: Path, upload: Resumable) -> None:
@@ -187,7 +212,7 @@ def staged_for_store(logs_dir: Path, upload: Resumable) -> Received:
     multipart upload would arrive at ``stored_for_ingest``."""
     staging = new_staging(logs_dir)
     body = staging / "body"
-    upload.body.rename(body)
+    os.link(upload.body, body)  # the upload keeps its bytes until its outcome is saved
     digest = hashlib.sha256()
     with body.open("rb") as f:
         while chunk := f.read(CHUNK * 4):

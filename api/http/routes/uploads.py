@@ -8,6 +8,7 @@ last byte arrives the log is stored and its ingest queued exactly as ``POST /run
 
 from __future__ import annotations
 
+import contextlib
 import re
 from typing import Any
 
@@ -17,8 +18,15 @@ from pydantic import BaseModel
 from starlette.concurrency import run_in_threadpool
 from starlette.requests import ClientDisconnect
 
+from dataset.errors import BadInputError
+
 from ...services import resumable
-from ...services.errors import TusVersionError, UploadContentTypeError, UploadOffsetError
+from ...services.errors import (
+    TusVersionError,
+    UploadContentTypeError,
+    UploadOffsetError,
+    status_for,
+)
 from ...services.uploads import CHUNK, BadUploadError
 from ...services.workspace import Workspace
 from ..deps import Labeler, WorkspaceDep
@@ -136,7 +144,11 @@ async def append_upload(upload_id: str, request: Request, ws: WorkspaceDep, _: L
     logs = _logs(ws)
     upload = await run_in_threadpool(resumable.find, logs, upload_id)
     with resumable.patching(upload):
-        if upload.state.complete or start != upload.offset:
+        if upload.state.complete:
+            raise UploadOffsetError(
+                f"upload {upload_id} is complete: nothing more to send (GET it for its job)"
+            )
+        if start != upload.offset:
             raise UploadOffsetError(
                 f"Upload-Offset {start} does not match the upload's offset {upload.offset}"
             )
@@ -165,22 +177,32 @@ async def _receive(request: Request, upload: resumable.Resumable, start: int) ->
 
 def _finish(ws: Workspace, upload: resumable.Resumable) -> None:
     """Store and submit as ``POST /runs`` does; a log that cannot be ingested is refused (422)
-    and the upload records why."""
+    and the upload records why. Any other failure (the database busy, a crash) records
+    nothing: the upload stays unfinished, and the next PATCH or GET stores it again."""
     received = resumable.staged_for_store(_logs(ws), upload)
-    upload.state.complete = True
     try:
-        upload.state.job_id = store_and_submit(ws, received)
+        job_id = store_and_submit(ws, received)
     except Exception as err:
-        upload.state.error = ws.settings.without_paths(" ".join(str(err).split()))
+        status = status_for(err)
+        if status is not None and status < 500:
+            upload.finished(None, ws.settings.without_paths(" ".join(str(err).split())))
         raise
-    finally:
-        upload.save()
+    upload.finished(job_id, None)
 
 
 @router.get("/{upload_id}", response_model=UploadPublic, responses=errors(404))
 def get_upload(upload_id: str, ws: WorkspaceDep, _: Labeler) -> dict[str, Any]:
-    """An upload's offset and length, and once complete the ingest job it started."""
-    return resumable.find(_logs(ws), upload_id).public()
+    """An upload's offset and length, and once complete the ingest job it started (or why the
+    log was refused). An upload whose every byte arrived but whose server stopped before it
+    was stored is stored now."""
+    upload = resumable.find(_logs(ws), upload_id)
+    if upload.unfinished:
+        # UploadOffsetError: another request holds it, and is finishing it.
+        with contextlib.suppress(UploadOffsetError), resumable.patching(upload):
+            if upload.unfinished:
+                with contextlib.suppress(BadInputError):  # refused: the state says why
+                    _finish(ws, upload)
+    return upload.public()
 
 
 @router.delete(
