@@ -46,9 +46,9 @@ def create_app(settings: Settings, *, run_worker: bool = True) -> FastAPI:
         generate_unique_id_function=openapi.operation_id,
     )
     openapi.install(app)
-    app.add_middleware(SecurityHeaders)
     errors.install(app)
     app.add_middleware(BodyLimit, settings=settings)  # bodies bounded before any route reads
+    app.add_middleware(SecurityHeaders)  # the last added is outermost: on every response
     app.include_router(api_router)
     app.include_router(ui_router)
     return app

@@ -37,3 +37,49 @@ def test_docs_load_nothing_from_elsewhere(api):
     assert "<script>" not in page  # only <script src=...>: the CSP allows no inline script
     for asset in re.findall(r'(?:src|href)="([^"]+)"', page):
         assert api.client.get(asset).status_code == 200, asset
+
+
+HEADERS = (
+    "content-security-policy",
+    "x-content-type-options",
+    "x-frame-options",
+    "referrer-policy",
+)
+
+
+def _carries_them(response) -> bool:
+    return all(response.headers.get(h) for h in HEADERS)
+
+
+def test_a_body_declared_over_the_limit_is_refused_with_the_security_headers(api):
+    """BodyLimit answers 413 before any route: the headers are added outside it."""
+    limit = api.settings.body_limit_bytes
+    response = api(
+        "POST",
+        "/tokens",
+        content=b"{}",
+        headers={"Content-Length": str(limit + 1), "Content-Type": "application/json"},
+    )
+    assert response.status_code == 413
+    assert response.json() == {"detail": f"request body exceeds the {limit} byte limit"}
+    assert _carries_them(response)
+
+
+def test_a_crash_is_a_json_500_with_the_security_headers(api_settings):
+    """A bug in a route (here one added for the test) is still answered with the headers,
+    as JSON, and says nothing of the error itself."""
+    from fastapi.testclient import TestClient
+
+    from api.http.app import create_app
+
+    app = create_app(api_settings, run_worker=False)
+
+    def crash() -> None:
+        raise FileNotFoundError("/srv/secret/path/body")
+
+    app.add_api_route("/crash", crash)
+    with TestClient(app, raise_server_exceptions=False) as client:
+        response = client.get("/crash")
+    assert response.status_code == 500
+    assert response.json() == {"detail": "internal server error"}
+    assert _carries_them(response)

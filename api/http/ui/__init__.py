@@ -15,7 +15,7 @@ from pathlib import Path
 import fastapi_offline
 import plotly
 from fastapi import APIRouter, HTTPException
-from fastapi.responses import FileResponse
+from fastapi.responses import FileResponse, JSONResponse
 from starlette.datastructures import MutableHeaders
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
@@ -49,7 +49,12 @@ router = APIRouter(include_in_schema=False)
 
 
 class SecurityHeaders:
-    """Adds ``SECURITY_HEADERS`` to every HTTP response, the API's and the UI's alike."""
+    """Adds ``SECURITY_HEADERS`` to every HTTP response, the API's and the UI's alike.
+
+    The outermost middleware (``create_app`` adds it last), so the answers of the others (the
+    413 of ``BodyLimit``) carry them too; and a crash, which Starlette would answer outside
+    every middleware in plain text, is answered here, as JSON, before it is re-raised for the
+    server's log."""
 
     def __init__(self, app: ASGIApp) -> None:
         self.app = app
@@ -57,13 +62,22 @@ class SecurityHeaders:
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
         if scope["type"] != "http":
             return await self.app(scope, receive, send)
+        started = False
 
         async def send_with_headers(message: Message) -> None:
+            nonlocal started
             if message["type"] == "http.response.start":
+                started = True
                 MutableHeaders(scope=message).update(SECURITY_HEADERS)
             await send(message)
 
-        await self.app(scope, receive, send_with_headers)
+        try:
+            await self.app(scope, receive, send_with_headers)
+        except Exception:
+            if not started:
+                crash = JSONResponse({"detail": "internal server error"}, status_code=500)
+                await crash(scope, receive, send_with_headers)
+            raise
 
 
 @router.get("/")
