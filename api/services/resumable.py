@@ -41,6 +41,7 @@ class UploadState:
     complete: bool = False
     job_id: str | None = None
     error: str | None = None
+    owner: str | None = None  # the id of the token that created it (None: made before owners)
 
 
 @dataclass
@@ -108,24 +109,32 @@ def parse_metadata(header: str) -> dict[str, str]:
     return metadata
 
 
-def create(logs_dir: Path, length: int, metadata: dict[str, str], limit_bytes: int) -> Resumable:
+def create(
+    logs_dir: Path, length: int, metadata: dict[str, str], limit_bytes: int, owner: str
+) -> Resumable:
     if length > limit_bytes:
         raise UploadTooLargeError(f"Upload-Length {length} exceeds the {limit_bytes} byte limit")
     upload_id = uuid.uuid4().hex
     folder = logs_dir / f"{TUS_PREFIX}{upload_id}"
     logs_dir.mkdir(parents=True, exist_ok=True)
     folder.mkdir()
-    upload = Resumable(folder, UploadState(upload_id, length, metadata))
+    upload = Resumable(folder, UploadState(upload_id, length, metadata, owner=owner))
     upload.body.touch()
     upload.save()
     return upload
 
 
-def find(logs_dir: Path, upload_id: str) -> Resumable:
+def find(logs_dir: Path, upload_id: str, caller: str | None = None) -> Resumable:
+    """The upload ``upload_id`` if ``caller`` (a token id) owns it; None: any caller (an admin).
+
+    Another caller's upload is "no upload", exactly as one that does not exist: its id says
+    nothing about who uploads what."""
     folder = logs_dir / f"{TUS_PREFIX}{upload_id}"
     if not _ID.fullmatch(upload_id) or not (folder / "state.json").is_file():
         raise UnknownUploadError(f"no upload {upload_id[:64]}")
     upload = Resumable(folder, _read_state(folder))
+    if caller is not None and upload.state.owner != caller:
+        raise UnknownUploadError(f"no upload {upload_id}")
     if not upload.state.complete and not upload.body.exists():
         upload.state = _read_state(folder)  # it may have completed since
         if not upload.state.complete:

@@ -4,6 +4,9 @@
 at ``Upload-Offset``, ``HEAD`` says where it stands, so a client cut off resumes there. When the
 last byte arrives the log is stored and its ingest queued exactly as ``POST /runs`` does, and
 ``GET /uploads/{id}`` gives the job. The state lives in ``api.services.resumable``.
+
+An upload belongs to the token that created it: to any other labeler it does not exist (404);
+an admin may look at it and delete it, and only its owner sends its bytes.
 """
 
 from __future__ import annotations
@@ -19,6 +22,7 @@ from starlette.concurrency import run_in_threadpool
 from starlette.requests import ClientDisconnect
 
 from dataset.errors import BadInputError
+from labeling import Token, has_role
 
 from ...services import resumable
 from ...services.errors import (
@@ -74,6 +78,11 @@ def _logs(ws: Workspace):  # type: ignore[no-untyped-def]
     return ws.settings.layout.logs_dir
 
 
+def _caller(token: Token, *, admin_may: bool = True) -> str | None:
+    """Whose uploads ``token`` may reach (``resumable.find``): its own, or an admin's any."""
+    return None if admin_may and has_role(token, "admin") else token.id
+
+
 @router.options(
     "",
     status_code=204,
@@ -98,14 +107,15 @@ def tus_options(ws: WorkspaceDep) -> Response:
     response_class=Response,
     responses={201: {"description": "created; Location names it"}} | errors(412, 413, 422),
 )
-def create_upload(request: Request, ws: WorkspaceDep, _: Labeler) -> Response:
+def create_upload(request: Request, ws: WorkspaceDep, token: Labeler) -> Response:
     """Create an upload of ``Upload-Length`` bytes (headers ``Tus-Resumable: 1.0.0``,
     ``Upload-Length``, ``Upload-Metadata``: base64 ``filename`` and optionally ``robot`` and
     ``topic``, as in ``POST /runs``); over the upload limit: 413."""
     _check_version(request)
     length = _header_int(request, "Upload-Length")
     metadata = resumable.parse_metadata(request.headers.get("upload-metadata", ""))
-    upload = resumable.create(_logs(ws), length, metadata, ws.settings.upload_limit_bytes)
+    limit = ws.settings.upload_limit_bytes
+    upload = resumable.create(_logs(ws), length, metadata, limit, owner=token.id)
     location = f"{request.scope.get('root_path', '')}/api/v1/uploads/{upload.state.id}"
     return Response(status_code=201, headers=_tus(Location=location, Upload_Offset=0))
 
@@ -116,10 +126,10 @@ def create_upload(request: Request, ws: WorkspaceDep, _: Labeler) -> Response:
     response_class=Response,
     responses={200: {"description": "Upload-Offset and Upload-Length"}} | errors(404, 412),
 )
-def upload_offset(upload_id: str, request: Request, ws: WorkspaceDep, _: Labeler) -> Response:
+def upload_offset(upload_id: str, request: Request, ws: WorkspaceDep, token: Labeler) -> Response:
     """Where an upload stands: ``Upload-Offset`` of ``Upload-Length`` bytes."""
     _check_version(request)
-    upload = resumable.find(_logs(ws), upload_id)
+    upload = resumable.find(_logs(ws), upload_id, _caller(token))
     return Response(
         status_code=200,
         headers=_tus(Upload_Offset=upload.offset, Upload_Length=upload.state.length),
@@ -133,7 +143,9 @@ def upload_offset(upload_id: str, request: Request, ws: WorkspaceDep, _: Labeler
     responses={204: {"description": "appended; Upload-Offset says where the upload stands"}}
     | errors(404, 409, 412, 413, 415, 422),
 )
-async def append_upload(upload_id: str, request: Request, ws: WorkspaceDep, _: Labeler) -> Response:
+async def append_upload(
+    upload_id: str, request: Request, ws: WorkspaceDep, token: Labeler
+) -> Response:
     """Append the body (``application/offset+octet-stream``) at the ``Upload-Offset`` header,
     which must be where the upload stands (else 409). With the last byte the log is stored
     and its ingest queued (see ``GET``)."""
@@ -142,7 +154,8 @@ async def append_upload(upload_id: str, request: Request, ws: WorkspaceDep, _: L
         raise UploadContentTypeError(f"a PATCH body must be {PATCH_TYPE}")
     start = _header_int(request, "Upload-Offset")
     logs = _logs(ws)
-    upload = await run_in_threadpool(resumable.find, logs, upload_id)
+    caller = _caller(token, admin_may=False)  # only its owner sends an upload's bytes
+    upload = await run_in_threadpool(resumable.find, logs, upload_id, caller)
     with resumable.patching(upload):
         if upload.state.complete:
             raise UploadOffsetError(
@@ -191,11 +204,11 @@ def _finish(ws: Workspace, upload: resumable.Resumable) -> None:
 
 
 @router.get("/{upload_id}", response_model=UploadPublic, responses=errors(404))
-def get_upload(upload_id: str, ws: WorkspaceDep, _: Labeler) -> dict[str, Any]:
+def get_upload(upload_id: str, ws: WorkspaceDep, token: Labeler) -> dict[str, Any]:
     """An upload's offset and length, and once complete the ingest job it started (or why the
     log was refused). An upload whose every byte arrived but whose server stopped before it
     was stored is stored now."""
-    upload = resumable.find(_logs(ws), upload_id)
+    upload = resumable.find(_logs(ws), upload_id, _caller(token))
     if upload.unfinished:
         # UploadOffsetError: another request holds it, and is finishing it.
         with contextlib.suppress(UploadOffsetError), resumable.patching(upload):
@@ -211,11 +224,11 @@ def get_upload(upload_id: str, ws: WorkspaceDep, _: Labeler) -> dict[str, Any]:
     response_class=Response,
     responses={204: {"description": "forgotten"}} | errors(404, 409, 412),
 )
-def delete_upload(upload_id: str, request: Request, ws: WorkspaceDep, _: Labeler) -> Response:
+def delete_upload(upload_id: str, request: Request, ws: WorkspaceDep, token: Labeler) -> Response:
     """tus termination: forget the upload and its bytes (a job it started goes on)."""
     _check_version(request)
     logs = _logs(ws)
-    upload = resumable.find(logs, upload_id)
+    upload = resumable.find(logs, upload_id, _caller(token))
     with resumable.patching(upload):
         resumable.remove(logs, upload)
     return Response(status_code=204, headers=_tus())
