@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import fcntl
 import sqlite3
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -74,25 +75,41 @@ def current_revision(engine: Engine) -> str | None:
         return _revision(connection)
 
 
-# pg_advisory_xact_lock key of start-up work ("contactlab" in ASCII): one process migrates,
+# pg_advisory_lock key of start-up work ("contactlab" in ASCII): one process migrates,
 # the others wait for it and then find the schema current.
 MIGRATION_LOCK = 0x636F6E746163746C
 
 
 @contextmanager
-def startup_lock(engine: Engine) -> Iterator[Connection]:
-    """A transaction that one process at a time holds, for the work every process would
-    otherwise race to do first on a fresh database (schema upgrades, the model registry's own).
+def startup_lock(engine: Engine) -> Iterator[None]:
+    """Held by one process at a time, for the work every process would otherwise race to do
+    first on a fresh database: the schema upgrade, and the model registry's own migrations.
 
-    SQLite: the transaction begins with ``BEGIN IMMEDIATE`` (see ``make_engine``), the file's
-    write lock. PostgreSQL: a transaction-scoped advisory lock. Either waits up to 120 s, longer
-    than a request's lock wait: a first upgrade takes seconds.
+    It blocks no other work: on PostgreSQL a session-level advisory lock on a connection of
+    its own (waited for up to 120 s, longer than a request's lock wait: a first upgrade takes
+    seconds); on SQLite an ``flock`` of a file beside the database, which every process
+    sharing the database reaches (an in-memory database has a single process: no lock).
     """
-    with engine.begin() as connection:
-        if connection.dialect.name == "postgresql":
-            connection.execute(text("SET LOCAL lock_timeout = '120s'"))
-            connection.execute(text("SELECT pg_advisory_xact_lock(:key)"), {"key": MIGRATION_LOCK})
-        yield connection
+    if engine.dialect.name == "postgresql":
+        with engine.connect() as connection:
+            with connection.begin():
+                connection.execute(text("SET LOCAL lock_timeout = '120s'"))
+                connection.execute(text("SELECT pg_advisory_lock(:key)"), {"key": MIGRATION_LOCK})
+            try:
+                yield
+            finally:
+                with connection.begin():
+                    connection.execute(
+                        text("SELECT pg_advisory_unlock(:key)"), {"key": MIGRATION_LOCK}
+                    )
+        return
+    name = engine.url.database
+    if name in (None, "", ":memory:"):
+        yield
+        return
+    with Path(f"{name}.startup-lock").open("w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)  # released when the file closes, or its process dies
+        yield
 
 
 def migrate(engine: Engine) -> None:
@@ -109,7 +126,7 @@ def migrate(engine: Engine) -> None:
 
     config = Config()
     config.set_main_option("script_location", str(MIGRATIONS))
-    with startup_lock(engine) as connection:
+    with startup_lock(engine), engine.begin() as connection:
         if _revision(connection) == SCHEMA_REVISION:
             return
         config.attributes["connection"] = connection

@@ -32,7 +32,8 @@ def _registry(uri: str, artifact_root: Path, database_url: str) -> Registry:
     """One registry per tracking URI, opened once per process under the database's start-up
     lock: opening MLflow's store runs MLflow's own migrations on a fresh store, and processes
     doing that at once break it for good (``table … already exists``). Workers sharing the
-    database share that lock, so one initialises the store and the others find it ready."""
+    database share that lock, so one initialises the store and the others find it ready; the
+    lock holds up no request (it is not the database's write lock)."""
     from trainer.registry import Registry
 
     engine = make_engine(database_url, pool_size=1)
