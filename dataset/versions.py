@@ -34,7 +34,7 @@ MANIFEST_KEY = "contactlab.manifest"
 ORDER = ["run_id", "segment", "t_start_ns"]  # the row order of every dataset version
 POLICIES = ("majority", "causal")
 SPLITS = ("run", "random")
-NAME_PATTERN = re.compile(r"^[a-z0-9][a-z0-9._-]{0,63}$")
+NAME_PATTERN = re.compile(r"[a-z0-9][a-z0-9._-]{0,63}")  # of the whole name: fullmatch
 
 
 @dataclass(frozen=True)
@@ -47,7 +47,7 @@ class BuildRequest:
     seed: int = 0
 
     def validate(self) -> None:
-        if not NAME_PATTERN.match(self.name):
+        if not NAME_PATTERN.fullmatch(self.name):
             raise DatasetError(
                 f"bad dataset name {self.name!r}: lowercase letters, digits, '.', '_', '-'"
             )

@@ -5,10 +5,11 @@ from __future__ import annotations
 from datetime import UTC, datetime
 from typing import Annotated, Any, Literal
 
+from fastapi import Path
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field, field_validator
 
 from dataset.schema import LABELS
-from dataset.versions import POLICIES, SPLITS
+from dataset.versions import NAME_PATTERN, POLICIES, SPLITS
 from labeling.tokens import ROLES
 from trainer.vocabulary import ARCHITECTURES, HEADS, OBJECTIVES, TARGETS
 
@@ -37,6 +38,13 @@ def _utc(value: datetime) -> datetime:
 
 # Every stored time is UTC; SQLite hands it back naive, and RFC 3339 needs the offset.
 Timestamp = Annotated[datetime, AfterValidator(_utc)]
+
+# A name or an id in a path: letters, digits, '.', '_', '-', never a control character or a
+# slash. Pydantic's patterns match the whole value ("panda\n" fails; re.match's "$" let it by).
+NAME = r"^[A-Za-z0-9][A-Za-z0-9._-]{0,127}$"
+DATASET_NAME = f"^{NAME_PATTERN.pattern}$"
+PathName = Annotated[str, Path(pattern=NAME)]
+DatasetPathName = Annotated[str, Path(pattern=DATASET_NAME)]
 
 
 class Body(BaseModel):
@@ -205,7 +213,8 @@ class DatasetPublic(BaseModel):
 
 class TokenCreate(Body):
     role: Role
-    name: str = Field("", max_length=128)
+    # No control character (NUL: ``Body`` refuses it, with its own reason).
+    name: str = Field("", max_length=128, pattern=r"^[^\x01-\x1f\x7f]*$")
     expires: str | None = Field(
         None, max_length=16, description="lifetime, like 30d, 12h, 45m or 2w; none: never"
     )
@@ -229,7 +238,7 @@ class TokenCreated(TokenPublic):
 
 
 class TrainingRequest(Body):
-    dataset: str
+    dataset: str = Field(pattern=DATASET_NAME)
     version: int | None = None
     arch: Architecture = "conv1d"
     loss: Objective = "triplet"
@@ -300,7 +309,7 @@ class RetrainPolicyUpdate(Body):
     debounce_minutes: float | None = Field(None, ge=0, le=7 * 24 * 60)  # at most a week
     # At most an hour between checks: a huge interval would silently turn retraining off.
     check_every_s: float | None = Field(None, ge=0.1, le=3600)
-    dataset: str | None = Field(None, pattern=r"^[a-z0-9][a-z0-9._-]{0,63}$")
+    dataset: str | None = Field(None, pattern=DATASET_NAME)
     arch: Architecture | None = None
     loss: Objective | None = None
     target: Target | None = None

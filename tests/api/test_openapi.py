@@ -62,6 +62,7 @@ OPERATIONS = {
     ("delete", "/uploads/{upload_id}"): "deleteUpload",
 }
 BODY_LIMIT = 16 << 10
+NOT_A_NAME = "-x"  # a name or id begins with a letter or digit: refused by its pattern
 TUS = {"Tus-Resumable": "1.0.0"}
 UPLOAD_BYTES = 100  # of the resumable upload the probes append to
 WINDOW = [0.0] * 784
@@ -161,7 +162,11 @@ def probes(ids: dict) -> dict[str, dict[int, dict]]:
             413: {"headers": TUS | {"Upload-Length": str(10**15)}},
             422: {"headers": TUS | {"Upload-Length": "ten"}},
         },
-        "uploadOffset": {404: {"headers": TUS}, 412: {"upload_id": upload} | old},
+        "uploadOffset": {
+            404: {"headers": TUS},
+            412: {"upload_id": upload} | old,
+            422: {"upload_id": NOT_A_NAME, "headers": TUS},
+        },
         "appendUpload": {
             404: {"headers": patch, "content": b"x"},
             409: {"upload_id": upload, "headers": patch | {"Upload-Offset": "5"}, "content": b"x"},
@@ -170,14 +175,15 @@ def probes(ids: dict) -> dict[str, dict[int, dict]]:
             415: {"upload_id": upload, "headers": patch | {"Content-Type": "text/plain"}},
             422: {"upload_id": upload, "headers": patch | {"Upload-Offset": "x"}},
         },
-        "getUpload": {404: {}},
+        "getUpload": {404: {}, 422: {"upload_id": NOT_A_NAME}},
         "deleteUpload": {
             404: {"headers": TUS},
             409: {"upload_id": upload, "headers": TUS, "locked": True},
             412: {"upload_id": upload} | old,
+            422: {"upload_id": NOT_A_NAME, "headers": TUS},
         },
         "uploadRun": {422: {"files": {"file": ("a.bag", b"not a log")}}},
-        "getRun": {404: {"run_id": "nope"}},
+        "getRun": {404: {"run_id": "nope"}, 422: {"run_id": NOT_A_NAME}},
         "getSignals": {404: {"run_id": "nope"}, 422: {"params": {"max_points": 1}}},
         "listLabels": {404: {"run_id": "nope"}, 422: {"params": {"format": "xml"}}},
         "createLabel": {
@@ -190,26 +196,33 @@ def probes(ids: dict) -> dict[str, dict[int, dict]]:
             409: {"run_id": run, "label_id": two, "overlap": one},
             422: {"json": {"label": "bogus"}},
         },
-        "deleteLabel": {404: {"run_id": run, "label_id": "nope"}},
-        "getLabelHistory": {404: {"run_id": run, "label_id": "nope"}},
+        "deleteLabel": {404: {"run_id": run, "label_id": "nope"}, 422: {"label_id": NOT_A_NAME}},
+        "getLabelHistory": {
+            404: {"run_id": run, "label_id": "nope"},
+            422: {"label_id": NOT_A_NAME},
+        },
         "getRunWindows": {404: {"run_id": "nope"}, 422: {"params": {"format": "csv"}}},
         "listRunPredictions": {404: {"run_id": "nope"}, 422: {"params": {"start_ns": "x"}}},
         "listJobs": {422: {"params": {"state": "bogus"}}},
-        "getJob": {404: {"job_id": "nope"}},
-        "cancelJob": {404: {"job_id": "nope"}, 409: {"job_id": job}},
+        "getJob": {404: {"job_id": "nope"}, 422: {"job_id": NOT_A_NAME}},
+        "cancelJob": {
+            404: {"job_id": "nope"},
+            409: {"job_id": job},
+            422: {"job_id": NOT_A_NAME},
+        },
         "createDatasetVersion": {422: {"json": {"policy": "vote"}}},
-        "listDatasetVersions": {404: {"name": "nope"}},
+        "listDatasetVersions": {404: {"name": "nope"}, 422: {"name": NOT_A_NAME}},
         "getDatasetVersion": {404: {"name": "nope", "version": 1}, 422: {"version": "x"}},
         "getDatasetWindows": {404: {"name": "nope", "version": 1}, 422: {"version": "x"}},
         "createTrainingJob": {404: {"json": {"dataset": "nope"}}, 422: {"json": {"epochs": 0}}},
-        "listModelVersions": {404: {"name": "nope"}},
-        "getChampion": {404: {"name": "nope"}},
+        "listModelVersions": {404: {"name": "nope"}, 422: {"name": NOT_A_NAME}},
+        "getChampion": {404: {"name": "nope"}, 422: {"name": NOT_A_NAME}},
         "getArtifact": {404: {"name": "nope", "version": 1}, 422: {"version": "x"}},
         "getPlot": {404: {"name": "nope", "version": 1, "plot": "x.png"}, 422: {"version": "x"}},
         "predict": {404: {"name": "nope", "json": window}, 422: {"json": {"windows": []}}},
         "updateRetrainPolicy": {422: {"json": {"min_new_windows": 0}}},
         "createToken": {422: {"json": {"role": "root"}}},
-        "revokeToken": {404: {"token_id": "nope"}},
+        "revokeToken": {404: {"token_id": "nope"}, 422: {"token_id": NOT_A_NAME}},
     }
 
 

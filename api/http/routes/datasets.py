@@ -13,14 +13,22 @@ from ...jobs import queue
 from ...jobs.requests import BuildJob
 from ..deps import Admin, SessionDep, Viewer, WorkspaceDep
 from ..payloads import WINDOW_RESPONSES, WindowFormat, windows_response
-from ..schemas import INT64_MAX, DatasetBuild, DatasetPublic, JobAccepted, Manifest, errors
+from ..schemas import (
+    INT64_MAX,
+    DatasetBuild,
+    DatasetPathName,
+    DatasetPublic,
+    JobAccepted,
+    Manifest,
+    errors,
+)
 
 router = APIRouter(prefix="/datasets", tags=["datasets"])
 
 
 @router.post("/{name}/versions", response_model=JobAccepted, status_code=202)
 def create_dataset_version(
-    name: str, body: DatasetBuild, ws: WorkspaceDep, session: SessionDep, _: Admin
+    name: DatasetPathName, body: DatasetBuild, ws: WorkspaceDep, session: SessionDep, _: Admin
 ) -> JobAccepted:
     """Build the next version in a background job.
 
@@ -44,13 +52,13 @@ def list_datasets(ws: WorkspaceDep, _: Viewer) -> list[DatasetPublic]:
 
 
 @router.get("/{name}/versions", response_model=list[Manifest], responses=errors(404))
-def list_dataset_versions(name: str, ws: WorkspaceDep, _: Viewer) -> list[dict]:
+def list_dataset_versions(name: DatasetPathName, ws: WorkspaceDep, _: Viewer) -> list[dict]:
     get_manifest(ws.tables, name)  # 404 for an unknown dataset
     return list_versions(ws.tables, name)
 
 
 @router.get("/{name}/versions/{version}", response_model=Manifest, responses=errors(404))
-def get_dataset_version(name: str, version: int, ws: WorkspaceDep, _: Viewer) -> dict:
+def get_dataset_version(name: DatasetPathName, version: int, ws: WorkspaceDep, _: Viewer) -> dict:
     return get_manifest(ws.tables, name, version)
 
 
@@ -60,7 +68,7 @@ def get_dataset_version(name: str, version: int, ws: WorkspaceDep, _: Viewer) ->
     responses=WINDOW_RESPONSES | errors(404),
 )
 def get_dataset_windows(
-    name: str,
+    name: DatasetPathName,
     version: int,
     ws: WorkspaceDep,
     _: Viewer,

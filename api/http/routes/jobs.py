@@ -6,7 +6,7 @@ from labeling import Job
 
 from ...jobs import queue
 from ..deps import Admin, ReaderDep, SessionDep, Viewer
-from ..schemas import JobPublic, JobState, errors
+from ..schemas import JobPublic, JobState, PathName, errors
 
 router = APIRouter(prefix="/jobs", tags=["jobs"])
 
@@ -24,12 +24,12 @@ def list_jobs(
 
 
 @router.get("/{job_id}", response_model=JobPublic, responses=errors(404))
-def get_job(job_id: str, session: ReaderDep, _: Viewer) -> Job:
+def get_job(job_id: PathName, session: ReaderDep, _: Viewer) -> Job:
     return queue.require_job(session, job_id)
 
 
 @router.post("/{job_id}/cancel", response_model=JobPublic, responses=errors(404, 409))
-def cancel_job(job_id: str, session: SessionDep, token: Admin) -> Job:
+def cancel_job(job_id: PathName, session: SessionDep, token: Admin) -> Job:
     """A queued job fails at once; a running training is stopped by the worker within a poll
     (its training process is killed) and registers nothing. Its error: "cancelled by NAME"."""
     job = queue.require_job(session, job_id)

@@ -23,6 +23,7 @@ from ..schemas import (
     INT64_MIN,
     JobAccepted,
     ModelVersionPublic,
+    PathName,
     Prediction,
     PredictRequest,
     RunPredictions,
@@ -59,7 +60,7 @@ def list_models(ws: WorkspaceDep, _: Viewer) -> list[str]:
 @router.get(
     "/models/{name}/versions", response_model=list[ModelVersionPublic], responses=errors(404)
 )
-def list_model_versions(name: str, ws: WorkspaceDep, _: Viewer) -> list[dict[str, Any]]:
+def list_model_versions(name: PathName, ws: WorkspaceDep, _: Viewer) -> list[dict[str, Any]]:
     rows = _registry(ws).versions(name)
     if not rows:
         raise HTTPException(404, f"no model {name}")
@@ -67,7 +68,7 @@ def list_model_versions(name: str, ws: WorkspaceDep, _: Viewer) -> list[dict[str
 
 
 @router.get("/models/{name}/champion", response_model=ModelVersionPublic, responses=errors(404))
-def get_champion(name: str, ws: WorkspaceDep, _: Viewer) -> dict[str, Any]:
+def get_champion(name: PathName, ws: WorkspaceDep, _: Viewer) -> dict[str, Any]:
     for row in _registry(ws).versions(name):
         if row["champion"]:
             return row
@@ -87,7 +88,7 @@ def get_champion(name: str, ws: WorkspaceDep, _: Viewer) -> dict[str, Any]:
     },
 )
 def get_artifact(
-    name: str,
+    name: PathName,
     version: int,
     ws: WorkspaceDep,
     _: Viewer,
@@ -101,7 +102,7 @@ def get_artifact(
 
 
 @router.post("/models/{name}/predict", response_model=Prediction, responses=errors(404))
-def predict(name: str, body: PredictRequest, ws: WorkspaceDep, _: Viewer) -> Prediction:
+def predict(name: PathName, body: PredictRequest, ws: WorkspaceDep, _: Viewer) -> Prediction:
     """Windows (row-major 28 × 28 = 784 values each) in, class probabilities out."""
     from trainer.evaluate import predict as run_model
     from trainer.export import load
@@ -146,7 +147,9 @@ PLOTS = ("confusion_matrix.png", "embedding_pca.png", "training_curves.png")
     responses=errors(404)
     | {200: {"content": {"image/png": {}}, "description": "A plot of the version (PNG)"}},
 )
-def get_plot(name: str, version: int, plot: str, ws: WorkspaceDep, _: Viewer) -> FileResponse:
+def get_plot(
+    name: PathName, version: int, plot: PathName, ws: WorkspaceDep, _: Viewer
+) -> FileResponse:
     if plot not in PLOTS:
         raise HTTPException(404, f"no plot {plot}; plots are {', '.join(PLOTS)}")
     return FileResponse(_registry(ws).plot(name, version, plot), media_type="image/png")
@@ -154,7 +157,7 @@ def get_plot(name: str, version: int, plot: str, ws: WorkspaceDep, _: Viewer) ->
 
 @router.get("/runs/{run_id}/predictions", response_model=RunPredictions, responses=errors(404))
 def list_run_predictions(
-    run_id: str,
+    run_id: PathName,
     ws: WorkspaceDep,
     _: Viewer,
     model: str = "contact-3class",

@@ -33,6 +33,7 @@ from ..schemas import (
     LabelPublic,
     LabelRevisionPublic,
     LabelUpdate,
+    PathName,
     RunPublic,
     Signals,
     errors,
@@ -60,7 +61,7 @@ def list_runs(session: ReaderDep, _: Viewer) -> list[RunPublic]:
 
 
 @router.get("/{run_id}", response_model=RunPublic, responses=errors(404))
-def get_run(run_id: str, session: ReaderDep, _: Viewer) -> RunPublic:
+def get_run(run_id: PathName, session: ReaderDep, _: Viewer) -> RunPublic:
     labelled = sum(i.end_ns - i.start_ns for i in current_labels(session, run_id))
     return _public(require_run(session, run_id), labelled)
 
@@ -103,7 +104,7 @@ async def upload_run(request: Request, ws: WorkspaceDep, _: Labeler) -> JobAccep
 
 @router.get("/{run_id}/signals", response_model=Signals, responses=errors(404))
 def get_signals(
-    run_id: str,
+    run_id: PathName,
     ws: WorkspaceDep,
     session: ReaderDep,
     _: Viewer,
@@ -161,7 +162,7 @@ LABEL_FILE = {
     },
 )
 def list_labels(
-    run_id: str, session: ReaderDep, _: Viewer, format: LabelFormat | None = None
+    run_id: PathName, session: ReaderDep, _: Viewer, format: LabelFormat | None = None
 ) -> list[LabelPublic] | Response:
     require_run(session, run_id)
     intervals = current_labels(session, run_id)
@@ -182,7 +183,7 @@ def list_labels(
     status_code=201,
     responses=errors(404, 409),
 )
-def create_label(run_id: str, body: LabelCreate, session: SessionDep, token: Labeler):
+def create_label(run_id: PathName, body: LabelCreate, session: SessionDep, token: Labeler):
     interval, _created = add_label(
         session, run_id, body.start_ns, body.end_ns, body.label, token.name
     )
@@ -191,7 +192,7 @@ def create_label(run_id: str, body: LabelCreate, session: SessionDep, token: Lab
 
 @router.patch("/{run_id}/labels/{label_id}", response_model=LabelPublic, responses=errors(404, 409))
 def update_label(
-    run_id: str, label_id: str, body: LabelUpdate, session: SessionDep, token: Labeler
+    run_id: PathName, label_id: PathName, body: LabelUpdate, session: SessionDep, token: Labeler
 ):
     return update_interval(
         session,
@@ -205,7 +206,9 @@ def update_label(
 
 
 @router.delete("/{run_id}/labels/{label_id}", status_code=204, responses=errors(404))
-def delete_label(run_id: str, label_id: str, session: SessionDep, token: Labeler) -> Response:
+def delete_label(
+    run_id: PathName, label_id: PathName, session: SessionDep, token: Labeler
+) -> Response:
     delete_interval(session, run_id, label_id, token.name)
     return Response(status_code=204)
 
@@ -215,7 +218,7 @@ def delete_label(run_id: str, label_id: str, session: SessionDep, token: Labeler
     response_model=list[LabelRevisionPublic],
     responses=errors(404),
 )
-def get_label_history(run_id: str, label_id: str, session: ReaderDep, _: Viewer) -> list:
+def get_label_history(run_id: PathName, label_id: PathName, session: ReaderDep, _: Viewer) -> list:
     require_run(session, run_id)
     rows = [r for r in label_history(session, label_id) if r.run_id == run_id]
     if not rows:
@@ -229,7 +232,11 @@ def get_label_history(run_id: str, label_id: str, session: ReaderDep, _: Viewer)
     responses=WINDOW_RESPONSES | errors(404),
 )
 def get_run_windows(
-    run_id: str, ws: WorkspaceDep, session: ReaderDep, _: Viewer, format: WindowFormat = "arrow"
+    run_id: PathName,
+    ws: WorkspaceDep,
+    session: ReaderDep,
+    _: Viewer,
+    format: WindowFormat = "arrow",
 ) -> Response:
     require_run(session, run_id)
     return windows_response(ws.windows.read_run(run_id), format)

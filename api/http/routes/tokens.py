@@ -5,7 +5,7 @@ from fastapi import APIRouter
 from labeling import issue_token, list_tokens, revoke_token
 
 from ..deps import Admin, ReaderDep, SessionDep
-from ..schemas import TokenCreate, TokenCreated, TokenPublic, errors
+from ..schemas import PathName, TokenCreate, TokenCreated, TokenPublic, errors
 
 router = APIRouter(prefix="/tokens", tags=["tokens"])
 
@@ -27,6 +27,6 @@ def tokens(session: ReaderDep, _: Admin) -> list[TokenPublic]:
     operation_id="revokeToken",
     responses=errors(404),
 )
-def revoke(token_id: str, session: SessionDep, _: Admin) -> TokenPublic:
+def revoke(token_id: PathName, session: SessionDep, _: Admin) -> TokenPublic:
     """Revoked at once: the token's next request gets 401. Revoking twice is harmless."""
     return TokenPublic.model_validate(revoke_token(session, token_id))

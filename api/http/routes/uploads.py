@@ -34,7 +34,7 @@ from ...services.errors import (
 from ...services.uploads import CHUNK, BadUploadError
 from ...services.workspace import Workspace
 from ..deps import Labeler, WorkspaceDep
-from ..schemas import errors
+from ..schemas import PathName, errors
 from ..uploads import store_and_submit
 
 TUS_VERSION = "1.0.0"
@@ -126,7 +126,9 @@ def create_upload(request: Request, ws: WorkspaceDep, token: Labeler) -> Respons
     response_class=Response,
     responses={200: {"description": "Upload-Offset and Upload-Length"}} | errors(404, 412),
 )
-def upload_offset(upload_id: str, request: Request, ws: WorkspaceDep, token: Labeler) -> Response:
+def upload_offset(
+    upload_id: PathName, request: Request, ws: WorkspaceDep, token: Labeler
+) -> Response:
     """Where an upload stands: ``Upload-Offset`` of ``Upload-Length`` bytes."""
     _check_version(request)
     upload = resumable.find(_logs(ws), upload_id, _caller(token))
@@ -144,7 +146,7 @@ def upload_offset(upload_id: str, request: Request, ws: WorkspaceDep, token: Lab
     | errors(404, 409, 412, 413, 415, 422),
 )
 async def append_upload(
-    upload_id: str, request: Request, ws: WorkspaceDep, token: Labeler
+    upload_id: PathName, request: Request, ws: WorkspaceDep, token: Labeler
 ) -> Response:
     """Append the body (``application/offset+octet-stream``) at the ``Upload-Offset`` header,
     which must be where the upload stands (else 409). With the last byte the log is stored
@@ -204,7 +206,7 @@ def _finish(ws: Workspace, upload: resumable.Resumable) -> None:
 
 
 @router.get("/{upload_id}", response_model=UploadPublic, responses=errors(404))
-def get_upload(upload_id: str, ws: WorkspaceDep, token: Labeler) -> dict[str, Any]:
+def get_upload(upload_id: PathName, ws: WorkspaceDep, token: Labeler) -> dict[str, Any]:
     """An upload's offset and length, and once complete the ingest job it started (or why the
     log was refused). An upload whose every byte arrived but whose server stopped before it
     was stored is stored now."""
@@ -224,7 +226,9 @@ def get_upload(upload_id: str, ws: WorkspaceDep, token: Labeler) -> dict[str, An
     response_class=Response,
     responses={204: {"description": "forgotten"}} | errors(404, 409, 412),
 )
-def delete_upload(upload_id: str, request: Request, ws: WorkspaceDep, token: Labeler) -> Response:
+def delete_upload(
+    upload_id: PathName, request: Request, ws: WorkspaceDep, token: Labeler
+) -> Response:
     """tus termination: forget the upload and its bytes (a job it started goes on)."""
     _check_version(request)
     logs = _logs(ws)
