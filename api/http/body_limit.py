@@ -8,15 +8,18 @@ from starlette.responses import JSONResponse
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from ..services.settings import Settings
+from .schemas import PREDICT_BODY_LIMIT_BYTES
 
 UPLOAD = ("POST", "/api/v1/runs")
 RESUMABLE = ("PATCH", "/api/v1/uploads/")  # a tus PATCH: a piece of an upload
+PREDICT = ("POST", "/api/v1/models/", "/predict")  # up to 4,096 windows
 MULTIPART_SLACK = 1 << 20  # the form's boundaries, headers and text fields around the file
 
 
 class BodyLimit:
-    """Pure ASGI: 413 once a body passes its limit (the upload limit for uploads, else
-    ``body_limit_bytes``), counted as it arrives; a declared length over it is refused unread."""
+    """Pure ASGI: 413 once a body passes its limit (the upload limit for uploads, the largest
+    body of 4,096 windows for a predict, else ``body_limit_bytes``), counted as it arrives; a
+    declared length over it is refused unread."""
 
     def __init__(self, app: ASGIApp, settings: Settings) -> None:
         self.app = app
@@ -30,11 +33,13 @@ class BodyLimit:
         upload = (method, path.rstrip("/")) == UPLOAD or (
             method == RESUMABLE[0] and path.startswith(RESUMABLE[1])
         )
-        limit = (
-            self.settings.upload_limit_bytes + MULTIPART_SLACK
-            if upload
-            else self.settings.body_limit_bytes
-        )
+        predict = method == PREDICT[0] and path.startswith(PREDICT[1]) and path.endswith(PREDICT[2])
+        if upload:
+            limit = self.settings.upload_limit_bytes + MULTIPART_SLACK
+        elif predict:
+            limit = PREDICT_BODY_LIMIT_BYTES
+        else:
+            limit = self.settings.body_limit_bytes
         reason = f"request body exceeds the {limit} byte limit"
         declared = Headers(scope=scope).get("content-length", "")
         if declared.isdigit() and int(declared) > limit:

@@ -8,7 +8,7 @@ from typing import Annotated, Any, Literal
 from fastapi import Path
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field, field_validator
 
-from dataset.schema import LABELS
+from dataset.schema import LABELS, WINDOW_FEATURES
 from dataset.versions import NAME_PATTERN, POLICIES, SPLITS
 from labeling.tokens import ROLES
 from trainer.vocabulary import ARCHITECTURES, HEADS, OBJECTIVES, TARGETS
@@ -264,8 +264,14 @@ class ModelVersionPublic(BaseModel):
     )
 
 
+PREDICT_MAX_WINDOWS = 4096  # one predict request
+# The longest a float prints in JSON is 24 characters ("-2.2250738585072014e-308"), then ", ":
+# the largest body of PREDICT_MAX_WINDOWS windows of 784 values, whatever they hold.
+PREDICT_BODY_LIMIT_BYTES = PREDICT_MAX_WINDOWS * (WINDOW_FEATURES * 26 + 4) + (1 << 20)
+
+
 class PredictRequest(Body):
-    windows: list[list[float]] = Field(min_length=1, max_length=4096)
+    windows: list[list[float]] = Field(min_length=1, max_length=PREDICT_MAX_WINDOWS)
     version: int | None = Field(None, description="default: the champion")
 
 

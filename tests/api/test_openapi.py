@@ -14,6 +14,7 @@ import pytest
 from fastapi.testclient import TestClient
 
 from api.http.app import create_app
+from api.http.schemas import PREDICT_BODY_LIMIT_BYTES
 from api.services import resumable
 from api.services.settings import Settings
 from tests.conftest import Api, make_tokens
@@ -268,6 +269,8 @@ def call(api: Api, method: str, path: str, probe: dict, role: str | None = "admi
         kwargs["headers"] |= {"Content-Type": "application/json"}
         if path.endswith("/runs") and method == "post":
             kwargs = {"files": {"file": ("a.bag", b"\0" * (api.settings.upload_limit_bytes + 1))}}
+        if path.endswith("/predict"):  # its own limit: 4,096 windows as JSON
+            kwargs["content"] = b" " * (PREDICT_BODY_LIMIT_BYTES + 1)
     elif "content" in probe:
         kwargs["content"] = probe["content"]
     elif "files" in probe:

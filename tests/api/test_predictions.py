@@ -114,3 +114,63 @@ def test_ragged_windows_are_refused_with_a_reason(served):
     )
     fine = client.post(url, headers=viewer, json={"windows": [[0.0] * 784] * 2})
     assert fine.status_code == 200 and len(fine.json()["predicted"]) == 2
+
+
+MAX_WINDOWS = 4096  # the documented limit of one predict request (README)
+
+
+def _longest_windows(n: int) -> np.ndarray:
+    """Windows whose values print as long as float32 values get in JSON (-1.2345678…e-05)."""
+    rng = np.random.default_rng(0)
+    return (rng.standard_normal((n, 784)) * 1e-5).astype(np.float32)
+
+
+def _arrow(x: np.ndarray) -> bytes:
+    import pyarrow as pa
+
+    features = pa.FixedSizeListArray.from_arrays(pa.array(x.reshape(-1)), 784)
+    sink = pa.BufferOutputStream()
+    table = pa.table({"features": features})
+    with pa.ipc.new_stream(sink, table.schema) as writer:
+        writer.write_table(table)
+    return sink.getvalue().to_pybytes()
+
+
+def test_the_documented_maximum_of_windows_is_predicted_as_json_and_as_arrow(served):
+    import json
+
+    ws, client, viewer, _ = served
+    url = "/api/v1/models/contact-3class/predict"
+    x = _longest_windows(MAX_WINDOWS)
+    body = json.dumps({"windows": x.tolist()}).encode()
+    assert len(body) > 16 * ws.settings.body_limit_bytes  # far past the limit of other bodies
+    as_json = client.post(url, headers=viewer | {"Content-Type": "application/json"}, content=body)
+    assert as_json.status_code == 200, as_json.text[:300]
+    as_arrow = client.post(
+        url,
+        headers=viewer | {"Content-Type": "application/vnd.apache.arrow.stream"},
+        content=_arrow(x),
+    )
+    assert as_arrow.status_code == 200, as_arrow.text[:300]
+    assert len(as_json.json()["predicted"]) == MAX_WINDOWS
+    assert as_arrow.json() == as_json.json()  # the same windows, either way
+    module, _ = load(registry_for(ws.settings).artifact("contact-3class", 1))
+    with torch.no_grad():
+        by_hand = module(torch.from_numpy(x[:8].reshape(-1, 28, 28))).numpy()
+    np.testing.assert_allclose(as_json.json()["probabilities"][:8], by_hand, atol=2e-6)
+
+
+def test_one_window_past_the_maximum_is_refused_either_way(served):
+    _, client, viewer, _ = served
+    url = "/api/v1/models/contact-3class/predict"
+    x = np.zeros((MAX_WINDOWS + 1, 784), dtype=np.float32)
+    as_json = client.post(url, headers=viewer, json={"windows": x.tolist()})
+    assert as_json.status_code == 422
+    assert as_json.json()["detail"][0]["loc"] == ["body", "windows"]
+    as_arrow = client.post(
+        url,
+        headers=viewer | {"Content-Type": "application/vnd.apache.arrow.stream"},
+        content=_arrow(x),
+    )
+    assert as_arrow.status_code == 422
+    assert as_arrow.json()["detail"] == f"at most {MAX_WINDOWS} windows a request; got 4097"

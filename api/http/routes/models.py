@@ -4,20 +4,20 @@ from __future__ import annotations
 
 from typing import Annotated, Any, Literal
 
-import numpy as np
-from fastapi import APIRouter, HTTPException, Query
+from fastapi import APIRouter, HTTPException, Query, Request
 from fastapi.responses import FileResponse
+from starlette.concurrency import run_in_threadpool
 
-from dataset.schema import WINDOW_FEATURES
 from dataset.versions import get_manifest
 from labeling import require_run
-from trainer.errors import TrainerError
 
 from ...jobs import queue
 from ...jobs.requests import RECIPE, TrainJob
 from ...services.predictions import run_predictions
 from ...services.training import registry_for
+from ...services.workspace import Workspace
 from ..deps import Admin, SessionDep, Viewer, WorkspaceDep
+from ..payloads import ARROW_TYPE, predict_windows, window_array
 from ..schemas import (
     INT64_MAX,
     INT64_MIN,
@@ -101,14 +101,42 @@ def get_artifact(
     )
 
 
-@router.post("/models/{name}/predict", response_model=Prediction, responses=errors(404))
-def predict(name: PathName, body: PredictRequest, ws: WorkspaceDep, _: Viewer) -> Prediction:
-    """Windows (row-major 28 × 28 = 784 values each) in, class probabilities out."""
+@router.post(
+    "/models/{name}/predict",
+    response_model=Prediction,
+    responses=errors(404, 422),
+    openapi_extra={
+        "requestBody": {
+            "required": True,
+            "content": {
+                "application/json": {"schema": PredictRequest.model_json_schema()},
+                ARROW_TYPE: {"schema": {"description": "a 'features' column, 784 values a row"}},
+            },
+        }
+    },
+)
+async def predict(
+    name: PathName,
+    request: Request,
+    ws: WorkspaceDep,
+    _: Viewer,
+    version: Annotated[
+        int | None, Query(description="with an Arrow body; default: champion")
+    ] = None,
+) -> Prediction:
+    """Windows (row-major 28 × 28 = 784 values each, up to 4,096) in, class probabilities out:
+    JSON ``{"windows": [...], "version"}``, or an Arrow IPC stream with a ``features`` column."""
+    kind = request.headers.get("content-type", "application/json").split(";")[0].strip()
+    data = await request.body()  # bounded by BodyLimit: PREDICT_BODY_LIMIT_BYTES
+    return await run_in_threadpool(_predict, ws, name, predict_windows(data, kind, version))
+
+
+def _predict(ws: Workspace, name: str, body: PredictRequest) -> Prediction:
     from trainer.evaluate import predict as run_model
     from trainer.export import load
     from trainer.registry import ModelRef
 
-    x = _windows_array(body.windows)
+    x = window_array(body.windows)
     registry = _registry(ws)
     number, _mv = registry.version(
         ModelRef(name, body.version, None if body.version else "champion")
@@ -122,20 +150,6 @@ def predict(name: PathName, body: PredictRequest, ws: WorkspaceDep, _: Viewer) -
         probabilities=probs.round(6).tolist(),
         predicted=[meta["classes"][i] for i in probs.argmax(axis=1)],
     )
-
-
-def _windows_array(windows: list[list[float]]) -> np.ndarray:
-    """(n, 784) float32, or a one-line reason (422) naming the first window that is not."""
-    for i, window in enumerate(windows):
-        if len(window) != WINDOW_FEATURES:
-            raise TrainerError(
-                f"window {i} has {len(window)} values; every window needs {WINDOW_FEATURES} "
-                "(28 × 28, row-major)"
-            )
-    x = np.asarray(windows, dtype=np.float32)
-    if not np.isfinite(x).all():
-        raise TrainerError("windows must hold finite numbers only")
-    return x
 
 
 PLOTS = ("confusion_matrix.png", "embedding_pca.png", "training_curves.png")
