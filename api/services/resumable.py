@@ -30,6 +30,7 @@ from .uploads import CHUNK, BadUploadError, Received, new_staging
 
 TUS_PREFIX = ".tus-"
 METADATA_LIMITS = {"filename": 255, "robot": 64, "topic": 256}
+METADATA_HEADER_LIMIT = 4096  # base64 of the longest known values, with room to spare
 _ID = re.compile(r"[0-9a-f]{32}")
 
 
@@ -95,7 +96,12 @@ class Resumable:
 
 
 def parse_metadata(header: str) -> dict[str, str]:
-    """tus ``Upload-Metadata``: comma-separated ``key base64value`` pairs (value optional)."""
+    """tus ``Upload-Metadata``: comma-separated ``key base64value`` pairs (value optional).
+
+    Only the keys this server uses are kept (``METADATA_LIMITS``); others are checked and
+    dropped, and the header as a whole is bounded, so a client cannot park data in the state."""
+    if len(header) > METADATA_HEADER_LIMIT:
+        raise BadUploadError(f"Upload-Metadata is longer than {METADATA_HEADER_LIMIT} bytes")
     metadata: dict[str, str] = {}
     for pair in filter(None, (p.strip() for p in header.split(","))):
         key, _, encoded = pair.partition(" ")
@@ -103,7 +109,9 @@ def parse_metadata(header: str) -> dict[str, str]:
             value = base64.b64decode(encoded.strip(), validate=True).decode()
         except (binascii.Error, UnicodeDecodeError) as err:
             raise BadUploadError(f"Upload-Metadata {key}: not base64 of UTF-8 text") from err
-        if key in METADATA_LIMITS and len(value) > METADATA_LIMITS[key]:
+        if key not in METADATA_LIMITS:
+            continue
+        if len(value) > METADATA_LIMITS[key]:
             raise BadUploadError(f"{key} is longer than {METADATA_LIMITS[key]} characters")
         metadata[key] = value
     return metadata
