@@ -137,6 +137,8 @@ def update_label(
     start = old.start_ns if start_ns is None else start_ns
     end = old.end_ns if end_ns is None else end_ns
     name = old.label if label is None else label
+    if (start, end, name) == (old.start_ns, old.end_ns, old.label):
+        return old  # nothing changes: no revision (it would look like new labels to retrain)
     _validate(run, start, end, name)
     _refuse_overlap(overlapping(session, run_id, start, end), start, end, name, ignore=label_id)
     return _interval(_append(session, label_id, run_id, "update", start, end, name, annotator))
