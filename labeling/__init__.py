@@ -21,7 +21,7 @@ from .labels import (
     update_label,
 )
 from .models import Base, Job, LabelRevision, Run, Token
-from .runs import add_run, get_run, list_runs, lock_run, require_run
+from .runs import add_run, get_run, list_runs, lock_run, missing_runs, require_run
 from .tokens import (
     ROLES,
     authenticate,
@@ -66,6 +66,7 @@ __all__ = [
     "lock_run",
     "make_engine",
     "migrate",
+    "missing_runs",
     "parse_lifetime",
     "require_run",
     "revoke_token",

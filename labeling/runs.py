@@ -42,6 +42,12 @@ def lock_run(session: Session, run_id: str) -> Run:
     return run
 
 
+def missing_runs(session: Session, run_ids: Sequence[str]) -> list[str]:
+    """Those of ``run_ids`` that name no run, in the order given."""
+    found = set(session.scalars(select(Run.run_id).where(Run.run_id.in_(set(run_ids)))))
+    return [r for r in dict.fromkeys(run_ids) if r not in found]
+
+
 def list_runs(session: Session) -> Sequence[Run]:
     return session.scalars(select(Run).order_by(Run.t_start_ns, Run.run_id)).all()
 

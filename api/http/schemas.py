@@ -45,6 +45,7 @@ NAME = r"^[A-Za-z0-9][A-Za-z0-9._-]{0,127}$"
 DATASET_NAME = f"^{NAME_PATTERN.pattern}$"
 PathName = Annotated[str, Path(pattern=NAME)]
 DatasetPathName = Annotated[str, Path(pattern=DATASET_NAME)]
+RunId = Annotated[str, Field(pattern=NAME)]  # a run named in a body
 
 
 class Body(BaseModel):
@@ -186,7 +187,7 @@ class Signals(BaseModel):
 
 
 class DatasetBuild(Body):
-    runs: list[str] | None = Field(None, min_length=1, description="default: every run")
+    runs: list[RunId] | None = Field(None, min_length=1, description="default: every run")
     policy: Policy = "majority"
     split: Split = "run"
     test_fraction: float = Field(0.2, gt=0.0, lt=1.0)

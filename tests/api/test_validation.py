@@ -55,8 +55,8 @@ def test_nul_characters_are_refused_before_the_database(api, run):
     error = first_error(post_raw(api, "/tokens", '{"role": "viewer", "name": "a\\u0000b"}'))
     assert error["msg"] == "Value error, text must not contain NUL characters"
     error = first_error(post_raw(api, "/datasets/panda/versions", '{"runs": ["\\u0000"]}'))
-    assert error["loc"] == ["body", "runs"]
-    assert error["msg"] == "Value error, text must not contain NUL characters"
+    assert error["loc"] == ["body", "runs", 0]  # not a run id (tests/api/test_build_runs.py)
+    assert error["msg"].startswith("String should match pattern")
 
 
 @pytest.mark.parametrize(

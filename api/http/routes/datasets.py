@@ -5,9 +5,10 @@ from typing import Annotated, Literal
 from fastapi import APIRouter, Query
 from fastapi.responses import Response
 
+from dataset.errors import DatasetError
 from dataset.versions import BuildRequest, get_manifest, list_versions, read_version
 from dataset.versions import list_datasets as stored_datasets
-from labeling import latest_revision
+from labeling import latest_revision, missing_runs
 
 from ...jobs import queue
 from ...jobs.requests import BuildJob
@@ -36,6 +37,9 @@ def create_dataset_version(
     revision): asking again before anything changed returns the same job.
     """
     runs = tuple(body.runs) if body.runs is not None else None
+    if runs and (missing := missing_runs(session, runs)):
+        more = f" and {len(missing) - 3} more" if len(missing) > 3 else ""
+        raise DatasetError(f"no run {', '.join(missing[:3])}{more}: list the runs with GET /runs")
     request = BuildRequest(name, runs, body.policy, body.split, body.test_fraction, body.seed)
     request.validate()
     job = BuildJob(request, ws.windows.version(), latest_revision(session))
