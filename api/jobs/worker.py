@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import logging
 import multiprocessing
-import signal
 import threading
 import time
 import traceback
@@ -33,6 +32,7 @@ from ..services.workspace import Workspace
 from . import queue
 from .lease import LOST, Lease
 from .requests import BuildJob, IngestJob, RetrainJob, TrainJob, job_request
+from .supervisor import death, train_child
 
 log = logging.getLogger("contactlab.worker")
 PROGRESS_EVERY_S = 0.5
@@ -49,35 +49,6 @@ def start_up(ws: Workspace) -> None:
     with ws.session() as session:
         queue.expire_lapsed(session)
     remove_partial_uploads(ws.settings.layout.logs_dir)
-
-
-def _death(exitcode: int | None) -> str:
-    if exitcode is not None and exitcode < 0:
-        sig = -exitcode
-        name = signal.Signals(sig).name if sig in signal.valid_signals() else "?"
-        hint = " — out of memory?" if sig == signal.SIGKILL else ""
-        return f"training process killed by signal {sig} ({name}){hint}"
-    return f"training process exited with code {exitcode} before returning a result"
-
-
-def _train_child(conn, settings, dataset: str, version: int, params: dict, champion) -> None:  # type: ignore[no-untyped-def]
-    """The child process: fit and score one recipe (and the champion), send the result."""
-    try:
-        from trainer.lifecycle import fit_and_score
-        from trainer.train import TrainConfig
-
-        def progress(fraction: float, what: str) -> None:
-            conn.send(("progress", fraction, what))
-
-        config = TrainConfig(**params)
-        fitted = fit_and_score(settings.table_store(), dataset, version, config, progress, champion)
-        conn.send(("done", fitted))
-    except Exception as err:
-        if status_for(err) is None:
-            log.error("training process failed:\n%s", traceback.format_exc())
-        conn.send(("failed", job_error(err)))
-    finally:
-        conn.close()
 
 
 class Worker:
@@ -253,10 +224,10 @@ class Worker:
         ctx = multiprocessing.get_context("spawn")
         receive, send = ctx.Pipe(duplex=False)
         child = ctx.Process(
-            target=_train_child,
+            target=train_child,
             args=(send, self.ws.settings, dataset, version, config.params(), champion),
             name=f"contactlab-train-{job_id[:8]}",
-            daemon=True,  # killed with the worker's process rather than outliving it
+            daemon=True,  # ended when the worker exits; if it is killed: _die_with_parent
         )
         child.start()
         send.close()  # the child holds the only writing end: EOF once it is gone
@@ -282,7 +253,7 @@ class Worker:
         if message[0] == "failed":
             raise JobStoppedError(message[1])
         if message[0] != "done":
-            raise JobStoppedError(_death(child.exitcode))
+            raise JobStoppedError(death(child.exitcode))
         self._stop_if_cancelled(job_id)  # a cancel that came while the child finished
         # A fresh lease before the registry's writes: they finish well within it, so a model is
         # registered only by a worker that still holds the job.

@@ -213,3 +213,41 @@ def _no_stray_trainers():
                 child.kill()
         except psutil.Error:
             continue
+
+
+def test_a_sigkilled_worker_s_training_process_dies_with_it(tmp_path):
+    """Stopped (SIGSTOP), the training process sends no progress that would find the pipe
+    broken: only its tie to the worker (PR_SET_PDEATHSIG) can end it once the worker dies."""
+    settings = Settings(data_dir=tmp_path / "data", **SHORT_LEASE)
+    labelled_dataset(settings, tmp_path)
+    ws = Workspace(settings)
+    worker = worker_process(settings, tmp_path / "worker.log")
+    trainer = None
+    try:
+        with ws.session() as session:
+            job_id = queue.enqueue(session, TrainJob("three", 1, {"epochs": 500})).id
+        trainer = wait_for(
+            lambda: [
+                c
+                for c in psutil.Process(worker.pid).children()
+                if "spawn_main" in " ".join(c.cmdline())
+            ],
+            timeout=120,
+        )[0]
+
+        def progress() -> float:
+            with ws.reader() as session:
+                job = session.get(Job, job_id)
+                return job.progress if job is not None else 0.0
+
+        wait_for(lambda: progress() > 0, timeout=120)  # past its start-up: training
+        trainer.send_signal(signal.SIGSTOP)
+        worker.send_signal(signal.SIGKILL)
+        worker.wait()
+        trainer.wait(timeout=10)  # killed with its worker, though stopped
+    finally:
+        if trainer is not None and trainer.is_running():
+            trainer.kill()
+        if worker.poll() is None:
+            worker.kill()
+        ws.close()
