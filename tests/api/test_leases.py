@@ -167,6 +167,18 @@ def worker_process(settings: Settings, log: Path) -> subprocess.Popen:
     )
 
 
+def trainer_of(worker: subprocess.Popen) -> psutil.Process:
+    """The training process a ``contactlab worker`` started, once it has."""
+    return wait_for(
+        lambda: [
+            c
+            for c in psutil.Process(worker.pid).children()
+            if "spawn_main" in " ".join(c.cmdline())
+        ],
+        timeout=120,
+    )[0]
+
+
 def test_a_sigkilled_worker_s_job_fails_once_its_lease_lapses(tmp_path):
     settings = Settings(data_dir=tmp_path / "data", **SHORT_LEASE)
     labelled_dataset(settings, tmp_path)
@@ -177,14 +189,7 @@ def test_a_sigkilled_worker_s_job_fails_once_its_lease_lapses(tmp_path):
         with ws.session() as session:
             job_id = queue.enqueue(session, TrainJob("three", 1, {"epochs": 500})).id
         owner = wait_for(lambda: job_state(ws, job_id)[2], timeout=120)
-        trainer = wait_for(
-            lambda: [
-                c
-                for c in psutil.Process(first.pid).children()
-                if "spawn_main" in " ".join(c.cmdline())
-            ],
-            timeout=120,
-        )[0]
+        trainer = trainer_of(first)
         second = worker_process(settings, tmp_path / "second.log")
         wait_for(lambda: "running on" in (tmp_path / "second.log").read_text(), timeout=120)
         time.sleep(3 * SHORT_LEASE["job_lease_s"])  # several leases' worth with both alive
@@ -226,14 +231,7 @@ def test_a_sigkilled_worker_s_training_process_dies_with_it(tmp_path):
     try:
         with ws.session() as session:
             job_id = queue.enqueue(session, TrainJob("three", 1, {"epochs": 500})).id
-        trainer = wait_for(
-            lambda: [
-                c
-                for c in psutil.Process(worker.pid).children()
-                if "spawn_main" in " ".join(c.cmdline())
-            ],
-            timeout=120,
-        )[0]
+        trainer = trainer_of(worker)
 
         def progress() -> float:
             with ws.reader() as session:
