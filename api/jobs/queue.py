@@ -8,6 +8,7 @@ token, so a worker whose claim was taken from it cannot overwrite what was decid
 from __future__ import annotations
 
 import uuid
+from collections.abc import Collection
 from dataclasses import dataclass
 from datetime import UTC, datetime, timedelta
 from typing import Any
@@ -89,12 +90,16 @@ class Claim:
     token: str
 
 
-def claim_next(session: Session, worker: str, lease_s: float) -> Claim | None:
-    """Move the oldest queued job to running for ``worker``, leased for ``lease_s``; None if
-    there is none. The conditional UPDATE is the claim: of two workers racing, one matches."""
-    candidate = session.scalar(
-        select(Job.id).where(Job.state == "queued").order_by(Job.created_at).limit(1)
-    )
+def claim_next(
+    session: Session, worker: str, lease_s: float, kinds: Collection[str] | None = None
+) -> Claim | None:
+    """Move the oldest queued job (of ``kinds``, default any) to running for ``worker``, leased
+    for ``lease_s``; None if there is none. The conditional UPDATE is the claim: of two
+    workers racing, one matches."""
+    queued = select(Job.id).where(Job.state == "queued")
+    if kinds is not None:
+        queued = queued.where(Job.kind.in_(list(kinds)))
+    candidate = session.scalar(queued.order_by(Job.created_at).limit(1))
     if candidate is None:
         return None
     now, token = _now(session), uuid.uuid4().hex

@@ -1,4 +1,5 @@
-"""The background worker: a thread that runs queued jobs one at a time.
+"""The background worker: two threads (lanes) that run queued jobs, one at a time each: one
+runs what users asked for, the other the automatic retrains, so neither waits for the other.
 
 Training (``train``, ``retrain``, and the champion's re-scoring for the gate) runs in a child
 process started with ``spawn``: the child gets the job's parameters and the settings, never
@@ -36,6 +37,8 @@ from .supervisor import death, train_child
 
 log = logging.getLogger("contactlab.worker")
 PROGRESS_EVERY_S = 0.5
+BACKGROUND_KINDS = (RetrainJob.kind,)  # what the worker starts by itself
+REQUEST_KINDS = tuple(k for k in queue.KINDS if k not in BACKGROUND_KINDS)  # what users ask for
 
 
 class JobStoppedError(Exception):
@@ -57,7 +60,14 @@ class Worker:
         self.poll_s = poll_s
         self.name = f"worker-{uuid.uuid4().hex[:8]}"
         self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._loop, name=self.name, daemon=True)
+        # Two lanes, so a user's request never waits behind a background retrain (which holds
+        # a lane for minutes): one runs every kind but ``retrain``, the other only retrains.
+        self._threads = [
+            threading.Thread(target=self._loop, args=(kinds,), name=f"{self.name}-{lane}")
+            for lane, kinds in (("requests", REQUEST_KINDS), ("retrain", BACKGROUND_KINDS))
+        ]
+        for thread in self._threads:
+            thread.daemon = True
         self.handlers: dict[str, Callable[[str, Any], dict[str, Any]]] = {
             "ingest": self._ingest,
             "dataset_build": self._dataset_build,
@@ -66,20 +76,31 @@ class Worker:
         }
         self._last_check = float("-inf")
         self._last_expiry = float("-inf")
-        self._lease: Lease | None = None  # the running job's; one job at a time
+        self._lanes = threading.local()  # per lane: the lease of the job it runs
+
+    @property
+    def _lease(self) -> Lease | None:
+        return getattr(self._lanes, "lease", None)
+
+    @_lease.setter
+    def _lease(self, lease: Lease | None) -> None:
+        self._lanes.lease = lease
 
     def start(self) -> None:
-        self._thread.start()
+        for thread in self._threads:
+            thread.start()
 
     def stop(self) -> None:
         self._stop.set()
-        self._thread.join(timeout=30)
+        for thread in self._threads:
+            thread.join(timeout=30)
 
-    def _loop(self) -> None:
+    def _loop(self, kinds: tuple[str, ...]) -> None:
         while not self._stop.is_set():
-            self._check_retrain()
-            self._expire_lapsed()
-            if not self.run_one():
+            if kinds is REQUEST_KINDS:  # the policy and the leases: looked after by one lane
+                self._check_retrain()
+                self._expire_lapsed()
+            if not self.run_one(kinds):
                 self._stop.wait(self.poll_s)
 
     def _check_retrain(self) -> None:
@@ -110,11 +131,11 @@ class Worker:
         except Exception:
             log.error("expiring lapsed leases failed:\n%s", traceback.format_exc())
 
-    def run_one(self) -> bool:
-        """Run the next queued job, if any, under a lease renewed while it runs; True if one
-        ran. Its outcome is recorded only if the claim still holds."""
+    def run_one(self, kinds: tuple[str, ...] | None = None) -> bool:
+        """Run the next queued job (of ``kinds``, default any), if any, under a lease renewed
+        while it runs; True if one ran. Its outcome is recorded only if the claim still holds."""
         with self.ws.session() as session:
-            claim = queue.claim_next(session, self.name, self.ws.settings.job_lease_s)
+            claim = queue.claim_next(session, self.name, self.ws.settings.job_lease_s, kinds)
         if claim is None:
             return False
         log.info("%s claimed job %s (%s)", self.name, claim.job_id, claim.kind)

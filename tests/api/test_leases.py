@@ -249,3 +249,37 @@ def test_a_sigkilled_worker_s_training_process_dies_with_it(tmp_path):
         if worker.poll() is None:
             worker.kill()
         ws.close()
+
+
+def test_a_user_s_dataset_build_runs_beside_a_background_retrain(tmp_path):
+    """One worker: its retrain (a long training) is running when a labeller asks for a
+    dataset build, which finishes while the retrain still runs instead of waiting behind it."""
+    from api.jobs.requests import RetrainJob
+
+    settings = Settings(data_dir=tmp_path / "data", **SHORT_LEASE)
+    labelled_dataset(settings, tmp_path)
+    ws = Workspace(settings)
+    worker = Worker(ws)
+    worker.start()
+    try:
+        with ws.session() as session:
+            retrain = queue.enqueue(session, RetrainJob("three", 1, {"epochs": 500})).id
+        child = training_process()  # the retrain is training
+        with ws.session() as session:
+            build = queue.submit(session, "dataset_build", "user", {"name": "user-built"}).id
+        assert wait_for(lambda: job_state(ws, build)[0] in ("succeeded", "failed"), timeout=120)
+        assert job_state(ws, build)[0] == "succeeded"
+        with ws.session() as session:
+            jobs = {j: session.get(Job, j) for j in (retrain, build)}
+            assert all(jobs.values())
+            # Beside it, not after it: the build ended while the retrain ran (early stopping
+            # may end the retrain soon after).
+            assert jobs[retrain].state == "running" or (
+                jobs[retrain].updated_at > jobs[build].updated_at
+            )
+            if jobs[retrain].state == "running":
+                queue.cancel(session, jobs[retrain], "the test")
+        child.wait(timeout=60)
+    finally:
+        worker.stop()
+        ws.close()
