@@ -11,6 +11,8 @@ import sys
 import threading
 import time
 import uuid
+from collections.abc import Iterator
+from contextlib import contextmanager
 from datetime import UTC, datetime, timedelta
 from pathlib import Path
 
@@ -123,13 +125,23 @@ def test_three_processes_migrate_a_fresh_postgres_database_at_once(postgres_url)
         admin.dispose()
 
 
-def test_a_worker_that_lost_its_lease_stops_its_training_and_registers_nothing(tmp_path):
+@contextmanager
+def worker_on_three_runs(tmp_path: Path) -> Iterator[tuple[Settings, Workspace]]:
+    """An in-process worker, running, on a data dir of three labelled runs (dataset "three")."""
     settings = Settings(data_dir=tmp_path / "data", **SHORT_LEASE)
     labelled_dataset(settings, tmp_path)
     ws = Workspace(settings)
     worker = Worker(ws)
     worker.start()
     try:
+        yield settings, ws
+    finally:
+        worker.stop()
+        ws.close()
+
+
+def test_a_worker_that_lost_its_lease_stops_its_training_and_registers_nothing(tmp_path):
+    with worker_on_three_runs(tmp_path) as (settings, ws):
         with ws.session() as session:
             job_id = queue.enqueue(session, TrainJob("three", 1, {"epochs": 500})).id
         child = training_process()
@@ -151,9 +163,6 @@ def test_a_worker_that_lost_its_lease_stops_its_training_and_registers_nothing(t
             build = queue.submit(session, "dataset_build", "b", {"name": "three"}).id
         assert wait_for(lambda: job_state(ws, build)[0] in ("succeeded", "failed"))
         assert job_state(ws, build)[0] == "succeeded"
-    finally:
-        worker.stop()
-        ws.close()
 
 
 def worker_process(settings: Settings, log: Path) -> subprocess.Popen:
@@ -256,12 +265,7 @@ def test_a_user_s_dataset_build_runs_beside_a_background_retrain(tmp_path):
     dataset build, which finishes while the retrain still runs instead of waiting behind it."""
     from api.jobs.requests import RetrainJob
 
-    settings = Settings(data_dir=tmp_path / "data", **SHORT_LEASE)
-    labelled_dataset(settings, tmp_path)
-    ws = Workspace(settings)
-    worker = Worker(ws)
-    worker.start()
-    try:
+    with worker_on_three_runs(tmp_path) as (_settings, ws):
         with ws.session() as session:
             retrain = queue.enqueue(session, RetrainJob("three", 1, {"epochs": 500})).id
         child = training_process()  # the retrain is training
@@ -280,6 +284,3 @@ def test_a_user_s_dataset_build_runs_beside_a_background_retrain(tmp_path):
             if jobs[retrain].state == "running":
                 queue.cancel(session, jobs[retrain], "the test")
         child.wait(timeout=60)
-    finally:
-        worker.stop()
-        ws.close()
