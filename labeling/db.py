@@ -17,7 +17,7 @@ from sqlalchemy.pool import ConnectionPoolEntry
 MIGRATIONS = Path(__file__).with_name("migrations")
 READONLY = "contactlab_readonly"
 # The newest migration; a test keeps it equal to Alembic's head.
-SCHEMA_REVISION = "0006"
+SCHEMA_REVISION = "0007"
 
 
 def make_engine(url: str, *, pool_size: int = 5, wait_s: float = 30.0) -> Engine:

@@ -49,6 +49,8 @@ class Run(Base):
 
     run_id: Mapped[str] = mapped_column(String(32), primary_key=True)
     source: Mapped[str] = mapped_column(String(1024))
+    # The name the log was uploaded under (multipart filename, tus metadata); None: not uploaded.
+    filename: Mapped[str | None] = mapped_column(String(255), nullable=True)
     format: Mapped[str] = mapped_column(String(16))
     topic: Mapped[str] = mapped_column(String(256))
     msgtype: Mapped[str] = mapped_column(String(256))

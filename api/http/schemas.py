@@ -105,6 +105,7 @@ class RunPublic(BaseModel):
 
     run_id: str
     source: str
+    filename: str | None = Field(None, description="the name the log was uploaded under")
     format: str
     topic: str
     msgtype: str

@@ -30,6 +30,7 @@ from ..services.uploads import (
 from ..services.workspace import Workspace
 
 FIELDS = {"robot": 64, "topic": 256}  # the form's text fields and their longest values
+FILENAME_CHARS = 255  # of the file part's name, kept as the run's ``filename``
 
 
 async def receive_upload(request: Request, logs_dir: Path, limit_bytes: int) -> Received:
@@ -118,6 +119,9 @@ class _Form:
             if self.has_file:
                 raise BadUploadError("the upload has more than one 'file' part")
             self.has_file = True
+            filename = options.get(b"filename", b"").decode("utf-8", "replace")
+            if filename := filename.replace("\\", "/").rsplit("/", 1)[-1][:FILENAME_CHARS]:
+                self.fields["filename"] = filename
         self._part = name if name == "file" or name in FIELDS else None
 
     def _data(self, data: bytes, start: int, end: int) -> None:

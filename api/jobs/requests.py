@@ -47,6 +47,7 @@ class IngestJob:
     topic: str | None = None
     log_uri: str | None = None  # on S3: where a worker on another machine fetches the log
     log_entry: str | None = None
+    filename: str | None = None  # as uploaded; not in the key: the same bytes are the same run
 
     def key(self) -> str:
         return f"{self.digest}:{self.robot}:{self.topic}"

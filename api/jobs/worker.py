@@ -214,6 +214,7 @@ class Worker:
             topic=job.topic,
             robot=job.robot,
             progress=self._progress(job_id),
+            filename=job.filename,
         )
         return {
             "run_ids": [o.run.run_id for o in outcomes],

@@ -38,13 +38,14 @@ def ingest_path(
     robot: str = "panda",
     spec: WindowSpec = WindowSpec(),
     progress: ProgressFactory | None = None,
+    filename: str | None = None,
 ) -> list[IngestOutcome]:
     """Ingest every Panda topic of one log. A failure leaves table and runs as they were."""
     try:
         plan = plan_log(path, topic=topic, spec=spec)
         try:
             return [
-                _ingest_run(ws, plan, job, robot, progress(job) if progress else None)
+                _ingest_run(ws, plan, job, robot, progress(job) if progress else None, filename)
                 for job in plan.runs
             ]
         finally:
@@ -60,6 +61,7 @@ def _ingest_run(
     job: RunIngest,
     robot: str,
     progress: Callable[[int], None] | None,
+    filename: str | None = None,
 ) -> IngestOutcome:
     windows = job.batches(progress)
     # Decode while the digest thread hashes the log; the run id needs the digest.
@@ -84,7 +86,7 @@ def _ingest_run(
         try:
             pyramid.write(info.run_id, builder.batches(info.run_id))
             with ws.session() as session:
-                run = add_run(session, _run_row(ws, job, robot, version))
+                run = add_run(session, _run_row(ws, job, robot, version, filename))
         except BaseException:
             ws.windows.delete_run(info.run_id)
             pyramid.delete_run(info.run_id)
@@ -112,12 +114,13 @@ def _with_run_id(batch: pa.RecordBatch, run_id: str) -> pa.RecordBatch:
     return batch.add_column(0, pa.field("run_id", pa.string(), nullable=False), column)
 
 
-def _run_row(ws: Workspace, job: RunIngest, robot: str, version: int) -> Run:
+def _run_row(ws: Workspace, job: RunIngest, robot: str, version: int, filename: str | None) -> Run:
     info = job.info
     assert info.t_start_ns is not None and info.t_end_ns is not None
     return Run(
         run_id=info.run_id,
         source=ws.settings.without_paths(info.source),  # an upload: logs/<digest>.bag
+        filename=filename,
         format=info.format,
         topic=info.topic,
         msgtype=info.msgtype,
@@ -139,6 +142,7 @@ def run_summary(run: Run) -> dict[str, object]:
     return {
         "run_id": run.run_id,
         "source": run.source,
+        "filename": run.filename,
         "format": run.format,
         "topic": run.topic,
         "msgtype": run.msgtype,

@@ -234,5 +234,5 @@ def staged_for_store(logs_dir: Path, upload: Resumable) -> Received:
     with body.open("rb") as f:
         while chunk := f.read(CHUNK * 4):
             digest.update(chunk)
-    fields = {k: v for k, v in upload.state.metadata.items() if k in ("robot", "topic")}
+    fields = {k: v for k, v in upload.state.metadata.items() if k in METADATA_LIMITS}
     return Received(staging, body, digest.hexdigest(), fields)

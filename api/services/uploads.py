@@ -86,6 +86,7 @@ def stored_for_ingest(ws: Workspace, received: Received) -> dict[str, Any]:
     )
     stored = store_upload(received, settings.layout.logs_dir, limits, topic)
     params = {"path": str(stored.path), "robot": robot, "topic": topic, "digest": stored.digest}
+    params["filename"] = received.fields.get("filename") or None
     if settings.storage_url and not ws.tables.is_local:
         uri = f"{settings.storage_url.rstrip('/')}/logs/{stored.entry.name}"
         if stored.created:

@@ -48,7 +48,7 @@ const recorded = (ns) => new Date(ns / 1e6).toISOString().slice(0, 19).replace("
 async function renderRuns() {
   const runs = await getJson("/runs");
   const rows = runs.map((r) => html`<tr class="clickable" data-run="${r.run_id}">
-      <td>${fileName(r.source)}</td><td>${r.robot}</td><td>${recorded(r.t_start_ns)} UTC</td>
+      <td>${r.filename ?? fileName(r.source)}</td><td>${r.robot}</td><td>${recorded(r.t_start_ns)} UTC</td>
       <td>${clock((r.t_end_ns - r.t_start_ns) / 1e9)}</td>
       <td>${r.quality.source_rate_hz.toFixed(0)} Hz, jitter ${r.quality.jitter_us.toFixed(0)} µs,
           ${r.quality.dropouts} dropped, ${r.quality.segments} segment(s)</td>
