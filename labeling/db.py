@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import fcntl
 import sqlite3
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 from sqlalchemy import Connection, Engine, create_engine, event, inspect, text
@@ -14,7 +17,7 @@ from sqlalchemy.pool import ConnectionPoolEntry
 MIGRATIONS = Path(__file__).with_name("migrations")
 READONLY = "contactlab_readonly"
 # The newest migration; a test keeps it equal to Alembic's head.
-SCHEMA_REVISION = "0006"
+SCHEMA_REVISION = "0007"
 
 
 def make_engine(url: str, *, pool_size: int = 5, wait_s: float = 30.0) -> Engine:
@@ -72,18 +75,49 @@ def current_revision(engine: Engine) -> str | None:
         return _revision(connection)
 
 
-# pg_advisory_xact_lock key of schema upgrades ("contactlab" in ASCII): one process migrates,
+# pg_advisory_lock key of start-up work ("contactlab" in ASCII): one process migrates,
 # the others wait for it and then find the schema current.
 MIGRATION_LOCK = 0x636F6E746163746C
+
+
+@contextmanager
+def startup_lock(engine: Engine) -> Iterator[None]:
+    """Held by one process at a time, for the work every process would otherwise race to do
+    first on a fresh database: the schema upgrade, and the model registry's own migrations.
+
+    It blocks no other work: on PostgreSQL a session-level advisory lock on a connection of
+    its own (waited for up to 120 s, longer than a request's lock wait: a first upgrade takes
+    seconds); on SQLite an ``flock`` of a file beside the database, which every process
+    sharing the database reaches (an in-memory database has a single process: no lock).
+    """
+    if engine.dialect.name == "postgresql":
+        with engine.connect() as connection:
+            with connection.begin():
+                connection.execute(text("SET LOCAL lock_timeout = '120s'"))
+                connection.execute(text("SELECT pg_advisory_lock(:key)"), {"key": MIGRATION_LOCK})
+            try:
+                yield
+            finally:
+                with connection.begin():
+                    connection.execute(
+                        text("SELECT pg_advisory_unlock(:key)"), {"key": MIGRATION_LOCK}
+                    )
+        return
+    name = engine.url.database
+    if name in (None, "", ":memory:"):
+        yield
+        return
+    with Path(f"{name}.startup-lock").open("w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)  # released when the file closes, or its process dies
+        yield
 
 
 def migrate(engine: Engine) -> None:
     """Bring the schema to the newest Alembic revision (Alembic loads only when needed).
 
-    Processes starting together on a fresh PostgreSQL database would each create
-    ``alembic_version`` and all but one fail; a transaction-scoped advisory lock lets one
-    upgrade while the others wait, then re-read the revision under the lock and find it done.
-    (SQLite needs none: the upgrade's transaction begins with ``BEGIN IMMEDIATE``.)
+    Processes starting together on a fresh database would each create ``alembic_version`` and
+    all but one fail: under ``startup_lock`` one upgrades while the others wait, then re-read
+    the revision and find it done.
     """
     if current_revision(engine) == SCHEMA_REVISION:
         return
@@ -92,13 +126,9 @@ def migrate(engine: Engine) -> None:
 
     config = Config()
     config.set_main_option("script_location", str(MIGRATIONS))
-    with engine.begin() as connection:
-        if connection.dialect.name == "postgresql":
-            # A first upgrade takes a few seconds: wait longer than a request's lock_timeout.
-            connection.execute(text("SET LOCAL lock_timeout = '120s'"))
-            connection.execute(text("SELECT pg_advisory_xact_lock(:key)"), {"key": MIGRATION_LOCK})
-            if _revision(connection) == SCHEMA_REVISION:
-                return
+    with startup_lock(engine), engine.begin() as connection:
+        if _revision(connection) == SCHEMA_REVISION:
+            return
         config.attributes["connection"] = connection
         command.upgrade(config, "head")
 

@@ -48,6 +48,7 @@ class IngestJob:
     log_uri: str | None = None  # on S3: where a worker on another machine fetches the log
     log_entry: str | None = None
     contact_label: str | None = None  # what a CSV recording's 1s stand for
+    filename: str | None = None  # as uploaded; not in the key: the same bytes are the same run
 
     def key(self) -> str:
         label = f":{self.contact_label}" if self.contact_label else ""  # old keys unchanged

@@ -1,4 +1,5 @@
-"""The background worker: a thread that runs queued jobs one at a time.
+"""The background worker: two threads (lanes) that run queued jobs, one at a time each: one
+runs what users asked for, the other the automatic retrains, so neither waits for the other.
 
 Training (``train``, ``retrain``, and the champion's re-scoring for the gate) runs in a child
 process started with ``spawn``: the child gets the job's parameters and the settings, never
@@ -13,7 +14,6 @@ from __future__ import annotations
 
 import logging
 import multiprocessing
-import signal
 import threading
 import time
 import traceback
@@ -33,9 +33,12 @@ from ..services.workspace import Workspace
 from . import queue
 from .lease import LOST, Lease
 from .requests import BuildJob, IngestJob, RetrainJob, TrainJob, job_request
+from .supervisor import death, train_child
 
 log = logging.getLogger("contactlab.worker")
 PROGRESS_EVERY_S = 0.5
+BACKGROUND_KINDS = (RetrainJob.kind,)  # what the worker starts by itself
+REQUEST_KINDS = tuple(k for k in queue.KINDS if k not in BACKGROUND_KINDS)  # what users ask for
 
 
 class JobStoppedError(Exception):
@@ -51,42 +54,20 @@ def start_up(ws: Workspace) -> None:
     remove_partial_uploads(ws.settings.layout.logs_dir)
 
 
-def _death(exitcode: int | None) -> str:
-    if exitcode is not None and exitcode < 0:
-        sig = -exitcode
-        name = signal.Signals(sig).name if sig in signal.valid_signals() else "?"
-        hint = " — out of memory?" if sig == signal.SIGKILL else ""
-        return f"training process killed by signal {sig} ({name}){hint}"
-    return f"training process exited with code {exitcode} before returning a result"
-
-
-def _train_child(conn, settings, dataset: str, version: int, params: dict, champion) -> None:  # type: ignore[no-untyped-def]
-    """The child process: fit and score one recipe (and the champion), send the result."""
-    try:
-        from trainer.lifecycle import fit_and_score
-        from trainer.train import TrainConfig
-
-        def progress(fraction: float, what: str) -> None:
-            conn.send(("progress", fraction, what))
-
-        config = TrainConfig(**params)
-        fitted = fit_and_score(settings.table_store(), dataset, version, config, progress, champion)
-        conn.send(("done", fitted))
-    except Exception as err:
-        if status_for(err) is None:
-            log.error("training process failed:\n%s", traceback.format_exc())
-        conn.send(("failed", job_error(err)))
-    finally:
-        conn.close()
-
-
 class Worker:
     def __init__(self, ws: Workspace, poll_s: float = 0.2) -> None:
         self.ws = ws
         self.poll_s = poll_s
         self.name = f"worker-{uuid.uuid4().hex[:8]}"
         self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._loop, name=self.name, daemon=True)
+        # Two lanes, so a user's request never waits behind a background retrain (which holds
+        # a lane for minutes): one runs every kind but ``retrain``, the other only retrains.
+        self._threads = [
+            threading.Thread(target=self._loop, args=(kinds,), name=f"{self.name}-{lane}")
+            for lane, kinds in (("requests", REQUEST_KINDS), ("retrain", BACKGROUND_KINDS))
+        ]
+        for thread in self._threads:
+            thread.daemon = True
         self.handlers: dict[str, Callable[[str, Any], dict[str, Any]]] = {
             "ingest": self._ingest,
             "dataset_build": self._dataset_build,
@@ -95,20 +76,31 @@ class Worker:
         }
         self._last_check = float("-inf")
         self._last_expiry = float("-inf")
-        self._lease: Lease | None = None  # the running job's; one job at a time
+        self._lanes = threading.local()  # per lane: the lease of the job it runs
+
+    @property
+    def _lease(self) -> Lease | None:
+        return getattr(self._lanes, "lease", None)
+
+    @_lease.setter
+    def _lease(self, lease: Lease | None) -> None:
+        self._lanes.lease = lease
 
     def start(self) -> None:
-        self._thread.start()
+        for thread in self._threads:
+            thread.start()
 
     def stop(self) -> None:
         self._stop.set()
-        self._thread.join(timeout=30)
+        for thread in self._threads:
+            thread.join(timeout=30)
 
-    def _loop(self) -> None:
+    def _loop(self, kinds: tuple[str, ...]) -> None:
         while not self._stop.is_set():
-            self._check_retrain()
-            self._expire_lapsed()
-            if not self.run_one():
+            if kinds is REQUEST_KINDS:  # the policy and the leases: looked after by one lane
+                self._check_retrain()
+                self._expire_lapsed()
+            if not self.run_one(kinds):
                 self._stop.wait(self.poll_s)
 
     def _check_retrain(self) -> None:
@@ -139,11 +131,11 @@ class Worker:
         except Exception:
             log.error("expiring lapsed leases failed:\n%s", traceback.format_exc())
 
-    def run_one(self) -> bool:
-        """Run the next queued job, if any, under a lease renewed while it runs; True if one
-        ran. Its outcome is recorded only if the claim still holds."""
+    def run_one(self, kinds: tuple[str, ...] | None = None) -> bool:
+        """Run the next queued job (of ``kinds``, default any), if any, under a lease renewed
+        while it runs; True if one ran. Its outcome is recorded only if the claim still holds."""
         with self.ws.session() as session:
-            claim = queue.claim_next(session, self.name, self.ws.settings.job_lease_s)
+            claim = queue.claim_next(session, self.name, self.ws.settings.job_lease_s, kinds)
         if claim is None:
             return False
         log.info("%s claimed job %s (%s)", self.name, claim.job_id, claim.kind)
@@ -223,6 +215,7 @@ class Worker:
             robot=job.robot,
             progress=self._progress(job_id),
             contact_label=job.contact_label,
+            filename=job.filename,
         )
         return {
             "run_ids": [o.run.run_id for o in outcomes],
@@ -254,10 +247,10 @@ class Worker:
         ctx = multiprocessing.get_context("spawn")
         receive, send = ctx.Pipe(duplex=False)
         child = ctx.Process(
-            target=_train_child,
+            target=train_child,
             args=(send, self.ws.settings, dataset, version, config.params(), champion),
             name=f"contactlab-train-{job_id[:8]}",
-            daemon=True,  # killed with the worker's process rather than outliving it
+            daemon=True,  # ended when the worker exits; if it is killed: _die_with_parent
         )
         child.start()
         send.close()  # the child holds the only writing end: EOF once it is gone
@@ -283,7 +276,7 @@ class Worker:
         if message[0] == "failed":
             raise JobStoppedError(message[1])
         if message[0] != "done":
-            raise JobStoppedError(_death(child.exitcode))
+            raise JobStoppedError(death(child.exitcode))
         self._stop_if_cancelled(job_id)  # a cancel that came while the child finished
         # A fresh lease before the registry's writes: they finish well within it, so a model is
         # registered only by a worker that still holds the job.

@@ -42,6 +42,7 @@ def ingest_path(
     spec: WindowSpec = WindowSpec(),
     progress: ProgressFactory | None = None,
     contact_label: str | None = None,
+    filename: str | None = None,
 ) -> list[IngestOutcome]:
     """Ingest every Panda topic of one log, with the labels it carries (a CSV recording's,
     ``contact_label`` naming its 1s). A failure leaves table, runs and labels as they were."""
@@ -49,7 +50,7 @@ def ingest_path(
         plan = plan_log(path, topic=topic, spec=spec, contact_label=contact_label)
         try:
             return [
-                _ingest_run(ws, plan, job, robot, progress(job) if progress else None)
+                _ingest_run(ws, plan, job, robot, progress(job) if progress else None, filename)
                 for job in plan.runs
             ]
         finally:
@@ -65,6 +66,7 @@ def _ingest_run(
     job: RunIngest,
     robot: str,
     progress: Callable[[int], None] | None,
+    filename: str | None = None,
 ) -> IngestOutcome:
     windows = job.batches(progress)
     # Decode while the digest thread hashes the log; the run id needs the digest.
@@ -89,7 +91,7 @@ def _ingest_run(
         try:
             pyramid.write(info.run_id, builder.batches(info.run_id))
             with ws.session() as session:  # the run and its carried labels: one transaction
-                run = add_run(session, _run_row(ws, job, robot, version))
+                run = add_run(session, _run_row(ws, job, robot, version, filename))
                 added = import_labels(session, info.run_id, info.labels, CARRIED_LABELS_ANNOTATOR)
         except BaseException:
             ws.windows.delete_run(info.run_id)
@@ -118,12 +120,13 @@ def _with_run_id(batch: pa.RecordBatch, run_id: str) -> pa.RecordBatch:
     return batch.add_column(0, pa.field("run_id", pa.string(), nullable=False), column)
 
 
-def _run_row(ws: Workspace, job: RunIngest, robot: str, version: int) -> Run:
+def _run_row(ws: Workspace, job: RunIngest, robot: str, version: int, filename: str | None) -> Run:
     info = job.info
     assert info.t_start_ns is not None and info.t_end_ns is not None
     return Run(
         run_id=info.run_id,
         source=ws.settings.without_paths(info.source),  # an upload: logs/<digest>.bag
+        filename=filename,
         format=info.format,
         topic=info.topic,
         msgtype=info.msgtype,
@@ -145,6 +148,7 @@ def run_summary(run: Run) -> dict[str, object]:
     return {
         "run_id": run.run_id,
         "source": run.source,
+        "filename": run.filename,
         "format": run.format,
         "topic": run.topic,
         "msgtype": run.msgtype,

@@ -3,11 +3,11 @@
 Each upload has its own folder, ``logs/.tus-<uuid>``, holding ``state.json`` (length,
 metadata, and once complete its job or its error) and ``body``, the bytes received so far: the
 upload's offset is the body's size, so a PATCH cut off mid-way keeps what arrived, and a
-restarted server still knows where every upload stands (start-up removes ``.incoming-``
-staging folders, not these). When the last byte arrives the body moves into a fresh
-``.incoming-`` staging folder and goes the way of a ``POST /runs`` upload. Removing an upload
-only ever removes its own ``.tus-`` folder.
-"""
+restarted server still knows where every upload stands. When the last byte arrives the body is
+linked into a fresh ``.incoming-`` staging folder and goes the way of a ``POST /runs`` upload;
+the upload keeps its own link until its outcome is saved, so a server that dies while storing
+it leaves every byte, and the next request about the upload finishes it. Removing an upload
+only ever removes its own ``.tus-`` folder."""
 
 from __future__ import annotations
 
@@ -30,6 +30,7 @@ from .uploads import CHUNK, BadUploadError, Received, new_staging
 
 TUS_PREFIX = ".tus-"
 METADATA_LIMITS = {"filename": 255, "robot": 64, "topic": 256, "contact_label": 64}
+METADATA_HEADER_LIMIT = 4096  # base64 of the longest known values, with room to spare
 _ID = re.compile(r"[0-9a-f]{32}")
 
 
@@ -41,6 +42,7 @@ class UploadState:
     complete: bool = False
     job_id: str | None = None
     error: str | None = None
+    owner: str | None = None  # the id of the token that created it (None: made before owners)
 
 
 @dataclass
@@ -58,8 +60,22 @@ class Resumable:
     def offset(self) -> int:
         if self.state.complete:
             return self.state.length
-        # No body and not complete: the last PATCH has moved it to be stored and is finishing.
-        return self.body.stat().st_size if self.body.exists() else self.state.length
+        try:
+            return self.body.stat().st_size
+        except FileNotFoundError:  # completed (and its body let go) since its state was read
+            return self.state.length
+
+    @property
+    def unfinished(self) -> bool:
+        """Every byte is here but the log was never stored: its server died while storing it,
+        or the database was busy. Storing it again is safe: the same bytes are the same job."""
+        return not self.state.complete and self.offset == self.state.length
+
+    def finished(self, job_id: str | None, error: str | None) -> None:
+        """Record the outcome, then let go of the body (the store has its own link)."""
+        self.state.complete, self.state.job_id, self.state.error = True, job_id, error
+        self.save()
+        self.body.unlink(missing_ok=True)
 
     def save(self) -> None:
         """Written aside, then renamed: a reader never sees half a state file."""
@@ -80,7 +96,12 @@ class Resumable:
 
 
 def parse_metadata(header: str) -> dict[str, str]:
-    """tus ``Upload-Metadata``: comma-separated ``key base64value`` pairs (value optional)."""
+    """tus ``Upload-Metadata``: comma-separated ``key base64value`` pairs (value optional).
+
+    Only the keys this server uses are kept (``METADATA_LIMITS``); others are checked and
+    dropped, and the header as a whole is bounded, so a client cannot park data in the state."""
+    if len(header) > METADATA_HEADER_LIMIT:
+        raise BadUploadError(f"Upload-Metadata is longer than {METADATA_HEADER_LIMIT} bytes")
     metadata: dict[str, str] = {}
     for pair in filter(None, (p.strip() for p in header.split(","))):
         key, _, encoded = pair.partition(" ")
@@ -88,30 +109,51 @@ def parse_metadata(header: str) -> dict[str, str]:
             value = base64.b64decode(encoded.strip(), validate=True).decode()
         except (binascii.Error, UnicodeDecodeError) as err:
             raise BadUploadError(f"Upload-Metadata {key}: not base64 of UTF-8 text") from err
-        if key in METADATA_LIMITS and len(value) > METADATA_LIMITS[key]:
+        if key not in METADATA_LIMITS:
+            continue
+        if len(value) > METADATA_LIMITS[key]:
             raise BadUploadError(f"{key} is longer than {METADATA_LIMITS[key]} characters")
         metadata[key] = value
     return metadata
 
 
-def create(logs_dir: Path, length: int, metadata: dict[str, str], limit_bytes: int) -> Resumable:
+def create(
+    logs_dir: Path, length: int, metadata: dict[str, str], limit_bytes: int, owner: str
+) -> Resumable:
     if length > limit_bytes:
         raise UploadTooLargeError(f"Upload-Length {length} exceeds the {limit_bytes} byte limit")
     upload_id = uuid.uuid4().hex
     folder = logs_dir / f"{TUS_PREFIX}{upload_id}"
     logs_dir.mkdir(parents=True, exist_ok=True)
     folder.mkdir()
-    upload = Resumable(folder, UploadState(upload_id, length, metadata))
+    upload = Resumable(folder, UploadState(upload_id, length, metadata, owner=owner))
     upload.body.touch()
     upload.save()
     return upload
 
 
-def find(logs_dir: Path, upload_id: str) -> Resumable:
+def find(logs_dir: Path, upload_id: str, caller: str | None = None) -> Resumable:
+    """The upload ``upload_id`` if ``caller`` (a token id) owns it; None: any caller (an admin).
+
+    Another caller's upload is "no upload", exactly as one that does not exist: its id says
+    nothing about who uploads what."""
     folder = logs_dir / f"{TUS_PREFIX}{upload_id}"
     if not _ID.fullmatch(upload_id) or not (folder / "state.json").is_file():
         raise UnknownUploadError(f"no upload {upload_id[:64]}")
-    return Resumable(folder, UploadState(**json.loads((folder / "state.json").read_text())))
+    upload = Resumable(folder, _read_state(folder))
+    if caller is not None and upload.state.owner != caller:
+        raise UnknownUploadError(f"no upload {upload_id}")
+    if not upload.state.complete and not upload.body.exists():
+        upload.state = _read_state(folder)  # it may have completed since
+        if not upload.state.complete:
+            # Its bytes were lost (a server older than this one died while storing it): the
+            # upload starts again at offset 0, which HEAD tells the client.
+            upload.body.touch()
+    return upload
+
+
+def _read_state(folder: Path) -> UploadState:
+    return UploadState(**json.loads((folder / "state.json").read_text()))
 
 
 def remove(logs_dir: Path, upload: Resumable) -> None:
@@ -187,12 +229,10 @@ def staged_for_store(logs_dir: Path, upload: Resumable) -> Received:
     multipart upload would arrive at ``stored_for_ingest``."""
     staging = new_staging(logs_dir)
     body = staging / "body"
-    upload.body.rename(body)
+    os.link(upload.body, body)  # the upload keeps its bytes until its outcome is saved
     digest = hashlib.sha256()
     with body.open("rb") as f:
         while chunk := f.read(CHUNK * 4):
             digest.update(chunk)
-    fields = {
-        k: v for k, v in upload.state.metadata.items() if k in METADATA_LIMITS and k != "filename"
-    }
+    fields = {k: v for k, v in upload.state.metadata.items() if k in METADATA_LIMITS}
     return Received(staging, body, digest.hexdigest(), fields)

@@ -11,6 +11,8 @@ import sys
 import threading
 import time
 import uuid
+from collections.abc import Iterator
+from contextlib import contextmanager
 from datetime import UTC, datetime, timedelta
 from pathlib import Path
 
@@ -123,13 +125,23 @@ def test_three_processes_migrate_a_fresh_postgres_database_at_once(postgres_url)
         admin.dispose()
 
 
-def test_a_worker_that_lost_its_lease_stops_its_training_and_registers_nothing(tmp_path):
+@contextmanager
+def worker_on_three_runs(tmp_path: Path) -> Iterator[tuple[Settings, Workspace]]:
+    """An in-process worker, running, on a data dir of three labelled runs (dataset "three")."""
     settings = Settings(data_dir=tmp_path / "data", **SHORT_LEASE)
     labelled_dataset(settings, tmp_path)
     ws = Workspace(settings)
     worker = Worker(ws)
     worker.start()
     try:
+        yield settings, ws
+    finally:
+        worker.stop()
+        ws.close()
+
+
+def test_a_worker_that_lost_its_lease_stops_its_training_and_registers_nothing(tmp_path):
+    with worker_on_three_runs(tmp_path) as (settings, ws):
         with ws.session() as session:
             job_id = queue.enqueue(session, TrainJob("three", 1, {"epochs": 500})).id
         child = training_process()
@@ -151,9 +163,6 @@ def test_a_worker_that_lost_its_lease_stops_its_training_and_registers_nothing(t
             build = queue.submit(session, "dataset_build", "b", {"name": "three"}).id
         assert wait_for(lambda: job_state(ws, build)[0] in ("succeeded", "failed"))
         assert job_state(ws, build)[0] == "succeeded"
-    finally:
-        worker.stop()
-        ws.close()
 
 
 def worker_process(settings: Settings, log: Path) -> subprocess.Popen:
@@ -167,6 +176,18 @@ def worker_process(settings: Settings, log: Path) -> subprocess.Popen:
     )
 
 
+def trainer_of(worker: subprocess.Popen) -> psutil.Process:
+    """The training process a ``contactlab worker`` started, once it has."""
+    return wait_for(
+        lambda: [
+            c
+            for c in psutil.Process(worker.pid).children()
+            if "spawn_main" in " ".join(c.cmdline())
+        ],
+        timeout=120,
+    )[0]
+
+
 def test_a_sigkilled_worker_s_job_fails_once_its_lease_lapses(tmp_path):
     settings = Settings(data_dir=tmp_path / "data", **SHORT_LEASE)
     labelled_dataset(settings, tmp_path)
@@ -177,14 +198,7 @@ def test_a_sigkilled_worker_s_job_fails_once_its_lease_lapses(tmp_path):
         with ws.session() as session:
             job_id = queue.enqueue(session, TrainJob("three", 1, {"epochs": 500})).id
         owner = wait_for(lambda: job_state(ws, job_id)[2], timeout=120)
-        trainer = wait_for(
-            lambda: [
-                c
-                for c in psutil.Process(first.pid).children()
-                if "spawn_main" in " ".join(c.cmdline())
-            ],
-            timeout=120,
-        )[0]
+        trainer = trainer_of(first)
         second = worker_process(settings, tmp_path / "second.log")
         wait_for(lambda: "running on" in (tmp_path / "second.log").read_text(), timeout=120)
         time.sleep(3 * SHORT_LEASE["job_lease_s"])  # several leases' worth with both alive
@@ -213,3 +227,60 @@ def _no_stray_trainers():
                 child.kill()
         except psutil.Error:
             continue
+
+
+def test_a_sigkilled_worker_s_training_process_dies_with_it(tmp_path):
+    """Stopped (SIGSTOP), the training process sends no progress that would find the pipe
+    broken: only its tie to the worker (PR_SET_PDEATHSIG) can end it once the worker dies."""
+    settings = Settings(data_dir=tmp_path / "data", **SHORT_LEASE)
+    labelled_dataset(settings, tmp_path)
+    ws = Workspace(settings)
+    worker = worker_process(settings, tmp_path / "worker.log")
+    trainer = None
+    try:
+        with ws.session() as session:
+            job_id = queue.enqueue(session, TrainJob("three", 1, {"epochs": 500})).id
+        trainer = trainer_of(worker)
+
+        def progress() -> float:
+            with ws.reader() as session:
+                job = session.get(Job, job_id)
+                return job.progress if job is not None else 0.0
+
+        wait_for(lambda: progress() > 0, timeout=120)  # past its start-up: training
+        trainer.send_signal(signal.SIGSTOP)
+        worker.send_signal(signal.SIGKILL)
+        worker.wait()
+        trainer.wait(timeout=10)  # killed with its worker, though stopped
+    finally:
+        if trainer is not None and trainer.is_running():
+            trainer.kill()
+        if worker.poll() is None:
+            worker.kill()
+        ws.close()
+
+
+def test_a_user_s_dataset_build_runs_beside_a_background_retrain(tmp_path):
+    """One worker: its retrain (a long training) is running when a labeller asks for a
+    dataset build, which finishes while the retrain still runs instead of waiting behind it."""
+    from api.jobs.requests import RetrainJob
+
+    with worker_on_three_runs(tmp_path) as (_settings, ws):
+        with ws.session() as session:
+            retrain = queue.enqueue(session, RetrainJob("three", 1, {"epochs": 500})).id
+        child = training_process()  # the retrain is training
+        with ws.session() as session:
+            build = queue.submit(session, "dataset_build", "user", {"name": "user-built"}).id
+        assert wait_for(lambda: job_state(ws, build)[0] in ("succeeded", "failed"), timeout=120)
+        assert job_state(ws, build)[0] == "succeeded"
+        with ws.session() as session:
+            jobs = {j: session.get(Job, j) for j in (retrain, build)}
+            assert all(jobs.values())
+            # Beside it, not after it: the build ended while the retrain ran (early stopping
+            # may end the retrain soon after).
+            assert jobs[retrain].state == "running" or (
+                jobs[retrain].updated_at > jobs[build].updated_at
+            )
+            if jobs[retrain].state == "running":
+                queue.cancel(session, jobs[retrain], "the test")
+        child.wait(timeout=60)

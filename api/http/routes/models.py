@@ -4,25 +4,26 @@ from __future__ import annotations
 
 from typing import Annotated, Any, Literal
 
-import numpy as np
-from fastapi import APIRouter, HTTPException, Query
+from fastapi import APIRouter, HTTPException, Query, Request
 from fastapi.responses import FileResponse
+from starlette.concurrency import run_in_threadpool
 
-from dataset.schema import WINDOW_FEATURES
 from dataset.versions import get_manifest
 from labeling import require_run
-from trainer.errors import TrainerError
 
 from ...jobs import queue
 from ...jobs.requests import RECIPE, TrainJob
 from ...services.predictions import run_predictions
 from ...services.training import registry_for
+from ...services.workspace import Workspace
 from ..deps import Admin, SessionDep, Viewer, WorkspaceDep
+from ..payloads import ARROW_TYPE, predict_windows, window_array
 from ..schemas import (
     INT64_MAX,
     INT64_MIN,
     JobAccepted,
     ModelVersionPublic,
+    PathName,
     Prediction,
     PredictRequest,
     RunPredictions,
@@ -59,7 +60,7 @@ def list_models(ws: WorkspaceDep, _: Viewer) -> list[str]:
 @router.get(
     "/models/{name}/versions", response_model=list[ModelVersionPublic], responses=errors(404)
 )
-def list_model_versions(name: str, ws: WorkspaceDep, _: Viewer) -> list[dict[str, Any]]:
+def list_model_versions(name: PathName, ws: WorkspaceDep, _: Viewer) -> list[dict[str, Any]]:
     rows = _registry(ws).versions(name)
     if not rows:
         raise HTTPException(404, f"no model {name}")
@@ -67,7 +68,7 @@ def list_model_versions(name: str, ws: WorkspaceDep, _: Viewer) -> list[dict[str
 
 
 @router.get("/models/{name}/champion", response_model=ModelVersionPublic, responses=errors(404))
-def get_champion(name: str, ws: WorkspaceDep, _: Viewer) -> dict[str, Any]:
+def get_champion(name: PathName, ws: WorkspaceDep, _: Viewer) -> dict[str, Any]:
     for row in _registry(ws).versions(name):
         if row["champion"]:
             return row
@@ -87,7 +88,7 @@ def get_champion(name: str, ws: WorkspaceDep, _: Viewer) -> dict[str, Any]:
     },
 )
 def get_artifact(
-    name: str,
+    name: PathName,
     version: int,
     ws: WorkspaceDep,
     _: Viewer,
@@ -100,14 +101,42 @@ def get_artifact(
     )
 
 
-@router.post("/models/{name}/predict", response_model=Prediction, responses=errors(404))
-def predict(name: str, body: PredictRequest, ws: WorkspaceDep, _: Viewer) -> Prediction:
-    """Windows (row-major 28 × 28 = 784 values each) in, class probabilities out."""
+@router.post(
+    "/models/{name}/predict",
+    response_model=Prediction,
+    responses=errors(404, 422),
+    openapi_extra={
+        "requestBody": {
+            "required": True,
+            "content": {
+                "application/json": {"schema": PredictRequest.model_json_schema()},
+                ARROW_TYPE: {"schema": {"description": "a 'features' column, 784 values a row"}},
+            },
+        }
+    },
+)
+async def predict(
+    name: PathName,
+    request: Request,
+    ws: WorkspaceDep,
+    _: Viewer,
+    version: Annotated[
+        int | None, Query(description="with an Arrow body; default: champion")
+    ] = None,
+) -> Prediction:
+    """Windows (row-major 28 × 28 = 784 values each, up to 4,096) in, class probabilities out:
+    JSON ``{"windows": [...], "version"}``, or an Arrow IPC stream with a ``features`` column."""
+    kind = request.headers.get("content-type", "application/json").split(";")[0].strip()
+    data = await request.body()  # bounded by BodyLimit: PREDICT_BODY_LIMIT_BYTES
+    return await run_in_threadpool(_predict, ws, name, predict_windows(data, kind, version))
+
+
+def _predict(ws: Workspace, name: str, body: PredictRequest) -> Prediction:
     from trainer.evaluate import predict as run_model
     from trainer.export import load
     from trainer.registry import ModelRef
 
-    x = _windows_array(body.windows)
+    x = window_array(body.windows)
     registry = _registry(ws)
     number, _mv = registry.version(
         ModelRef(name, body.version, None if body.version else "champion")
@@ -123,20 +152,6 @@ def predict(name: str, body: PredictRequest, ws: WorkspaceDep, _: Viewer) -> Pre
     )
 
 
-def _windows_array(windows: list[list[float]]) -> np.ndarray:
-    """(n, 784) float32, or a one-line reason (422) naming the first window that is not."""
-    for i, window in enumerate(windows):
-        if len(window) != WINDOW_FEATURES:
-            raise TrainerError(
-                f"window {i} has {len(window)} values; every window needs {WINDOW_FEATURES} "
-                "(28 × 28, row-major)"
-            )
-    x = np.asarray(windows, dtype=np.float32)
-    if not np.isfinite(x).all():
-        raise TrainerError("windows must hold finite numbers only")
-    return x
-
-
 PLOTS = ("confusion_matrix.png", "embedding_pca.png", "training_curves.png")
 
 
@@ -146,7 +161,9 @@ PLOTS = ("confusion_matrix.png", "embedding_pca.png", "training_curves.png")
     responses=errors(404)
     | {200: {"content": {"image/png": {}}, "description": "A plot of the version (PNG)"}},
 )
-def get_plot(name: str, version: int, plot: str, ws: WorkspaceDep, _: Viewer) -> FileResponse:
+def get_plot(
+    name: PathName, version: int, plot: PathName, ws: WorkspaceDep, _: Viewer
+) -> FileResponse:
     if plot not in PLOTS:
         raise HTTPException(404, f"no plot {plot}; plots are {', '.join(PLOTS)}")
     return FileResponse(_registry(ws).plot(name, version, plot), media_type="image/png")
@@ -154,7 +171,7 @@ def get_plot(name: str, version: int, plot: str, ws: WorkspaceDep, _: Viewer) ->
 
 @router.get("/runs/{run_id}/predictions", response_model=RunPredictions, responses=errors(404))
 def list_run_predictions(
-    run_id: str,
+    run_id: PathName,
     ws: WorkspaceDep,
     _: Viewer,
     model: str = "contact-3class",
