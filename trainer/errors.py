@@ -9,3 +9,7 @@ class TrainerError(BadInputError):
 
 class UnknownModelError(TrainerError):
     """No registered model or version by that name."""
+
+
+class CalibrationError(TrainerError):
+    """A stretch of a run that cannot calibrate a model; the message says why."""

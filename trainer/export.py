@@ -1,6 +1,8 @@
-"""The deployable artifact: one TorchScript file holding normalisation, network, classifier.
+"""The deployable artifact: one TorchScript file holding the input representation
+(``trainer.inputs``, with any calibration), normalisation, network and classifier.
 
-``torch.jit.load(path)(x)`` with x a (batch, 28, 28) float tensor gives class probabilities,
+``torch.jit.load(path)(x)`` with x a (batch, 28, 28) float tensor of raw windows gives class
+probabilities,
 without contactlab installed; ``.embed(x)`` gives the 64-d embeddings. The file's extra entry
 ``contactlab.json`` names the classes, the recipe and the window layout.
 """
@@ -15,6 +17,8 @@ import numpy as np
 import torch
 from torch import nn
 
+from .inputs import InputTransform
+
 META = "contactlab.json"
 
 
@@ -26,9 +30,15 @@ class Deployable(nn.Module):
         std: torch.Tensor
 
     def __init__(
-        self, embedder: nn.Module, classifier: nn.Module, mean: np.ndarray, std: np.ndarray
+        self,
+        embedder: nn.Module,
+        classifier: nn.Module,
+        mean: np.ndarray,
+        std: np.ndarray,
+        inputs: nn.Module | None = None,
     ) -> None:
         super().__init__()
+        self.inputs = inputs if inputs is not None else InputTransform("raw")
         self.embedder = embedder
         self.classifier = classifier
         self.register_buffer("mean", torch.as_tensor(mean, dtype=torch.float32))
@@ -36,7 +46,7 @@ class Deployable(nn.Module):
 
     @torch.jit.export
     def embed(self, x: torch.Tensor) -> torch.Tensor:
-        embedding: torch.Tensor = self.embedder((x - self.mean) / self.std)
+        embedding: torch.Tensor = self.embedder((self.inputs(x) - self.mean) / self.std)
         return embedding
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
@@ -56,10 +66,11 @@ def load(path: Path) -> tuple[torch.jit.ScriptModule, dict[str, Any]]:
 
 
 # ONNX beside TorchScript, for robot-side runtimes (ONNX Runtime from C++). The ONNX file is
-# made from the TorchScript file itself, so both are one program: normalisation, network and
-# classifier. Its input is ``windows`` (n, 784) float32, each window row-major (time, channel)
-# as over HTTP; its outputs are ``probabilities`` (n, classes) and ``embeddings`` (n, 64). The
-# metadata_props hold the classes, window spec, channels and layout, and ``contactlab.json``.
+# made from the TorchScript file itself, so both are one program: representation,
+# normalisation, network and classifier. Its input is ``windows`` (n, 784) float32 raw windows,
+# each row-major (time, channel) as over HTTP; its outputs are ``probabilities`` (n, classes)
+# and ``embeddings`` (n, 64). The metadata_props hold the classes, window spec, channels and
+# layout, and ``contactlab.json``.
 ONNX_OPSET = 17
 
 
@@ -115,4 +126,10 @@ def export_onnx(torchscript: Path, path: Path) -> Path:
     onnx.helper.set_model_props(model, props)
     onnx.checker.check_model(model)
     onnx.save(model, str(path))
+    return path
+
+
+def save_scripted(module: torch.jit.ScriptModule, path: Path, metadata: dict[str, Any]) -> Path:
+    """Save an already scripted deployable (e.g. a loaded one, recalibrated) with ``metadata``."""
+    torch.jit.save(module, str(path), _extra_files={META: json.dumps(metadata, sort_keys=True)})
     return path

@@ -41,6 +41,7 @@ def fit_and_score(
     the test predictions; with ``champion`` (its version and TorchScript file), the champion's
     predictions on the same test windows too, for the gate.
     """
+    from .calibration import quiet_level
     from .data import classes_for, load_windows
     from .errors import TrainerError
     from .evaluate import metrics, plot_confusion, plot_curves, plot_embedding, predict
@@ -75,6 +76,8 @@ def fit_and_score(
             "dataset_version": version,
             "window": manifest["window"],
             **config.params(),
+            # the level a calibration brings a new robot's quiet τ_ext to (trainer.calibration)
+            "quiet_level": quiet_level(train_windows.x, train_windows.y).tolist(),
         }
         artifact = export(trained.model, work / "model.pt", metadata)
         plots = [

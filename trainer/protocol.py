@@ -28,6 +28,7 @@ from .data import Windows, classes_for, load_windows
 from .errors import TrainerError
 from .events import EventCounts, Stream, class_intervals, score_stream, streams
 from .folds import assign_folds, fold_runs
+from .vocabulary import DEFAULT_INPUTS
 
 Recipe = tuple[str, str]  # (arch, loss), or ("baseline", "threshold" | "trees")
 Predictor = Callable[[np.ndarray], np.ndarray]
@@ -44,6 +45,7 @@ class ProtocolSpec:
     transfer_event_folds: int | None = None  # and folds (None: all)
     threads: int | None = None  # torch threads per training (None: the recipe's default)
     finetune_epochs: int | None = None  # DML head fine-tuning (None: the recipe's default)
+    inputs: str = DEFAULT_INPUTS  # the networks' input representation (trainer.inputs)
 
 
 @dataclass
@@ -158,8 +160,9 @@ def fit(recipe: Recipe, data: Windows, seed: int, spec: ProtocolSpec) -> tuple[P
     if spec.finetune_epochs is not None:
         extra["finetune_epochs"] = spec.finetune_epochs
     config = TrainConfig(
-        arch=kind, loss=name, target=spec.target, epochs=spec.epochs, seed=seed, **extra
-    )
+        arch=kind, loss=name, target=spec.target, epochs=spec.epochs, seed=seed,
+        inputs=spec.inputs, **extra,
+    )  # fmt: skip
     model = train(config, data, classes_for(spec.target)).model
     return (lambda x: classify(model, x)), False
 

@@ -115,10 +115,6 @@ class Registry:
         ``comparison`` (the champion gate's verdict) is written with the version, in the same
         call that creates it, so no version is ever seen without it.
         """
-        import torch
-
-        from .export import export_onnx
-
         self._use()
         mlflow = self.mlflow
         name = model_name(target)
@@ -138,31 +134,81 @@ class Registry:
             _log_dataset(mlflow, manifest, dataset_path, "training")
             for plot in plots:
                 mlflow.log_artifact(str(plot), "plots")
-            mlflow.log_artifact(str(artifact), "deploy")
-            mlflow.log_artifact(str(export_onnx(artifact, artifact.with_suffix(".onnx"))), "deploy")
-            torch_pin = f"torch=={torch.__version__.split('+')[0]}"  # no "+cpu" local label
-            info = mlflow.pyfunc.log_model(
-                name="model",
-                python_model=str(Path(__file__).with_name("pyfunc_model.py")),
-                artifacts={"torchscript": str(artifact)},
-                signature=_signature(manifest, metrics["classes"]),
-                metadata={"classes": metrics["classes"], "window": manifest["window"]},
-                pip_requirements=[torch_pin],
+            tags = {
+                "dataset": manifest["name"],
+                "dataset_version": str(manifest["version"]),
+                "dataset_digest": manifest["digest"],
+                "accuracy": str(metrics["accuracy"]),
+            } | ({COMPARISON: json.dumps(comparison)} if comparison else {})
+            version = self._log_version(name, run, artifact, manifest["window"], metrics, tags)
+        return name, version, run.info.run_id
+
+    def _log_version(
+        self,
+        name: str,
+        run: Any,
+        artifact: Path,
+        window: dict[str, Any],
+        metrics: dict[str, Any],
+        tags: dict[str, str],
+    ) -> int:
+        """In the active ``run``: the deployable as TorchScript, ONNX and pyfunc, and a new
+        registered version of it with ``tags``; its number."""
+        import torch
+
+        from .export import export_onnx
+
+        mlflow = self.mlflow
+        mlflow.log_artifact(str(artifact), "deploy")
+        mlflow.log_artifact(str(export_onnx(artifact, artifact.with_suffix(".onnx"))), "deploy")
+        torch_pin = f"torch=={torch.__version__.split('+')[0]}"  # no "+cpu" local label
+        info = mlflow.pyfunc.log_model(
+            name="model",
+            python_model=str(Path(__file__).with_name("pyfunc_model.py")),
+            artifacts={"torchscript": str(artifact)},
+            signature=_signature(window, metrics["classes"]),
+            metadata={"classes": metrics["classes"], "window": window},
+            pip_requirements=[torch_pin],
+        )
+        version = self.client.create_model_version(
+            name=self._ensure_model(name),
+            source=info.model_uri,
+            run_id=run.info.run_id,
+            model_id=info.model_id,  # a tracking server refuses a models:/ source without it
+            tags=tags,
+        )
+        return int(version.version)
+
+    def log_calibrated(
+        self, name: str, version: int, artifact: Path, calibration: dict[str, Any]
+    ) -> int:
+        """Register ``artifact``, a calibration of ``name`` v``version``, as a new version of
+        the same model: the source run's parameters, metrics and tags, with ``calibrated_on``
+        (the run) and ``calibrated_from`` (the version). It is never promoted here."""
+        self._use()
+        mlflow = self.mlflow
+        _, mv = self.version(ModelRef(name, version))
+        source = self.client.get_run(str(mv.run_id))
+        metrics = json.loads(mlflow.artifacts.load_text(f"runs:/{mv.run_id}/metrics.json"))
+        manifest = json.loads(
+            mlflow.artifacts.load_text(f"runs:/{mv.run_id}/dataset_manifest.json")
+        )
+        run_on = calibration["run_id"]
+        kept = ("dataset", "dataset_version", "dataset_digest", "accuracy")
+        tags = {k: v for k, v in mv.tags.items() if k in kept}
+        tags |= {"calibrated_on": run_on, "calibrated_from": str(version)}
+        run_name = f"{source.info.run_name}-calibrated-on-{run_on}"
+        with mlflow.start_run(experiment_id=self.experiment_id, run_name=run_name) as run:
+            stretch = f"{calibration['start_s']:g}-{calibration['end_s']:g} s"
+            mlflow.log_params(
+                source.data.params
+                | {"calibrated_on": run_on, "calibrated_from": version}
+                | {"calibration_stretch": stretch}
             )
-            version = self.client.create_model_version(
-                name=self._ensure_model(name),
-                source=info.model_uri,
-                run_id=run.info.run_id,
-                model_id=info.model_id,  # a tracking server refuses a models:/ source without it
-                tags={
-                    "dataset": manifest["name"],
-                    "dataset_version": str(manifest["version"]),
-                    "dataset_digest": manifest["digest"],
-                    "accuracy": str(metrics["accuracy"]),
-                }
-                | ({COMPARISON: json.dumps(comparison)} if comparison else {}),
-            )
-        return name, int(version.version), run.info.run_id
+            mlflow.log_dict(metrics, "metrics.json")  # the source's own test split, as it was
+            mlflow.log_dict(manifest, "dataset_manifest.json")
+            mlflow.log_dict(calibration, "calibration.json")
+            return self._log_version(name, run, artifact, manifest["window"], metrics, tags)
 
     def _ensure_model(self, name: str) -> str:
         from mlflow.exceptions import MlflowException
@@ -303,7 +349,7 @@ def _logged_model_id(mv: Any) -> str | None:
     return source.removeprefix("models:/") if source.startswith("models:/m-") else None
 
 
-def _signature(manifest: dict[str, Any], classes: list[str]) -> Any:
+def _signature(window: dict[str, Any], classes: list[str]) -> Any:
     """(n, 784) float32 windows in; a probability column per class and ``predicted`` out."""
     import numpy as np
     from mlflow.models import ModelSignature
@@ -311,7 +357,7 @@ def _signature(manifest: dict[str, Any], classes: list[str]) -> Any:
 
     from dataset.schema import N_CHANNELS
 
-    features = manifest["window"]["samples"] * N_CHANNELS
+    features = window["samples"] * N_CHANNELS
     outputs: list[ColSpec | TensorSpec] = [ColSpec("float", name) for name in classes]
     return ModelSignature(
         inputs=Schema([TensorSpec(np.dtype(np.float32), (-1, features))]),

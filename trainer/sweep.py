@@ -17,13 +17,19 @@ from dataset.versions import get_manifest
 from .lifecycle import fit_and_score, register
 from .registry import Registry
 from .train import TrainConfig
+from .vocabulary import DEFAULT_INPUTS
 
 
 def grid(
-    archs: list[str], losses: list[str], seeds: int, target: str, epochs: int
+    archs: list[str],
+    losses: list[str],
+    seeds: int,
+    target: str,
+    epochs: int,
+    inputs: str = DEFAULT_INPUTS,
 ) -> list[TrainConfig]:
     return [
-        TrainConfig(arch=arch, loss=loss, target=target, epochs=epochs, seed=seed)
+        TrainConfig(arch=arch, loss=loss, target=target, epochs=epochs, seed=seed, inputs=inputs)
         for arch in archs
         for loss in losses
         for seed in range(seeds)

@@ -30,9 +30,10 @@ from .data import Normalizer, Windows, carve_validation
 from .errors import TrainerError
 from .evaluate import knn_predict, macro_f1
 from .export import Deployable
+from .inputs import InputTransform, relative_mask, represent
 from .networks import NETWORKS, Classifier
 from .objectives import LOSSES, Objective, make_objective
-from .vocabulary import HEADS
+from .vocabulary import DEFAULT_INPUTS, HEADS
 
 Progress = Callable[[float, str], None]  # fraction done, what is happening
 
@@ -61,6 +62,7 @@ class TrainConfig:
     squared: bool = False  # triplet: squared instead of plain Euclidean distances
     # Float sums depend on how work is split across threads: part of the recipe, recorded.
     threads: int = field(default_factory=torch.get_num_threads)
+    inputs: str = DEFAULT_INPUTS  # the representation (trainer.inputs), applied inside the model
 
     def validate(self) -> None:
         if self.arch not in NETWORKS:
@@ -73,6 +75,7 @@ class TrainConfig:
             raise TrainerError("epochs must be at least 1 and batch size at least 4")
         if self.threads < 1:
             raise TrainerError("threads must be at least 1")
+        relative_mask(self.inputs)  # TrainerError naming the choices if unknown
 
     def params(self) -> dict[str, Any]:
         return asdict(self)
@@ -163,6 +166,8 @@ def _train(
 ) -> TrainedModel:
     seed_everything(config.seed)
     fit, val = carve_validation(data)
+    for part in (fit, val):  # copies of the caller's windows: represented in place
+        represent(config.inputs, part.x, out=part.x)
     norm = Normalizer.fit(fit.x)
     # The split made copies of the caller's windows: standardise those in place.
     x_fit = torch.from_numpy(norm.apply(fit.x, out=fit.x)).to(dev)
@@ -227,7 +232,8 @@ def _train(
             _finetune(embedder, classifier, x_fit, y_fit, x_val, y_val, config, history)
     if progress:
         progress(1.0, "trained")
-    model = Deployable(embedder.eval(), classifier.eval(), norm.mean, norm.std)
+    inputs = InputTransform(config.inputs)
+    model = Deployable(embedder.eval(), classifier.eval(), norm.mean, norm.std, inputs)
     runs = tuple(sorted(set(val.run_ids.tolist())))
     return TrainedModel(model, classes, config, history, runs)
 

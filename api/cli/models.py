@@ -1,6 +1,10 @@
-"""``contactlab models``: the model registry."""
+"""``contactlab models``: the registry; ``contactlab calibrate``: a version for a new robot."""
 
 from __future__ import annotations
+
+import click
+
+from trainer.vocabulary import CALIBRATION_STRETCH_S
 
 from ..services.workspace import Workspace
 from .main import Output, main, with_workspace
@@ -40,3 +44,29 @@ def models_list(ws: Workspace, output: Output) -> None:
                 f"{summary['dataset_version']}  accuracy "
                 + ("-" if summary["accuracy"] is None else f"{summary['accuracy']:.4f}"),
             )
+
+
+@main.command()
+@click.option("--model", "model_ref", required=True, help="NAME@VERSION (or NAME: the champion).")
+@click.option("--run", "run_id", required=True, help="A run of the new robot.")
+@click.option("--start-s", type=float, default=CALIBRATION_STRETCH_S[0], show_default=True)
+@click.option("--end-s", type=float, default=CALIBRATION_STRETCH_S[1], show_default=True)
+@with_workspace
+def calibrate(
+    ws: Workspace, output: Output, model_ref: str, run_id: str, start_s: float, end_s: float
+) -> None:
+    """Fit a model's input offsets to a new robot from a contact-free stretch of one of its
+    runs (default: its first 5 s) and register the result as a new version (not promoted)."""
+    from trainer.registry import ModelRef
+
+    from ..services.models import calibrate_model
+
+    ref = ModelRef.parse(model_ref)
+    with output.fraction_bar(f"calibrating {model_ref} on {run_id}") as progress:
+        progress(0.0, f"fitting on {start_s:g}-{end_s:g} s")  # one step: the bar shows time
+        result = calibrate_model(ws, ref.name, ref.version, run_id, start_s, end_s)
+    output.emit(
+        result,
+        f"registered {result['model']} v{result['version']}: v{result['calibrated_from']} "
+        f"calibrated on run {result['calibrated_on']} ({start_s:g}-{end_s:g} s)",
+    )

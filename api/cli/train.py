@@ -6,7 +6,16 @@ from typing import Any
 
 import click
 
-from trainer.vocabulary import ARCHITECTURES, BASELINES, HEADS, OBJECTIVES, SPLITS, TARGETS
+from trainer.vocabulary import (
+    ARCHITECTURES,
+    BASELINES,
+    DEFAULT_INPUTS,
+    HEADS,
+    INPUTS,
+    OBJECTIVES,
+    SPLITS,
+    TARGETS,
+)
 
 from ..services.workspace import Workspace
 from .main import Output, choice, main, with_workspace
@@ -15,6 +24,14 @@ from .main import dataset_ref as parse_dataset_ref
 DATASET = click.option("--dataset", "dataset_ref", required=True, help="NAME or NAME@VERSION.")
 TARGET = click.option("--target", type=choice(TARGETS), default="3class", show_default=True)
 EPOCHS = click.option("--epochs", type=click.IntRange(min=1), default=30, show_default=True)
+INPUTS_OPTION = click.option(
+    "--inputs",
+    type=choice(INPUTS),
+    default=DEFAULT_INPUTS,
+    show_default=True,
+    help="What the network sees of a window: raw, or less what a pose or offset adds "
+    "(applied inside the model).",
+)
 
 
 @main.command()
@@ -31,6 +48,7 @@ EPOCHS = click.option("--epochs", type=click.IntRange(min=1), default=30, show_d
     show_default=True,
     help="DML: classifier on frozen embeddings, or then fine-tuned jointly.",
 )
+@INPUTS_OPTION
 @with_workspace
 def train(
     ws: Workspace,
@@ -42,6 +60,7 @@ def train(
     epochs: int,
     seed: int,
     head: str,
+    inputs: str,
 ) -> None:
     """Train on a dataset version, evaluate on its test split, register the model."""
     from trainer.train import TrainConfig
@@ -49,7 +68,9 @@ def train(
     from ..services.training import train_model
 
     name, version = parse_dataset_ref(dataset_ref)
-    config = TrainConfig(arch=arch, loss=loss, target=target, epochs=epochs, seed=seed, head=head)
+    config = TrainConfig(
+        arch=arch, loss=loss, target=target, epochs=epochs, seed=seed, head=head, inputs=inputs
+    )
     with output.fraction_bar(f"training {arch} + {loss}") as progress:
         result = train_model(ws, name, version, config, progress)
     m = result["metrics"]
@@ -117,6 +138,7 @@ def evaluate(ws: Workspace, output: Output, model_ref: str, dataset_ref: str, sp
     show_default=True,
     help="With --folds: score test runs causally at stride 1, per event.",
 )
+@INPUTS_OPTION
 @with_workspace
 def sweep(
     ws: Workspace,
@@ -131,6 +153,7 @@ def sweep(
     transfer_ref: str | None,
     baselines: bool,
     events: bool,
+    inputs: str,
 ) -> None:
     """Train the grid of architectures × objectives × seeds (on Ray when configured), or with
     --folds evaluate it by leave-runs-out folds beside the two baselines."""
@@ -144,14 +167,14 @@ def sweep(
         recipes = [(a, loss) for a in arch_names for loss in loss_names]
         recipes += [("baseline", b) for b in BASELINES] if baselines else []
         transfer = parse_dataset_ref(transfer_ref) if transfer_ref else None
-        spec = ProtocolSpec(folds, seeds, target, epochs, events)
+        spec = ProtocolSpec(folds, seeds, target, epochs, events, inputs=inputs)
         _protocol(ws, output, name, version, recipes, spec, transfer)
         return
     from trainer.sweep import grid
 
     from ..services.training import run_sweep
 
-    configs = grid(arch_names, loss_names, seeds, target, epochs)
+    configs = grid(arch_names, loss_names, seeds, target, epochs, inputs)
     bar = output.bar(len(configs), "model", "sweep")
 
     def show(result: dict[str, Any]) -> None:

@@ -10,7 +10,15 @@ from pydantic import AfterValidator, BaseModel, ConfigDict, Field, field_validat
 from dataset.schema import LABELS
 from dataset.versions import POLICIES, SPLITS
 from labeling.tokens import ROLES
-from trainer.vocabulary import ARCHITECTURES, HEADS, OBJECTIVES, TARGETS
+from trainer.vocabulary import (
+    ARCHITECTURES,
+    CALIBRATION_STRETCH_S,
+    DEFAULT_INPUTS,
+    HEADS,
+    INPUTS,
+    OBJECTIVES,
+    TARGETS,
+)
 
 from ..jobs.queue import STATES
 
@@ -21,6 +29,7 @@ Architecture = Literal[ARCHITECTURES]  # type: ignore[valid-type]
 Objective = Literal[OBJECTIVES]  # type: ignore[valid-type]
 Target = Literal[TARGETS]  # type: ignore[valid-type]
 Head = Literal[HEADS]  # type: ignore[valid-type]
+Inputs = Literal[INPUTS]  # type: ignore[valid-type]
 Policy = Literal[POLICIES]  # type: ignore[valid-type]
 Split = Literal[SPLITS]  # type: ignore[valid-type]
 Role = Literal[ROLES]  # type: ignore[valid-type]
@@ -237,6 +246,7 @@ class TrainingRequest(Body):
     epochs: int = Field(30, ge=1, le=500)
     seed: int = Field(0, ge=0, le=2**32 - 1)
     head: Head = "finetune"
+    inputs: Inputs = DEFAULT_INPUTS
 
 
 class ModelVersionPublic(BaseModel):
@@ -247,12 +257,18 @@ class ModelVersionPublic(BaseModel):
     tags: dict[str, str]
     recipe: dict[str, str] = Field(
         description="the training run's parameters as MLflow holds them: arch, loss, target, "
-        "epochs, seed, head, …"
+        "epochs, seed, head, inputs, …"
     )
     metrics: dict[str, Any]
     comparison: dict[str, Any] | None = Field(
         None, description="the champion gate's verdict against the champion of its time"
     )
+
+
+class CalibrationRequest(Body):
+    run_id: str = Field(description="a run of the new robot")
+    start_s: float = Field(CALIBRATION_STRETCH_S[0], description="seconds from its first sample")
+    end_s: float = Field(CALIBRATION_STRETCH_S[1], description="a contact-free, still stretch")
 
 
 class PredictRequest(Body):
@@ -292,6 +308,7 @@ class RetrainPolicyPublic(BaseModel):
     loss: Objective
     target: Target
     epochs: int
+    inputs: Inputs = DEFAULT_INPUTS  # policies stored before inputs were a recipe field
 
 
 class RetrainPolicyUpdate(Body):
@@ -305,6 +322,7 @@ class RetrainPolicyUpdate(Body):
     loss: Objective | None = None
     target: Target | None = None
     epochs: int | None = Field(None, ge=1, le=500)
+    inputs: Inputs | None = None
 
 
 class RetrainEventPublic(BaseModel):

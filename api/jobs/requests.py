@@ -16,7 +16,7 @@ if TYPE_CHECKING:  # torch loads in the worker's training process, not at import
     from trainer.train import TrainConfig
 
 # The recipe fields a training request may set; the rest of TrainConfig keeps its defaults.
-RECIPE = ("arch", "loss", "target", "epochs", "seed", "head")
+RECIPE = ("arch", "loss", "target", "epochs", "seed", "head", "inputs")
 
 
 def _stored_recipe(params: dict[str, Any]) -> dict[str, Any]:
@@ -140,9 +140,31 @@ class RetrainJob:
         return cls(params["dataset"], params["label_revision"], _stored_recipe(params))
 
 
-JobRequest = IngestJob | BuildJob | TrainJob | RetrainJob
+@dataclass(frozen=True)
+class CalibrateJob:
+    """A registered version calibrated for a new robot on a contact-free stretch of its run."""
+
+    kind: ClassVar[str] = "calibrate"
+    model: str
+    version: int
+    run_id: str
+    start_s: float
+    end_s: float
+
+    def key(self) -> str:
+        return f"calibrate:{self.model}@{self.version}:{self.run_id}:{self.start_s}-{self.end_s}"
+
+    def params(self) -> dict[str, Any]:
+        return asdict(self)
+
+    @classmethod
+    def from_params(cls, params: dict[str, Any]) -> CalibrateJob:
+        return cls(**params)
+
+
+JobRequest = IngestJob | BuildJob | TrainJob | RetrainJob | CalibrateJob
 REQUESTS: dict[str, type[JobRequest]] = {
-    cls.kind: cls for cls in (IngestJob, BuildJob, TrainJob, RetrainJob)
+    cls.kind: cls for cls in (IngestJob, BuildJob, TrainJob, RetrainJob, CalibrateJob)
 }
 
 

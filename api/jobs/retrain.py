@@ -24,6 +24,7 @@ from dataset.schema import WindowSpec
 from dataset.versions import get_manifest
 from labeling import Job, current_labels, latest_revision
 from labeling.models import RetrainEvent, RetrainPolicy
+from trainer.vocabulary import DEFAULT_INPUTS
 
 from ..services.workspace import Workspace
 from . import queue
@@ -39,6 +40,7 @@ DEFAULT_POLICY: dict[str, Any] = {
     "loss": "triplet",
     "target": "3class",
     "epochs": 30,
+    "inputs": DEFAULT_INPUTS,
 }
 BACKOFF_S = 60.0
 BACKOFF_MAX_S = 6 * 3600.0
@@ -158,7 +160,7 @@ def evaluate_trigger(ws: Workspace, now: datetime | None = None) -> RetrainEvent
         )
     if new < policy["min_new_windows"]:
         return None
-    recipe = {k: policy[k] for k in ("arch", "loss", "target", "epochs")}
+    recipe = {k: policy[k] for k in ("arch", "loss", "target", "epochs", "inputs")}
     request = RetrainJob(policy["dataset"], revision, recipe)
     with ws.session() as session:
         if _retrain_pending(session):  # another worker decided the same meanwhile

@@ -28,11 +28,12 @@ from ingest import RunIngest
 from ..services.datasets import build_dataset, manifest_summary
 from ..services.errors import job_error, status_for
 from ..services.ingest import ingest_path, run_summary
+from ..services.models import calibrate_model
 from ..services.uploads import remove_partial_uploads
 from ..services.workspace import Workspace
 from . import queue
 from .lease import LOST, Lease
-from .requests import BuildJob, IngestJob, RetrainJob, TrainJob, job_request
+from .requests import BuildJob, CalibrateJob, IngestJob, RetrainJob, TrainJob, job_request
 
 log = logging.getLogger("contactlab.worker")
 PROGRESS_EVERY_S = 0.5
@@ -92,6 +93,7 @@ class Worker:
             "dataset_build": self._dataset_build,
             "train": self._train,
             "retrain": self._retrain,
+            "calibrate": self._calibrate,
         }
         self._last_check = float("-inf")
         self._last_expiry = float("-inf")
@@ -230,6 +232,10 @@ class Worker:
 
     def _train(self, job_id: str, job: TrainJob) -> dict[str, Any]:
         return self._train_isolated(job_id, job.dataset, job.version, job.config())
+
+    def _calibrate(self, job_id: str, job: CalibrateJob) -> dict[str, Any]:
+        """Fit and register in the worker's thread: one run's stretch, seconds of work."""
+        return calibrate_model(self.ws, job.model, job.version, job.run_id, job.start_s, job.end_s)
 
     def _retrain(self, job_id: str, job: RetrainJob) -> dict[str, Any]:
         """Build the next version of the policy's dataset, train, register, maybe promote."""

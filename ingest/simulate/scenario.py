@@ -41,21 +41,32 @@ def plan_run(
     task: str = "pick_place",
     held: bool = False,
     payload_error_kg: float = 0.0,
+    quiet_s: float = 0.0,
 ) -> Simulation:
-    """Plan ``duration_s`` seconds; ``pauses`` are (start, length) s of recording gaps."""
+    """Plan ``duration_s`` seconds; ``pauses`` are (start, length) s of recording gaps.
+
+    ``quiet_s``: the arm first holds its ready pose untouched for that long (the contact-free
+    stretch ``contactlab calibrate`` fits a new robot from), then the task begins.
+    """
     if robot not in PROFILES:
         raise ValueError(f"unknown robot profile {robot!r}; choose from {', '.join(PROFILES)}")
     if task not in TASKS:
         raise ValueError(f"unknown task {task!r}; choose from {', '.join(TASKS)}")
     if duration_s <= 0 or rate_hz <= 0:
         raise ValueError("duration and rate must be positive")
+    if not 0 <= quiet_s < duration_s:
+        raise ValueError("the quiet lead-in must be non-negative and shorter than the run")
     profile = PROFILES[robot]
     # The robot is part of the key: the same seed on two robots gives two independent runs.
     key = (seed, list(PROFILES).index(robot))
     rng = np.random.default_rng([*key, 0])
-    segments = plan_segments(duration_s, profile, rng, task)
-    events = schedule_contacts(duration_s, rng, task)
+    segments = plan_segments(duration_s - quiet_s, profile, rng, task)
+    events = schedule_contacts(duration_s - quiet_s, rng, task)
     place_contacts(events, segments, rng)
+    if quiet_s:  # the whole plan starts later; before it, the ready pose (trajectory holds it)
+        segments = [(t0 + quiet_s, T, a, b) for t0, T, a, b in segments]
+        for event in events:
+            event.start_s += quiet_s
     drops = []
     for burst in rng.uniform(0, duration_s, int(duration_s // 60)):
         drops.append((int(burst * rate_hz), int(burst * rate_hz) + int(rng.integers(2, 10))))
@@ -90,6 +101,7 @@ class RunOptions(TypedDict, total=False):
     task: str
     held: bool
     payload_error_kg: float
+    quiet_s: float
 
 
 def simulate_run(duration_s: float, **options: Unpack[RunOptions]) -> SimulatedRun:

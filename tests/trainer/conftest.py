@@ -5,6 +5,7 @@ from __future__ import annotations
 import pytest
 
 from api.services.settings import Settings
+from api.services.ingest import ingest_path
 from api.services.training import train_model
 from api.services.workspace import Workspace
 from trainer.train import TrainConfig
@@ -21,4 +22,21 @@ def registered(tmp_path_factory):
     build_source_and_target(ws, root, 20.0)
     config = TrainConfig(arch="conv1d", loss="triplet", epochs=2, seed=0, classifier_epochs=5)
     yield ws, train_model(ws, "source", None, config)
+    ws.close()
+
+
+@pytest.fixture(scope="session")
+def calibratable(tmp_path_factory):
+    """(workspace, training result, quiet run id): a ``delta_ext`` model trained on source@1,
+    and one target-robot run whose first 6 s the arm holds its pose untouched."""
+    from ingest.simulate import simulate_run, write_log
+
+    root = tmp_path_factory.mktemp("calibratable")
+    ws = Workspace(Settings(data_dir=root / "data"))
+    build_source_and_target(ws, root, 20.0)
+    sim = simulate_run(16.0, seed=11, robot="target", quiet_s=6.0)
+    write_log(sim, root / "quiet.bag", "rosbag1")
+    (outcome,) = ingest_path(ws, root / "quiet.bag", robot="target")
+    config = TrainConfig(epochs=1, seed=0, classifier_epochs=2, inputs="delta_ext")
+    yield ws, train_model(ws, "source", None, config), outcome.run.run_id
     ws.close()

@@ -14,13 +14,14 @@ from labeling import require_run
 from trainer.errors import TrainerError
 
 from ...jobs import queue
-from ...jobs.requests import RECIPE, TrainJob
+from ...jobs.requests import RECIPE, CalibrateJob, TrainJob
 from ...services.predictions import run_predictions
 from ...services.training import registry_for
 from ..deps import Admin, SessionDep, Viewer, WorkspaceDep
 from ..schemas import (
     INT64_MAX,
     INT64_MIN,
+    CalibrationRequest,
     JobAccepted,
     ModelVersionPublic,
     Prediction,
@@ -169,3 +170,32 @@ def list_run_predictions(
     start = found.t_start_ns if start_ns is None else start_ns
     end = found.t_end_ns + 1 if end_ns is None else end_ns
     return run_predictions(ws, found, model, start, end)
+
+
+@router.post(
+    "/models/{name}/versions/{version}/calibrations",
+    response_model=JobAccepted,
+    status_code=202,
+    responses=errors(404, 422),
+)
+def create_calibration(
+    name: str,
+    version: int,
+    body: CalibrationRequest,
+    ws: WorkspaceDep,
+    session: SessionDep,
+    _: Admin,
+) -> JobAccepted:
+    """Calibrate a version for a new robot in a background job: a new version, not promoted.
+
+    An unknown version or run, or a stretch too short, is refused now; a stretch outside the
+    run or holding contact or motion fails the job, with the reason.
+    """
+    from trainer.calibration import check_span
+    from trainer.registry import ModelRef
+
+    _registry(ws).version(ModelRef(name, version))
+    require_run(session, body.run_id)
+    check_span(body.start_s, body.end_s)
+    job = CalibrateJob(name, version, body.run_id, body.start_s, body.end_s)
+    return JobAccepted(job_id=queue.enqueue(session, job).id)
