@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import pytest
 
-from api.services.settings import Settings
 from api.services.ingest import ingest_path
+from api.services.settings import Settings
 from api.services.training import train_model
 from api.services.workspace import Workspace
 from trainer.train import TrainConfig
