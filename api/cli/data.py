@@ -9,6 +9,7 @@ import click
 import pyarrow.parquet as pq
 
 from dataset import WindowSpec
+from dataset.schema import CONTACT_LABELS
 from labeling import list_runs, require_run
 
 from ..services.ingest import ingest_path, run_summary
@@ -16,8 +17,10 @@ from ..services.settings import Settings
 from ..services.workspace import Workspace
 from .main import Output, common, main, with_workspace
 
-FORMATS = ("rosbag1", "rosbag2", "mcap")  # as ingest.simulate names them (not imported: numpy
-ROBOTS = ("source", "target")  # and scipy would load for every command); a test keeps them equal
+# As ingest.simulate names them (not imported: numpy and scipy would load for every command);
+# a test keeps them equal.
+FORMATS = ("rosbag1", "rosbag2", "mcap")
+ROBOTS = ("source", "target", "random")
 
 
 @main.command()
@@ -31,7 +34,13 @@ ROBOTS = ("source", "target")  # and scipy would load for every command); a test
     help="Seconds of robot time.",
 )
 @click.option("--seed", type=int, default=0, show_default=True)
-@click.option("--robot", type=click.Choice(ROBOTS), default="source", show_default=True)
+@click.option(
+    "--robot",
+    type=click.Choice(ROBOTS),
+    default="source",
+    show_default=True,
+    help="random: an arm drawn from --seed (see the README's Randomised robots).",
+)
 @click.option(
     "--rate",
     type=click.FloatRange(min=50, max=5000),
@@ -98,9 +107,17 @@ def simulate(settings: Settings, output: Output, **opts: Any) -> None:
 
 @main.command("simulate-campaign")
 @click.argument("out", type=click.Path(path_type=Path))
-@click.option("--robot", type=click.Choice(ROBOTS), required=True)
 @click.option(
-    "--runs", type=int, default=None, help="Logs to write [default: source 10, target 8]."
+    "--robot",
+    type=click.Choice(ROBOTS),
+    required=True,
+    help="random: every log its own arm and task, drawn from its seed, in the manifest.",
+)
+@click.option(
+    "--runs",
+    type=int,
+    default=None,
+    help="Logs to write [default: source 10, target 8, random 10].",
 )
 @click.option("--duration", type=float, default=120.0, show_default=True, help="Seconds per log.")
 @click.option("--seed", type=int, default=0, show_default=True, help="Log i gets seed K*10000+i.")
@@ -149,6 +166,12 @@ def simulate_campaign(settings: Settings, output: Output, **opts: Any) -> None:
     show_default=True,
     help="Samples between window starts.",
 )
+@click.option(
+    "--contact-label",
+    type=click.Choice(CONTACT_LABELS),
+    default=None,
+    help="The label a 1 in a CSV recording's label column stands for (its 0s: non_contact).",
+)
 @with_workspace
 def ingest(
     ws: Workspace,
@@ -157,12 +180,16 @@ def ingest(
     robot: str,
     topic: str | None,
     stride: int,
+    contact_label: str | None,
 ) -> None:
-    """Ingest Panda logs (ROS1 bags, rosbag2 folders, MCAP files) into the windows table."""
+    """Ingest Panda logs (ROS1 bags, rosbag2 folders, MCAP files, the paper's authors' CSV
+    recordings with their labels) into the windows table."""
     if ws.settings.ray_address and len(paths) > 1:
         from ..services.ingest import ingest_many_on_ray
 
-        for summary in ingest_many_on_ray(ws, list(paths), topic=topic, robot=robot, stride=stride):
+        for summary in ingest_many_on_ray(
+            ws, list(paths), topic=topic, robot=robot, stride=stride, contact_label=contact_label
+        ):
             output.emit(
                 summary,
                 f"ingested run {summary['run_id']} ({summary['topic']}, "
@@ -177,13 +204,16 @@ def ingest(
             robot=robot,
             spec=WindowSpec(stride=stride),
             progress=output.ingest_bar,
+            contact_label=contact_label,
         ):
             summary = run_summary(outcome.run) | {"created": outcome.created}
+            summary |= {"labels_added": outcome.labels_added}
             verb = "ingested" if outcome.created else "already ingested"
+            labelled = f", {outcome.labels_added} labels" if outcome.labels_added else ""
             output.emit(
                 summary,
                 f"{verb} {path}: run {outcome.run.run_id} "
-                f"({outcome.run.topic}, {outcome.run.windows} windows)",
+                f"({outcome.run.topic}, {outcome.run.windows} windows{labelled})",
             )
 
 
