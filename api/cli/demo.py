@@ -15,9 +15,16 @@ from ..services.ingest import ingest_path, run_summary
 from ..services.workspace import Workspace
 from .main import Output, main, with_workspace
 
-# (robot, log format, simulation seeds): three source runs to train on, one target run.
-CAMPAIGN = (("source", "rosbag1", (1, 2, 3)), ("target", "mcap", (4,)))
-RUN_SECONDS = 120.0
+# (dataset, [(robot, log format, simulation seeds, seconds)]): the training set holds three
+# source-robot runs and three short runs of randomised arms (Table IV's best training
+# simulation); one target-robot run is scored without retraining.
+CAMPAIGN = (
+    (
+        "source",
+        [("source", "rosbag1", (1, 2, 3), 120.0), ("random", "rosbag1", (11, 12, 13), 40.0)],
+    ),
+    ("target", [("target", "mcap", (4,), 120.0)]),
+)
 # The target robot's calibration run: 6 s held still and untouched, then its task; unlabelled.
 CALIBRATION_RUN = ("target", "mcap", 5, 10.0, 6.0)  # robot, format, seed, seconds, quiet s
 # The real sample (two of the paper's authors' recordings), read only where it is present:
@@ -47,15 +54,19 @@ def demo(ws: Workspace, output: Output, epochs: int, real_sample: Path) -> None:
 
     logs = ws.settings.data_dir / "demo-logs"
     logs.mkdir(parents=True, exist_ok=True)
-    for robot, fmt, seeds in CAMPAIGN:
-        run_ids = [_ingest_and_label(ws, output, logs, robot, fmt, seed) for seed in seeds]
-        with output.fraction_bar(f"building demo-{robot}") as progress:
-            request = BuildRequest(f"demo-{robot}", tuple(run_ids))
+    for dataset, logs_of in CAMPAIGN:
+        run_ids = [
+            _ingest(ws, output, logs, robot, fmt, seed, seconds)
+            for robot, fmt, seeds, seconds in logs_of
+            for seed in seeds
+        ]
+        with output.fraction_bar(f"building demo-{dataset}") as progress:
+            request = BuildRequest(f"demo-{dataset}", tuple(run_ids))
             manifest, _ = build_dataset(ws, request, progress)
         summary = manifest_summary(manifest)
         output.emit(
             summary,
-            f"dataset demo-{robot} v{summary['version']}: {summary['windows']} "
+            f"dataset demo-{dataset} v{summary['version']}: {summary['windows']} "
             f"windows {summary['splits']}, {summary['excluded_ambiguous']} ambiguous; "
             f"counts {summary['counts']}",
         )
@@ -126,12 +137,6 @@ def _real_sample(ws: Workspace, output: Output, folder: Path, ref: str) -> dict[
         run_ids.append(outcome.run.run_id)
     build_dataset(ws, BuildRequest("demo-real", tuple(run_ids)))
     return evaluate_model(ws, ref, "demo-real", None, split="all")
-
-
-def _ingest_and_label(
-    ws: Workspace, output: Output, logs: Path, robot: str, fmt: str, seed: int
-) -> str:
-    return _ingest(ws, output, logs, robot, fmt, seed, RUN_SECONDS)
 
 
 def _ingest(

@@ -73,3 +73,20 @@ def test_all_three_artifacts_apply_the_representation_to_raw_windows(calibratabl
         np.testing.assert_allclose(probs, expected, rtol=0, atol=1e-5)
     # and not what the network gives the raw windows unrepresented
     assert np.abs(_reference(module, "raw", np.zeros(N_CHANNELS), x) - expected).max() > 1e-3
+
+
+def test_the_recipe_carries_inputs_over_http_and_in_retrain_policies():
+    from pydantic import ValidationError
+
+    from api.http.schemas import RetrainPolicyUpdate, TrainingRequest
+    from api.jobs.requests import TrainJob
+
+    body = TrainingRequest(dataset="panda", inputs="delta")
+    job = TrainJob("panda", 1, body.model_dump(include={"arch", "inputs"}))
+    assert job.config().inputs == "delta"
+    assert TrainJob.from_params(job.params()).config().inputs == "delta"
+    with pytest.raises(ValidationError, match="'raw', 'delta' or 'delta_ext'"):
+        TrainingRequest(dataset="panda", inputs="level")
+    assert RetrainPolicyUpdate(inputs="delta_ext").inputs == "delta_ext"
+    with pytest.raises(TrainerError, match="unknown inputs 'level'"):
+        TrainJob("panda", 1, {"inputs": "level"}).config()
