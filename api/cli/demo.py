@@ -21,7 +21,7 @@ from .main import Output, main, with_workspace
 CAMPAIGN = (
     (
         "source",
-        [("source", "rosbag1", (1, 2, 3), 120.0), ("random", "rosbag1", (11, 12, 13), 40.0)],
+        [("source", "rosbag1", (1, 2, 3), 120.0), ("random", "rosbag1", (11, 12), 30.0)],
     ),
     ("target", [("target", "mcap", (4,), 120.0)]),
 )
