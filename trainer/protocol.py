@@ -29,6 +29,7 @@ from .data import Windows, classes_for, load_windows
 from .errors import TrainerError
 from .events import EventCounts, Stream, class_intervals, score_stream, streams
 from .folds import assign_folds, fold_runs
+from .vocabulary import DEFAULT_INPUTS
 
 if TYPE_CHECKING:
     from .export import Deployable
@@ -58,6 +59,7 @@ class ProtocolSpec:
     transfer_event_folds: int | None = None  # and folds (None: all)
     threads: int | None = None  # torch threads per training (None: the recipe's default)
     finetune_epochs: int | None = None  # DML head fine-tuning (None: the recipe's default)
+    inputs: str = DEFAULT_INPUTS  # the networks' input representation (trainer.inputs)
 
 
 @dataclass
@@ -172,8 +174,9 @@ def fit(recipe: Recipe, data: Windows, seed: int, spec: ProtocolSpec) -> Fitted:
     if spec.finetune_epochs is not None:
         extra["finetune_epochs"] = spec.finetune_epochs
     config = TrainConfig(
-        arch=kind, loss=name, target=spec.target, epochs=spec.epochs, seed=seed, **extra
-    )
+        arch=kind, loss=name, target=spec.target, epochs=spec.epochs, seed=seed,
+        inputs=spec.inputs, **extra,
+    )  # fmt: skip
     model = train(config, data, classes_for(spec.target)).model
     return Fitted(lambda x: classify(model, x), lambda x: stream_classes(model, x), False, model)
 

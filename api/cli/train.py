@@ -6,7 +6,16 @@ from typing import Any
 
 import click
 
-from trainer.vocabulary import ARCHITECTURES, BASELINES, HEADS, OBJECTIVES, SPLITS, TARGETS
+from trainer.vocabulary import (
+    ARCHITECTURES,
+    BASELINES,
+    DEFAULT_INPUTS,
+    HEADS,
+    INPUTS,
+    OBJECTIVES,
+    SPLITS,
+    TARGETS,
+)
 
 from ..services.workspace import Workspace
 from .main import Output, choice, main, with_workspace
@@ -15,6 +24,14 @@ from .main import dataset_ref as parse_dataset_ref
 DATASET = click.option("--dataset", "dataset_ref", required=True, help="NAME or NAME@VERSION.")
 TARGET = click.option("--target", type=choice(TARGETS), default="3class", show_default=True)
 EPOCHS = click.option("--epochs", type=click.IntRange(min=1), default=30, show_default=True)
+INPUTS_OPTION = click.option(
+    "--inputs",
+    type=choice(INPUTS),
+    default=DEFAULT_INPUTS,
+    show_default=True,
+    help="What the network sees of a window: raw, or less what a pose or offset adds "
+    "(applied inside the model).",
+)
 
 
 @main.command()
@@ -38,6 +55,7 @@ EPOCHS = click.option("--epochs", type=click.IntRange(min=1), default=30, show_d
     show_default=True,
     help="Windows per training batch (part of the recipe).",
 )
+@INPUTS_OPTION
 @with_workspace
 def train(
     ws: Workspace,
@@ -50,6 +68,7 @@ def train(
     seed: int,
     head: str,
     batch_size: int,
+    inputs: str,
 ) -> None:
     """Train on a dataset version, evaluate on its test split, register the model."""
     from trainer.train import TrainConfig
@@ -59,7 +78,7 @@ def train(
     name, version = parse_dataset_ref(dataset_ref)
     config = TrainConfig(
         arch=arch, loss=loss, target=target, epochs=epochs, seed=seed, head=head,
-        batch_size=batch_size,
+        batch_size=batch_size, inputs=inputs,
     )  # fmt: skip
     with output.fraction_bar(f"training {arch} + {loss}") as progress:
         result = train_model(ws, name, version, config, progress)
@@ -140,6 +159,7 @@ def evaluate(ws: Workspace, output: Output, model_ref: str, dataset_ref: str, sp
     is_flag=True,
     help="With --folds: log the fold models to their own MLflow experiment (never promoted).",
 )
+@INPUTS_OPTION
 @with_workspace
 def sweep(
     ws: Workspace,
@@ -156,6 +176,7 @@ def sweep(
     events: bool,
     threads: int | None,
     register: bool,
+    inputs: str,
 ) -> None:
     """Train the grid of architectures × objectives × seeds (on Ray when configured), or with
     --folds evaluate it by leave-runs-out folds beside the two baselines."""
@@ -171,14 +192,14 @@ def sweep(
         recipes = [(a, loss) for a in arch_names for loss in loss_names]
         recipes += [("baseline", b) for b in BASELINES] if baselines else []
         transfer = parse_dataset_ref(transfer_ref) if transfer_ref else None
-        spec = ProtocolSpec(folds, seeds, target, epochs, events, threads=threads)
+        spec = ProtocolSpec(folds, seeds, target, epochs, events, threads=threads, inputs=inputs)
         _protocol(ws, output, name, version, recipes, spec, transfer, register)
         return
     from trainer.sweep import grid
 
     from ..services.training import run_sweep
 
-    configs = grid(arch_names, loss_names, seeds, target, epochs)
+    configs = grid(arch_names, loss_names, seeds, target, epochs, inputs)
     bar = output.bar(len(configs), "model", "sweep")
 
     def show(result: dict[str, Any]) -> None:

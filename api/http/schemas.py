@@ -11,7 +11,15 @@ from pydantic import AfterValidator, BaseModel, ConfigDict, Field, field_validat
 from dataset.schema import LABELS, WINDOW_FEATURES
 from dataset.versions import NAME_PATTERN, POLICIES, SPLITS
 from labeling.tokens import ROLES
-from trainer.vocabulary import ARCHITECTURES, HEADS, OBJECTIVES, TARGETS
+from trainer.vocabulary import (
+    ARCHITECTURES,
+    CALIBRATION_STRETCH_S,
+    DEFAULT_INPUTS,
+    HEADS,
+    INPUTS,
+    OBJECTIVES,
+    TARGETS,
+)
 
 from ..jobs.queue import STATES
 
@@ -22,6 +30,7 @@ Architecture = Literal[ARCHITECTURES]  # type: ignore[valid-type]
 Objective = Literal[OBJECTIVES]  # type: ignore[valid-type]
 Target = Literal[TARGETS]  # type: ignore[valid-type]
 Head = Literal[HEADS]  # type: ignore[valid-type]
+Inputs = Literal[INPUTS]  # type: ignore[valid-type]
 Policy = Literal[POLICIES]  # type: ignore[valid-type]
 Split = Literal[SPLITS]  # type: ignore[valid-type]
 Role = Literal[ROLES]  # type: ignore[valid-type]
@@ -248,6 +257,7 @@ class TrainingRequest(Body):
     epochs: int = Field(30, ge=1, le=500)
     seed: int = Field(0, ge=0, le=2**32 - 1)
     head: Head = "finetune"
+    inputs: Inputs = DEFAULT_INPUTS
 
 
 class ModelVersionPublic(BaseModel):
@@ -258,7 +268,7 @@ class ModelVersionPublic(BaseModel):
     tags: dict[str, str]
     recipe: dict[str, str] = Field(
         description="the training run's parameters as MLflow holds them: arch, loss, target, "
-        "epochs, seed, head, …"
+        "epochs, seed, head, inputs, …"
     )
     metrics: dict[str, Any]
     comparison: dict[str, Any] | None = Field(
@@ -270,6 +280,12 @@ PREDICT_MAX_WINDOWS = 4096  # one predict request
 # The longest a float prints in JSON is 24 characters ("-2.2250738585072014e-308"), then ", ":
 # the largest body of PREDICT_MAX_WINDOWS windows of 784 values, whatever they hold.
 PREDICT_BODY_LIMIT_BYTES = PREDICT_MAX_WINDOWS * (WINDOW_FEATURES * 26 + 4) + (1 << 20)
+
+
+class CalibrationRequest(Body):
+    run_id: str = Field(description="a run of the new robot")
+    start_s: float = Field(CALIBRATION_STRETCH_S[0], description="seconds from its first sample")
+    end_s: float = Field(CALIBRATION_STRETCH_S[1], description="a contact-free, still stretch")
 
 
 class PredictRequest(Body):
@@ -309,6 +325,7 @@ class RetrainPolicyPublic(BaseModel):
     loss: Objective
     target: Target
     epochs: int
+    inputs: Inputs = DEFAULT_INPUTS  # policies stored before inputs were a recipe field
 
 
 class RetrainPolicyUpdate(Body):
@@ -322,6 +339,7 @@ class RetrainPolicyUpdate(Body):
     loss: Objective | None = None
     target: Target | None = None
     epochs: int | None = Field(None, ge=1, le=500)
+    inputs: Inputs | None = None
 
 
 class RetrainEventPublic(BaseModel):
