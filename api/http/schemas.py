@@ -283,7 +283,7 @@ PREDICT_BODY_LIMIT_BYTES = PREDICT_MAX_WINDOWS * (WINDOW_FEATURES * 26 + 4) + (1
 
 
 class CalibrationRequest(Body):
-    run_id: str = Field(description="a run of the new robot")
+    run_id: RunId = Field(description="a run of the new robot")
     start_s: float = Field(CALIBRATION_STRETCH_S[0], description="seconds from its first sample")
     end_s: float = Field(CALIBRATION_STRETCH_S[1], description="a contact-free, still stretch")
 

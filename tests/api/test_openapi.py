@@ -51,6 +51,7 @@ OPERATIONS = {
     ("get", "/models/{name}/versions/{version}/artifact"): "getArtifact",
     ("get", "/models/{name}/versions/{version}/plots/{plot}"): "getPlot",
     ("post", "/models/{name}/predict"): "predict",
+    ("post", "/models/{name}/versions/{version}/calibrations"): "createCalibration",
     ("get", "/retrain/policy"): "getRetrainPolicy",
     ("put", "/retrain/policy"): "updateRetrainPolicy",
     ("get", "/retrain/history"): "listRetrains",
@@ -229,6 +230,10 @@ def probes(ids: dict) -> dict[str, dict[int, dict]]:
         "getArtifact": {404: {"name": "nope", "version": 1}, 422: {"version": "x"}},
         "getPlot": {404: {"name": "nope", "version": 1, "plot": "x.png"}, 422: {"version": "x"}},
         "predict": {404: {"name": "nope", "json": window}, 422: {"json": {"windows": []}}},
+        "createCalibration": {
+            404: {"name": "nope", "json": {"run_id": "nope"}},
+            422: {"name": NOT_A_NAME, "json": {"run_id": "nope"}},
+        },
         "updateRetrainPolicy": {422: {"json": {"min_new_windows": 0}}},
         "createToken": {422: {"json": {"role": "root"}}},
         "revokeToken": {404: {"token_id": "nope"}, 422: {"token_id": NOT_A_NAME}},

@@ -196,7 +196,7 @@ def list_run_predictions(
     responses=errors(404, 422),
 )
 def create_calibration(
-    name: str,
+    name: PathName,
     version: int,
     body: CalibrationRequest,
     ws: WorkspaceDep,

@@ -11,7 +11,7 @@ from labeling import require_run
 
 from ...services.suggestions import all_suggestions, run_suggestions
 from ..deps import Viewer, WorkspaceDep
-from ..schemas import errors
+from ..schemas import PathName, errors
 
 router = APIRouter(tags=["suggestions"])
 Limit = Annotated[int, Query(ge=1, le=1000, description="at most this many, best first")]
@@ -32,7 +32,11 @@ class SuggestionPublic(BaseModel):
     responses=errors(404, 409),
 )
 def list_run_suggestions(
-    run_id: str, ws: WorkspaceDep, _: Viewer, model: str = "contact-3class", limit: Limit = 20
+    run_id: PathName,
+    ws: WorkspaceDep,
+    _: Viewer,
+    model: str = "contact-3class",
+    limit: Limit = 20,
 ) -> list[dict[str, Any]]:
     """The run's unlabelled stretches, most uncertain first: what to label next. The first
     request on a run scores it with the champion (as /predictions does, and shares the cache)."""
