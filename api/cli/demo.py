@@ -3,8 +3,9 @@
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import click
 
@@ -14,6 +15,9 @@ from ..services.datasets import build_dataset, manifest_summary
 from ..services.ingest import ingest_path, run_summary
 from ..services.workspace import Workspace
 from .main import Output, main, with_workspace
+
+if TYPE_CHECKING:
+    from dataset.versions import BuildRequest
 
 # (dataset, [(robot, log format, simulation seeds, seconds)]): the training set holds three
 # source-robot runs and three short runs of randomised arms (Table IV's best training
@@ -55,13 +59,13 @@ def demo(ws: Workspace, output: Output, epochs: int, real_sample: Path) -> None:
     logs = ws.settings.data_dir / "demo-logs"
     logs.mkdir(parents=True, exist_ok=True)
     for dataset, logs_of in CAMPAIGN:
-        run_ids = [
-            _ingest(ws, output, logs, robot, fmt, seed, seconds)
+        robots = {
+            _ingest(ws, output, logs, robot, fmt, seed, seconds): robot
             for robot, fmt, seeds, seconds in logs_of
             for seed in seeds
-        ]
+        }
+        request = _held_out_on(dataset, BuildRequest(f"demo-{dataset}", tuple(robots)), robots)
         with output.fraction_bar(f"building demo-{dataset}") as progress:
-            request = BuildRequest(f"demo-{dataset}", tuple(run_ids))
             manifest, _ = build_dataset(ws, request, progress)
         summary = manifest_summary(manifest)
         output.emit(
@@ -96,6 +100,23 @@ def demo(ws: Workspace, output: Output, epochs: int, real_sample: Path) -> None:
         click.echo(f"champion: {model} v{registry.champion(model)} ({trained['champion_reason']})")
         click.echo(f"plots and artifact: {artifacts}/plots, {artifacts}/deploy/model.pt")
         click.echo(f"open the service: contactlab serve --data-dir {ws.settings.data_dir}")
+
+
+def _held_out_on(robot: str, request: BuildRequest, robots: dict[str, str]) -> BuildRequest:
+    """The request with the first split seed whose test runs are all ``robot``'s: the source
+    figure must be the source robot's, not a randomised arm's that the split happened to hold
+    out (with one test run in five, seed 0 holds out a randomised one)."""
+    import numpy as np
+
+    from dataset.versions import assign_splits
+
+    ids = np.array(list(robots))
+    for seed in range(64):
+        candidate = replace(request, seed=seed)
+        held_out = ids[assign_splits(ids, candidate) == "test"]
+        if all(robots[run] == robot for run in held_out.tolist()):
+            return candidate
+    return request
 
 
 def _calibrate_for_target(
