@@ -25,6 +25,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from .inputs import InputTransform
 from .networks import Conv1DNet
 from .networks.base import WINDOW_SAMPLES
 
@@ -53,13 +54,18 @@ def stream_probabilities(model: Deployable | torch.jit.ScriptModule, x: np.ndarr
 
 
 def shares_convolutions(model: object) -> TypeGuard[Deployable]:
-    """Whether ``model`` is a Deployable that is only per-channel normalisation, a Conv1DNet
-    of the paper's layers and a classifier (see the module's docstring)."""
+    """Whether ``model`` is a Deployable that is only a per-sample input offset (raw inputs,
+    calibrated or not), per-channel normalisation, a Conv1DNet of the paper's layers and a
+    classifier (see the module's docstring)."""
     from .export import Deployable
 
     if type(model) is not Deployable:  # a subclass may transform its inputs in embed()
         return False
-    if {name for name, _ in model.named_children()} != {"embedder", "classifier"}:
+    if {name for name, _ in model.named_children()} != {"inputs", "embedder", "classifier"}:
+        return False
+    # The input transform keeps the shortcut only while it is a per-sample offset: a channel
+    # taken relative to its window's start differs from window to window.
+    if type(model.inputs) is not InputTransform or bool(model.inputs.relative.any()):
         return False
     if {name for name, _ in model.named_buffers(recurse=False)} != {"mean", "std"}:
         return False
@@ -110,7 +116,8 @@ def _shared(model: Deployable, x: np.ndarray) -> np.ndarray:
     for lo in range(0, len(x), CHUNK):
         n = min(len(x), lo + CHUNK) - lo
         part = torch.from_numpy(np.array(samples[lo : lo + n + span], dtype=np.float32))
-        z = ((part - model.mean) / model.std).T.unsqueeze(0)  # (1, channels, time)
+        offset = cast(InputTransform, model.inputs).offset  # raw inputs: 0, or a calibration
+        z = ((part - offset - model.mean) / model.std).T.unsqueeze(0)  # (1, channels, time)
         r1 = relu(conv1(z))
         m1 = torch.maximum(r1[..., :-1], r1[..., 1:])  # the first pooling, at every offset
         # The second convolution sees every other pooled value: dilation 2 over m1.

@@ -92,3 +92,26 @@ def test_a_model_with_more_in_front_of_its_network_takes_the_per_window_path(run
     scripted = torch.jit.script(model)
     assert not shares_convolutions(scripted)
     np.testing.assert_array_equal(stream_classes(scripted, stream.x), classify(model, stream.x))
+
+
+def test_a_calibration_offset_keeps_the_shortcut_and_a_relative_input_does_not(run_and_model):
+    """Every trained model carries its input transform: raw inputs less a calibration offset
+    are still per sample (shortcut, same classes); ``delta`` looks at the window (general)."""
+    from trainer.inputs import InputTransform
+
+    corpus, model = run_and_model
+    stream = max(corpus.streams[corpus.runs[0]], key=lambda s: len(s.x))
+    offset = np.linspace(-3.0, 3.0, 28, dtype=np.float32)
+    calibrated = Deployable(model.embedder, model.classifier, model.mean, model.std,
+                            InputTransform("raw", offset))  # fmt: skip
+    assert shares_convolutions(calibrated)
+    with torch.no_grad():
+        reference = calibrated(torch.from_numpy(np.array(stream.x))).numpy()
+    np.testing.assert_allclose(stream_probabilities(calibrated, stream.x), reference,
+                               rtol=0, atol=1e-6)  # fmt: skip
+    np.testing.assert_array_equal(stream_classes(calibrated, stream.x), reference.argmax(axis=1))
+    assert (reference.argmax(axis=1) != classify(model, stream.x)).any()  # the offset matters
+    relative = Deployable(model.embedder, model.classifier, model.mean, model.std,
+                          InputTransform("delta"))  # fmt: skip
+    assert not shares_convolutions(relative)
+    np.testing.assert_array_equal(stream_classes(relative, stream.x), classify(relative, stream.x))
