@@ -28,6 +28,7 @@ from typing import TYPE_CHECKING, Any
 
 from dataset.errors import did_you_mean
 
+from .decision import POLICY_TAG
 from .errors import TrainerError, UnknownModelError
 
 if TYPE_CHECKING:
@@ -199,7 +200,10 @@ class Registry:
             mlflow.artifacts.load_text(f"runs:/{mv.run_id}/dataset_manifest.json")
         )
         run_on = calibration["run_id"]
-        kept = ("dataset", "dataset_version", "dataset_digest", "accuracy")
+        # The decision policy goes with the model it was chosen for: a calibrated version
+        # detects with its source's policy (choosing one on it would score the source's
+        # training runs through the new robot's offsets).
+        kept = ("dataset", "dataset_version", "dataset_digest", "accuracy", POLICY_TAG)
         tags = {k: v for k, v in mv.tags.items() if k in kept}
         tags |= {"calibrated_on": run_on, "calibrated_from": str(version)}
         run_name = f"{source.info.run_name}-calibrated-on-{run_on}"

@@ -14,6 +14,7 @@ from dataset.schema import CHANNELS, N_CHANNELS, WindowSpec
 from trainer.calibrated import run_samples
 from trainer.calibration import Stretch, check_quiet, choose_stretch, fit_offset
 from trainer.data import load_windows
+from trainer.decision import POLICY_TAG
 from trainer.errors import CalibrationError
 from trainer.export import load
 
@@ -95,6 +96,8 @@ def test_cli_calibrates_a_version_on_a_runs_first_seconds(calibratable, cli):
     name, version = trained["model"], trained["version"]
     registry = registry_for(ws.settings)
     before = len(registry.versions(name))
+    policy = '{"policy": "debounce:3"}'  # as choose-policy records it on the source version
+    registry.client.set_model_version_tag(name, str(version), POLICY_TAG, policy)
     (out,) = cli.json("calibrate", "--model", f"{name}@{version}", "--run", quiet_run)
     assert set(out) == {"model", "version", "calibrated_on", "calibrated_from"}
     assert (out["model"], out["calibrated_on"], out["calibrated_from"]) == (
@@ -103,6 +106,7 @@ def test_cli_calibrates_a_version_on_a_runs_first_seconds(calibratable, cli):
     row = next(r for r in registry.versions(name) if r["version"] == out["version"])
     assert row["tags"]["calibrated_on"] == quiet_run
     assert row["tags"]["calibrated_from"] == str(version)
+    assert row["tags"][POLICY_TAG] == policy  # it detects as the version it came from
     assert not row["champion"]  # never promoted by calibrating
     _, meta = load(registry.artifact(name, out["version"]))
     t_s, samples = run_samples(ws.tables, quiet_run, WindowSpec(**meta["window"]))
