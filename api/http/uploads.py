@@ -24,6 +24,7 @@ from ..services.uploads import (
     BadUploadError,
     Received,
     new_staging,
+    original_name,
     remove_staging,
     stored_for_ingest,
 )
@@ -31,7 +32,6 @@ from ..services.workspace import Workspace
 
 # The form's text fields and their longest values.
 FIELDS = {"robot": 64, "topic": 256, "contact_label": 64}
-FILENAME_CHARS = 255  # of the file part's name, kept as the run's ``filename``
 
 
 async def receive_upload(request: Request, logs_dir: Path, limit_bytes: int) -> Received:
@@ -121,7 +121,7 @@ class _Form:
                 raise BadUploadError("the upload has more than one 'file' part")
             self.has_file = True
             filename = options.get(b"filename", b"").decode("utf-8", "replace")
-            if filename := filename.replace("\\", "/").rsplit("/", 1)[-1][:FILENAME_CHARS]:
+            if filename := original_name(filename):
                 self.fields["filename"] = filename
         self._part = name if name == "file" or name in FIELDS else None
 

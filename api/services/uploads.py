@@ -90,13 +90,23 @@ def stored_for_ingest(ws: Workspace, received: Received) -> dict[str, Any]:
     params = {"path": str(stored.path), "robot": robot, "topic": topic, "digest": stored.digest}
     if contact_label is not None:
         params["contact_label"] = contact_label
-    params["filename"] = received.fields.get("filename") or None
+    params["filename"] = original_name(received.fields.get("filename", ""))
     if settings.storage_url and not ws.tables.is_local:
         uri = f"{settings.storage_url.rstrip('/')}/logs/{stored.entry.name}"
         if stored.created:
             copy_to_store(stored.entry, uri, ws.tables.storage_options or {})
         params |= {"log_uri": uri, "log_entry": str(stored.entry)}
     return params
+
+
+FILENAME_CHARS = 255  # of an uploaded file's name, kept as the run's ``filename``
+
+
+def original_name(sent: str) -> str | None:
+    """The name a client gave its file (multipart filename or tus metadata), as the run keeps
+    it: the last path component, without control characters, at most FILENAME_CHARS."""
+    base = sent.replace("\\", "/").rsplit("/", 1)[-1]
+    return "".join(c for c in base if c.isprintable())[:FILENAME_CHARS] or None
 
 
 def store_upload(

@@ -24,7 +24,8 @@ def test_a_run_shows_the_name_its_log_was_uploaded_under(live_server, tmp_path):
     assert sent.status_code == 202, sent.text
     (form_run,) = wait(base, tokens["labeler"], sent.json()["job_id"])["result"]["run_ids"]
     data = sim_log(tmp_path, "b.bag", seed=9).read_bytes()
-    url = create(base, tokens, len(data), filename="résumé run.bag")
+    # tus metadata is the client's text: a path and a control character do not survive
+    url = create(base, tokens, len(data), filename="../../lab\\résumé run\x07.bag")
     assert patch(url, tokens, 0, data).status_code == 204
     job_id = httpx.get(url, headers=auth(tokens)).json()["job_id"]
     (tus_run,) = wait(base, tokens["labeler"], job_id)["result"]["run_ids"]
