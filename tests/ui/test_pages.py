@@ -43,8 +43,9 @@ def test_no_page_logs_an_error_and_a_log_uploads_from_the_page(live_server, tmp_
         page.fill("#token", tokens["labeler"])
         page.click("#login button")
         row = page.locator(f"tr[data-run='{run_id}']")
-        # The file (as the server recorded it), robot, recording date and m:ss duration.
-        expect(row).to_contain_text(source.rsplit("/", 1)[-1])
+        # The file (the name it was uploaded under), robot, recording date and m:ss duration.
+        assert first["filename"] == "first.mcap" and source.startswith("logs/")
+        expect(row).to_contain_text("first.mcap")
         expect(row).to_contain_text("panda")
         expect(row).to_contain_text("0:06")
         expect(row).to_contain_text(" UTC")
