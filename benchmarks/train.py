@@ -261,10 +261,13 @@ def protocol(args: argparse.Namespace) -> None:
         campaign_datasets(ws, args.campaigns)
         prepared = time.perf_counter()
         print(f"campaigns ingested and labelled in {prepared - started:.0f} s", flush=True)
-        recipes = [(a, loss) for a in ARCHS for loss in LOSSES]
+        archs = tuple(args.archs.split(","))
+        recipes = [(a, loss) for a in archs for loss in LOSSES]
         recipes += [("baseline", "threshold"), ("baseline", "trees")]
         smaller = Reduced(args.grid_folds, 1, False)
-        reduced = {(a, loss): smaller for a in ARCHS[1:] for loss in LOSSES}
+        # Conv1DNet is the paper's best network: its row runs at full strength, the others
+        # on fewer folds and one seed (a cost the 2-core machine cannot pay for all three).
+        reduced = {(a, loss): smaller for a in archs if a != ARCHS[0] for loss in LOSSES}
         spec = ProtocolSpec(
             folds=args.folds,
             seeds=args.seeds,
@@ -273,7 +276,7 @@ def protocol(args: argparse.Namespace) -> None:
             finetune_epochs=args.finetune_epochs,
             transfer_event_folds=args.transfer_event_folds,
         )
-        print(f"protocol: {spec}; other networks {reduced[('conv2d', 'ce')]}", flush=True)
+        print(f"protocol: {spec}; other networks {smaller}", flush=True)
 
         def show(result: Any) -> None:
             print(json.dumps(result.line()), flush=True)
@@ -415,6 +418,7 @@ def main() -> None:
     parser.add_argument("--folds", type=int, default=5)
     parser.add_argument("--seeds", type=int, default=3)
     parser.add_argument("--grid-folds", type=int, default=2, help="folds for Conv2D/FaceNet")
+    parser.add_argument("--archs", default=",".join(ARCHS), help="networks, comma-separated")
     parser.add_argument(
         "--epochs", type=int, help="default 30; --memory 1, --throughput 4, --scoring 3"
     )
