@@ -1,7 +1,8 @@
 """Upload bodies: the multipart form streamed to disk, hashed, under the size limit.
 
 The body is never held whole in memory and is refused the moment it passes the limit. It lands
-in the upload's own staging folder; ``api.services.uploads`` unpacks, checks and stores it.
+in the upload's own staging folder; ``api.services.uploads`` unpacks, checks and stores it,
+and ``api.jobs.uploads`` queues its ingest.
 """
 
 from __future__ import annotations
@@ -16,8 +17,6 @@ from python_multipart.multipart import parse_options_header
 from starlette.concurrency import run_in_threadpool
 from starlette.requests import Request
 
-from ..jobs import queue
-from ..jobs.requests import IngestJob
 from ..services.errors import UploadTooLargeError
 from ..services.uploads import (
     CHUNK,
@@ -26,9 +25,7 @@ from ..services.uploads import (
     new_staging,
     original_name,
     remove_staging,
-    stored_for_ingest,
 )
-from ..services.workspace import Workspace
 
 # The form's text fields and their longest values.
 FIELDS = {"robot": 64, "topic": 256, "contact_label": 64}
@@ -61,16 +58,6 @@ async def receive_upload(request: Request, logs_dir: Path, limit_bytes: int) -> 
     except BaseException:
         remove_staging(staging, logs_dir)
         raise
-
-
-def store_and_submit(ws: Workspace, received: Received) -> str:
-    """Store a received log and queue its ingest; the job's id (the same bytes: the same job).
-
-    Both upload routes end here, the multipart form and the resumable (tus) upload.
-    """
-    job = IngestJob(**stored_for_ingest(ws, received))
-    with ws.session() as session:  # only now: storing the log must not hold a write session
-        return queue.enqueue(session, job).id
 
 
 class _Form:

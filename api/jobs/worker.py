@@ -35,6 +35,7 @@ from . import queue
 from .lease import LOST, Lease
 from .requests import BuildJob, CalibrateJob, IngestJob, RetrainJob, TrainJob, job_request
 from .supervisor import death, train_child
+from .uploads import sweep_every_s, sweep_uploads
 
 log = logging.getLogger("contactlab.worker")
 PROGRESS_EVERY_S = 0.5
@@ -78,6 +79,7 @@ class Worker:
         }
         self._last_check = float("-inf")
         self._last_expiry = float("-inf")
+        self._last_upload_sweep = float("-inf")
         self._lanes = threading.local()  # per lane: the lease of the job it runs
 
     @property
@@ -102,7 +104,13 @@ class Worker:
             if kinds is REQUEST_KINDS:  # the policy and the leases: looked after by one lane
                 self._check_retrain()
                 self._expire_lapsed()
-            if not self.run_one(kinds):
+                self._sweep_uploads()
+            try:
+                ran = self.run_one(kinds)
+            except Exception:  # the database refused a claim or an outcome: poll again, not die
+                log.error("the job queue failed:\n%s", traceback.format_exc())
+                ran = False
+            if not ran:
                 self._stop.wait(self.poll_s)
 
     def _check_retrain(self) -> None:
@@ -132,6 +140,16 @@ class Worker:
                     log.warning("%s failed job %s: its lease ran out", self.name, job_id)
         except Exception:
             log.error("expiring lapsed leases failed:\n%s", traceback.format_exc())
+
+    def _sweep_uploads(self) -> None:
+        """Expire abandoned resumable uploads and store stranded ones (api.jobs.uploads)."""
+        if time.monotonic() - self._last_upload_sweep < sweep_every_s(self.ws):
+            return
+        self._last_upload_sweep = time.monotonic()
+        try:
+            sweep_uploads(self.ws)
+        except Exception:  # a failed sweep must not stop the worker; the next one retries
+            log.error("sweeping uploads failed:\n%s", traceback.format_exc())
 
     def run_one(self, kinds: tuple[str, ...] | None = None) -> bool:
         """Run the next queued job (of ``kinds``, default any), if any, under a lease renewed

@@ -54,6 +54,13 @@ class DatabaseMissingError(DatabaseUnavailableError):
     """The data dir's SQLite file is gone: refusing beats writing to a new, empty one."""
 
 
+class UploadNotStoredError(DatabaseUnavailableError):
+    """A resumable upload's every byte is here, but the database refused its job past the
+    retries: it stays as it is until the database is back, and is then stored (HTTP 503)."""
+
+    retry_after_s = 5
+
+
 class UnknownJobError(BadInputError):
     """No job with that id."""
 

@@ -6,19 +6,23 @@ upload's offset is the body's size, so a PATCH cut off mid-way keeps what arrive
 restarted server still knows where every upload stands. When the last byte arrives the body is
 linked into a fresh ``.incoming-`` staging folder and goes the way of a ``POST /runs`` upload;
 the upload keeps its own link until its outcome is saved, so a server that dies while storing
-it leaves every byte, and the next request about the upload finishes it. Removing an upload
-only ever removes its own ``.tus-`` folder."""
+it leaves every byte, and the next request about the upload (or the worker's sweep) finishes it.
+An upload left unwritten for the data dir's ``upload_ttl_s`` expires: it is gone for every
+request, and the sweep removes its folder. Removing an upload only ever removes its own
+``.tus-`` folder, and never one a request holds (its ``lock`` file is ``flock``ed)."""
 
 from __future__ import annotations
 
 import base64
 import binascii
+import contextlib
 import fcntl
 import hashlib
 import json
 import os
 import re
 import shutil
+import time
 import uuid
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -70,6 +74,20 @@ class Resumable:
         """Every byte is here but the log was never stored: its server died while storing it,
         or the database was busy. Storing it again is safe: the same bytes are the same job."""
         return not self.state.complete and self.offset == self.state.length
+
+    def last_active(self) -> float:
+        """When the upload last changed (its last byte written, or its outcome saved), in
+        seconds since the epoch."""
+        times = []
+        for path in (self.body, self.folder / "state.json"):
+            with contextlib.suppress(FileNotFoundError):
+                times.append(path.stat().st_mtime)
+        return max(times, default=0.0)
+
+    def expires_at(self, ttl_s: float) -> float | None:
+        """When the upload expires unless written to first; None while every byte is here and
+        the log is not stored yet: nobody needs to send anything, the server owes the store."""
+        return None if self.unfinished else self.last_active() + ttl_s
 
     def finished(self, job_id: str | None, error: str | None) -> None:
         """Record the outcome, then let go of the body (the store has its own link)."""
@@ -132,17 +150,25 @@ def create(
     return upload
 
 
-def find(logs_dir: Path, upload_id: str, caller: str | None = None) -> Resumable:
+def find(
+    logs_dir: Path, upload_id: str, caller: str | None = None, ttl_s: float | None = None
+) -> Resumable:
     """The upload ``upload_id`` if ``caller`` (a token id) owns it; None: any caller (an admin).
 
     Another caller's upload is "no upload", exactly as one that does not exist: its id says
-    nothing about who uploads what."""
+    nothing about who uploads what. So is one that expired (``ttl_s``) and awaits the sweep:
+    the client was told when (``Upload-Expires``) and starts a new upload. One a request holds
+    has not expired: a PATCH stalled with its last bytes not yet flushed goes on."""
     folder = logs_dir / f"{TUS_PREFIX}{upload_id}"
     if not _ID.fullmatch(upload_id) or not (folder / "state.json").is_file():
         raise UnknownUploadError(f"no upload {upload_id[:64]}")
     upload = Resumable(folder, _read_state(folder))
     if caller is not None and upload.state.owner != caller:
         raise UnknownUploadError(f"no upload {upload_id}")
+    if ttl_s is not None and (at := upload.expires_at(ttl_s)) is not None and at <= time.time():
+        with held(folder) as idle:
+            if idle:
+                raise UnknownUploadError(f"no upload {upload_id}")
     if not upload.state.complete and not upload.body.exists():
         upload.state = _read_state(folder)  # it may have completed since
         if not upload.state.complete:
@@ -156,6 +182,14 @@ def _read_state(folder: Path) -> UploadState:
     return UploadState(**json.loads((folder / "state.json").read_text()))
 
 
+def upload_folders(logs_dir: Path) -> list[Path]:
+    """Every upload's folder under ``logs_dir`` (not every folder named like one)."""
+    if not logs_dir.is_dir():
+        return []
+    found = logs_dir.glob(f"{TUS_PREFIX}*")
+    return sorted(f for f in found if _ID.fullmatch(f.name.removeprefix(TUS_PREFIX)) and f.is_dir())
+
+
 def remove(logs_dir: Path, upload: Resumable) -> None:
     """Remove one upload's own folder, and refuse to remove anything else."""
     resolved = upload.folder.resolve()
@@ -165,27 +199,42 @@ def remove(logs_dir: Path, upload: Resumable) -> None:
 
 
 @contextmanager
-def patching(upload: Resumable) -> Iterator[None]:
-    """One PATCH of an upload at a time, across processes: a second one is refused (409).
-
-    The state is read again under the lock: another request may have finished or removed the
-    upload since it was found."""
+def held(folder: Path) -> Iterator[bool]:
+    """The upload's lock, across processes, if nobody holds it: True while this holds it;
+    False if another request (or the sweep) does, or the folder is gone."""
     try:
-        lock = (upload.folder / "lock").open("w")
-    except FileNotFoundError:  # removed (tus termination) since it was found
-        raise UnknownUploadError(f"no upload {upload.state.id}") from None
+        lock = (folder / "lock").open("w")
+    except FileNotFoundError:  # removed (tus termination, expiry) since it was found
+        yield False
+        return
     with lock:
         try:
             fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
-            raise UploadOffsetError(
-                f"upload {upload.state.id} is being written by another request; retry after it"
-            ) from None
+            yield False
+            return
         try:
-            upload.state = find(upload.folder.parent, upload.state.id).state
-            yield
+            yield True
         finally:
             fcntl.flock(lock, fcntl.LOCK_UN)
+
+
+@contextmanager
+def patching(upload: Resumable) -> Iterator[None]:
+    """One PATCH (or finishing, or removal) of an upload at a time, across processes: a second
+    one is refused (409).
+
+    The state is read again under the lock: another request may have finished or removed the
+    upload since it was found."""
+    with held(upload.folder) as ours:
+        if not ours and not upload.folder.is_dir():
+            raise UnknownUploadError(f"no upload {upload.state.id}")
+        if not ours:
+            raise UploadOffsetError(
+                f"upload {upload.state.id} is being written by another request; retry after it"
+            )
+        upload.state = find(upload.folder.parent, upload.state.id).state
+        yield
 
 
 class Appender:

@@ -26,6 +26,9 @@ class Settings(BaseSettings):
     archive_size_factor: int = 4
     archive_max_files: int = 10_000
     body_limit_bytes: int = 4 << 20  # any other request body (JSON): a few hundred windows
+    # A resumable upload nobody has written to for this long is removed with its bytes (tus's
+    # expiration extension), and so is a finished one's record this long after it finished.
+    upload_ttl_s: float = Field(24 * 3600.0, gt=0, allow_inf_nan=False)
     retrain_enabled: bool = True  # the retrain policy's default; the stored policy overrides
     # Database connections per process: half for requests that read, a quarter for requests
     # that write (SQLite: one, its single writer), the rest for authentication and the worker.

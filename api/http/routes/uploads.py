@@ -1,9 +1,12 @@
-"""Resumable uploads, tus 1.0.0 (core, creation, termination): a multi-GB log in pieces.
+"""Resumable uploads, tus 1.0.0 (core, creation, termination, expiration): a multi-GB log in
+pieces.
 
 ``POST /uploads`` creates an upload of ``Upload-Length`` bytes, ``PATCH /uploads/{id}`` appends
 at ``Upload-Offset``, ``HEAD`` says where it stands, so a client cut off resumes there. When the
 last byte arrives the log is stored and its ingest queued exactly as ``POST /runs`` does, and
-``GET /uploads/{id}`` gives the job. The state lives in ``api.services.resumable``.
+``GET /uploads/{id}`` gives the job. The state lives in ``api.services.resumable``. An upload
+left unwritten for ``upload_ttl_s`` expires (``Upload-Expires`` says when): it is then 404, and
+the worker's sweep removes it.
 
 An upload belongs to the token that created it: to any other labeler it does not exist (404);
 an admin may look at it and delete it, and only its owner sends its bytes.
@@ -13,6 +16,7 @@ from __future__ import annotations
 
 import contextlib
 import re
+from email.utils import formatdate
 from typing import Any
 
 from fastapi import APIRouter, Request
@@ -24,18 +28,17 @@ from starlette.requests import ClientDisconnect
 from dataset.errors import BadInputError
 from labeling import Token, has_role
 
+from ...jobs.uploads import finish
 from ...services import resumable
 from ...services.errors import (
     TusVersionError,
     UploadContentTypeError,
     UploadOffsetError,
-    status_for,
 )
 from ...services.uploads import CHUNK, BadUploadError
 from ...services.workspace import Workspace
 from ..deps import Labeler, WorkspaceDep
 from ..schemas import PathName, errors
-from ..uploads import store_and_submit
 
 TUS_VERSION = "1.0.0"
 PATCH_TYPE = "application/offset+octet-stream"
@@ -83,6 +86,17 @@ def _caller(token: Token, *, admin_may: bool = True) -> str | None:
     return None if admin_may and has_role(token, "admin") else token.id
 
 
+def _find(ws: Workspace, upload_id: str, caller: str | None) -> resumable.Resumable:
+    """The upload, unless it expired: then 404, as after the sweep removed it."""
+    return resumable.find(_logs(ws), upload_id, caller, ws.settings.upload_ttl_s)
+
+
+def _expires(ws: Workspace, upload: resumable.Resumable) -> dict[str, str]:
+    """tus expiration: ``Upload-Expires`` (RFC 7231 date) while the upload is incomplete."""
+    at = None if upload.state.complete else upload.expires_at(ws.settings.upload_ttl_s)
+    return {} if at is None else {"Upload_Expires": formatdate(at, usegmt=True)}
+
+
 @router.options(
     "",
     status_code=204,
@@ -95,7 +109,7 @@ def tus_options(ws: WorkspaceDep) -> Response:
         status_code=204,
         headers=_tus(
             Tus_Version=TUS_VERSION,
-            Tus_Extension="creation,termination",
+            Tus_Extension="creation,termination,expiration",
             Tus_Max_Size=ws.settings.upload_limit_bytes,
         ),
     )
@@ -117,25 +131,30 @@ def create_upload(request: Request, ws: WorkspaceDep, token: Labeler) -> Respons
     limit = ws.settings.upload_limit_bytes
     upload = resumable.create(_logs(ws), length, metadata, limit, owner=token.id)
     location = f"{request.scope.get('root_path', '')}/api/v1/uploads/{upload.state.id}"
-    return Response(status_code=201, headers=_tus(Location=location, Upload_Offset=0))
+    headers = _tus(Location=location, Upload_Offset=0, **_expires(ws, upload))
+    return Response(status_code=201, headers=headers)
 
 
 @router.head(
     "/{upload_id}",
     status_code=200,
     response_class=Response,
-    responses={200: {"description": "Upload-Offset and Upload-Length"}} | errors(404, 412),
+    responses={200: {"description": "Upload-Offset, Upload-Length, Upload-Expires"}}
+    | errors(404, 412),
 )
 def upload_offset(
     upload_id: PathName, request: Request, ws: WorkspaceDep, token: Labeler
 ) -> Response:
-    """Where an upload stands: ``Upload-Offset`` of ``Upload-Length`` bytes."""
+    """Where an upload stands: ``Upload-Offset`` of ``Upload-Length`` bytes, and until when it
+    waits for the rest. One whose every byte arrived but whose log was not stored (the server
+    stopped, or the database refused it) is stored first: 503 while the database refuses."""
     _check_version(request)
-    upload = resumable.find(_logs(ws), upload_id, _caller(token))
-    return Response(
-        status_code=200,
-        headers=_tus(Upload_Offset=upload.offset, Upload_Length=upload.state.length),
+    upload = _find(ws, upload_id, _caller(token))
+    _store_if_stranded(ws, upload)
+    headers = _tus(
+        Upload_Offset=upload.offset, Upload_Length=upload.state.length, **_expires(ws, upload)
     )
+    return Response(status_code=200, headers=headers)
 
 
 @router.patch(
@@ -150,14 +169,14 @@ async def append_upload(
 ) -> Response:
     """Append the body (``application/offset+octet-stream``) at the ``Upload-Offset`` header,
     which must be where the upload stands (else 409). With the last byte the log is stored
-    and its ingest queued (see ``GET``)."""
+    and its ingest queued (see ``GET``); if the database refuses the job past a few retries,
+    503, and the upload, every byte kept, is stored once it is back."""
     _check_version(request)
     if request.headers.get("content-type", "").split(";")[0].strip() != PATCH_TYPE:
         raise UploadContentTypeError(f"a PATCH body must be {PATCH_TYPE}")
     start = _header_int(request, "Upload-Offset")
-    logs = _logs(ws)
     caller = _caller(token, admin_may=False)  # only its owner sends an upload's bytes
-    upload = await run_in_threadpool(resumable.find, logs, upload_id, caller)
+    upload = await run_in_threadpool(_find, ws, upload_id, caller)
     with resumable.patching(upload):
         if upload.state.complete:
             raise UploadOffsetError(
@@ -169,8 +188,9 @@ async def append_upload(
             )
         await _receive(request, upload, start)
         if upload.offset == upload.state.length:
-            await run_in_threadpool(_finish, ws, upload)
-    return Response(status_code=204, headers=_tus(Upload_Offset=upload.offset))
+            await run_in_threadpool(finish, ws, upload)
+    headers = _tus(Upload_Offset=upload.offset, **_expires(ws, upload))
+    return Response(status_code=204, headers=headers)
 
 
 async def _receive(request: Request, upload: resumable.Resumable, start: int) -> None:
@@ -190,33 +210,24 @@ async def _receive(request: Request, upload: resumable.Resumable, start: int) ->
     await run_in_threadpool(appender.close)
 
 
-def _finish(ws: Workspace, upload: resumable.Resumable) -> None:
-    """Store and submit as ``POST /runs`` does; a log that cannot be ingested is refused (422)
-    and the upload records why. Any other failure (the database busy, a crash) records
-    nothing: the upload stays unfinished, and the next PATCH or GET stores it again."""
-    received = resumable.staged_for_store(_logs(ws), upload)
-    try:
-        job_id = store_and_submit(ws, received)
-    except Exception as err:
-        status = status_for(err)
-        if status is not None and status < 500:
-            upload.finished(None, ws.settings.without_paths(" ".join(str(err).split())))
-        raise
-    upload.finished(job_id, None)
+def _store_if_stranded(ws: Workspace, upload: resumable.Resumable) -> None:
+    """Store an upload whose every byte arrived but whose log never was (``finish``); one
+    another request holds is that request's to finish, and a refused log's state says why."""
+    if not upload.unfinished:
+        return
+    with contextlib.suppress(UploadOffsetError), resumable.patching(upload):
+        if upload.unfinished:
+            with contextlib.suppress(BadInputError):
+                finish(ws, upload)
 
 
 @router.get("/{upload_id}", response_model=UploadPublic, responses=errors(404))
 def get_upload(upload_id: PathName, ws: WorkspaceDep, token: Labeler) -> dict[str, Any]:
     """An upload's offset and length, and once complete the ingest job it started (or why the
-    log was refused). An upload whose every byte arrived but whose server stopped before it
-    was stored is stored now."""
-    upload = resumable.find(_logs(ws), upload_id, _caller(token))
-    if upload.unfinished:
-        # UploadOffsetError: another request holds it, and is finishing it.
-        with contextlib.suppress(UploadOffsetError), resumable.patching(upload):
-            if upload.unfinished:
-                with contextlib.suppress(BadInputError):  # refused: the state says why
-                    _finish(ws, upload)
+    log was refused). An upload whose every byte arrived but whose log was not stored (the
+    server stopped, or the database refused it) is stored now: 503 while the database refuses."""
+    upload = _find(ws, upload_id, _caller(token))
+    _store_if_stranded(ws, upload)
     return upload.public()
 
 
@@ -231,8 +242,7 @@ def delete_upload(
 ) -> Response:
     """tus termination: forget the upload and its bytes (a job it started goes on)."""
     _check_version(request)
-    logs = _logs(ws)
-    upload = resumable.find(logs, upload_id, _caller(token))
+    upload = _find(ws, upload_id, _caller(token))
     with resumable.patching(upload):
-        resumable.remove(logs, upload)
+        resumable.remove(_logs(ws), upload)
     return Response(status_code=204, headers=_tus())
