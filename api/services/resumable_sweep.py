@@ -21,13 +21,14 @@ def remove_expired(logs_dir: Path, ttl_s: float, now: float | None = None) -> li
     now = time.time() if now is None else now
     removed = []
     for folder in upload_folders(logs_dir):
+        made = _mtime(folder)  # before the lock file, made in it, changes the folder's time
         with held(folder) as ours:
             if not ours:
                 continue
             try:
                 upload = find(logs_dir, folder.name.removeprefix(TUS_PREFIX))
             except UnknownUploadError:  # no state: created this instant, or a crash mid-create
-                if _mtime(folder) + ttl_s <= now:
+                if made + ttl_s <= now:
                     shutil.rmtree(folder, ignore_errors=True)
                 continue
             at = upload.expires_at(ttl_s)
