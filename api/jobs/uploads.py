@@ -60,16 +60,15 @@ def submit_retrying(attempt: Callable[[], T], what: str) -> T:
     it for a reason that passes (``transient``), for up to ``RETRY_FOR_S``; the last refusal
     is raised."""
     start = time.monotonic()
-    for delay in (*RETRY_DELAYS_S, None):
+    for delay in RETRY_DELAYS_S:
         try:
             return attempt()
         except Exception as err:
-            late = delay is None or time.monotonic() - start + delay > RETRY_FOR_S
-            if late or not transient(err):
+            if not transient(err) or time.monotonic() - start + delay > RETRY_FOR_S:
                 raise
             log.warning("%s: the database refused (%s); again in %g s", what, _reason(err), delay)
             time.sleep(delay)
-    raise AssertionError("unreachable: the last attempt returns or raises")
+    return attempt()  # the last: its refusal is the caller's
 
 
 def transient(err: BaseException) -> bool:
