@@ -118,6 +118,8 @@ def test_an_abandoned_upload_expires_while_one_being_written_stays(
         abandoned = base + made.headers["Location"]
         sent = patch(abandoned, tokens, 0, b"a" * 40)
         assert sent.status_code == 204 and _expires(sent) >= _expires(made)
+        asked = httpx.head(abandoned, headers=TUS | auth(tokens))
+        assert asked.status_code == 200 and _expires(asked) == _expires(sent)
         folder = logs / f".tus-{abandoned.rsplit('/', 1)[1]}"
         assert (folder / "body").read_bytes() == b"a" * 40
         deadline = time.monotonic() + 60
