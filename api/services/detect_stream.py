@@ -97,16 +97,28 @@ class Batcher:
         self.model = model
         self.calls = 0
         self.windows = 0
+        self.threads = 0  # the intra-op threads of its forward passes
         self._queue: queue.SimpleQueue[tuple[np.ndarray, asyncio.Future[np.ndarray]]] = (
             queue.SimpleQueue()
         )
-        import torch
+        ready, failed = threading.Event(), list[BaseException]()
+        threading.Thread(
+            target=self._run, args=(ready, failed), name="contactlab-detect", daemon=True
+        ).start()
+        ready.wait()  # warm before the first stream is told it is ready, as ever
+        if failed:
+            raise failed[0]
 
-        # Batches of a few dozen windows: one intra-op thread, not a pool spinning against the
-        # event loop for the same cores (on a loaded machine it is the pool that loses).
-        torch.set_num_threads(1)
-        model.warm()
-        threading.Thread(target=self._serve, name="contactlab-detect", daemon=True).start()
+    def _run(self, ready: threading.Event, failed: list[BaseException]) -> None:
+        try:
+            self.threads = _one_intra_op_thread()
+            self.model.warm()  # on this thread: at the thread count it will serve with
+        except BaseException as err:
+            failed.append(err)
+            return
+        finally:
+            ready.set()
+        self._serve()
 
     async def probabilities(self, features: np.ndarray) -> np.ndarray:
         future: asyncio.Future[np.ndarray] = asyncio.get_running_loop().create_future()
@@ -131,6 +143,34 @@ class Batcher:
             for (_, future), n in zip(pending, sizes, strict=True):
                 future.get_loop().call_soon_threadsafe(_set, future, probs[at : at + n])
                 at += n
+
+
+# Batches of a few dozen windows want one intra-op thread, not a pool spinning against the
+# event loop for the same cores (on a loaded machine it is the pool that loses). But
+# torch.set_num_threads is no setting of one thread: under the OpenMP backend it sets the
+# calling thread's OpenMP team and also torch's default, which every thread that touches torch
+# later starts with (request threads, a training in this process). So the batcher's own
+# thread takes one thread and a throwaway thread puts the default back; other live threads
+# keep theirs (OpenMP's count is per thread). Under another backend (native, TBB) the pool is
+# the process's: the count is left alone there. (A thread whose first torch call falls in the
+# microseconds between the two would start with one thread: a cost in speed, never in results.)
+_DEFAULT_LOCK = threading.Lock()  # batchers starting together: each restores the true default
+
+
+def _one_intra_op_thread() -> int:
+    """Run a fresh thread's torch operations on one intra-op thread where that count is the
+    thread's own; returns its count. (Fresh: its first torch call reads the default.)"""
+    import torch
+
+    if "ATen parallel backend: OpenMP" not in torch.__config__.parallel_info():
+        return torch.get_num_threads()
+    with _DEFAULT_LOCK:
+        default = torch.get_num_threads()  # a thread's first look: the count new threads get
+        torch.set_num_threads(1)
+        restore = threading.Thread(target=torch.set_num_threads, args=(default,))
+        restore.start()
+        restore.join()
+    return torch.get_num_threads()
 
 
 def _set(future: asyncio.Future[np.ndarray], value: np.ndarray) -> None:
