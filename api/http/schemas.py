@@ -55,6 +55,9 @@ DATASET_NAME = f"^{NAME_PATTERN.pattern}$"
 PathName = Annotated[str, Path(pattern=NAME)]
 DatasetPathName = Annotated[str, Path(pattern=DATASET_NAME)]
 RunId = Annotated[str, Field(pattern=NAME)]  # a run named in a body
+# Windows per training batch: at least 4, as `contactlab train --batch-size`; at most 65,536
+# (205 MB of inputs), so a typo fails here and not as a training child out of memory.
+BatchSize = Annotated[int, Field(ge=4, le=65_536)]
 
 
 class Body(BaseModel):
@@ -257,6 +260,7 @@ class TrainingRequest(Body):
     epochs: int = Field(30, ge=1, le=500)
     seed: int = Field(0, ge=0, le=2**32 - 1)
     head: Head = "finetune"
+    batch_size: BatchSize = 64
     inputs: Inputs = DEFAULT_INPUTS
 
 
@@ -268,7 +272,7 @@ class ModelVersionPublic(BaseModel):
     tags: dict[str, str]
     recipe: dict[str, str] = Field(
         description="the training run's parameters as MLflow holds them: arch, loss, target, "
-        "epochs, seed, head, inputs, …"
+        "epochs, seed, head, batch_size, inputs, …"
     )
     metrics: dict[str, Any]
     comparison: dict[str, Any] | None = Field(
@@ -325,6 +329,7 @@ class RetrainPolicyPublic(BaseModel):
     loss: Objective
     target: Target
     epochs: int
+    batch_size: int
     inputs: Inputs = DEFAULT_INPUTS  # policies stored before inputs were a recipe field
 
 
@@ -339,6 +344,7 @@ class RetrainPolicyUpdate(Body):
     loss: Objective | None = None
     target: Target | None = None
     epochs: int | None = Field(None, ge=1, le=500)
+    batch_size: BatchSize | None = None
     inputs: Inputs | None = None
 
 

@@ -16,7 +16,7 @@ if TYPE_CHECKING:  # torch loads in the worker's training process, not at import
     from trainer.train import TrainConfig
 
 # The recipe fields a training request may set; the rest of TrainConfig keeps its defaults.
-RECIPE = ("arch", "loss", "target", "epochs", "seed", "head", "inputs")
+RECIPE = ("arch", "loss", "target", "epochs", "seed", "head", "batch_size", "inputs")
 
 
 def _stored_recipe(params: dict[str, Any]) -> dict[str, Any]:

@@ -40,8 +40,10 @@ DEFAULT_POLICY: dict[str, Any] = {
     "loss": "triplet",
     "target": "3class",
     "epochs": 30,
+    "batch_size": 64,
     "inputs": DEFAULT_INPUTS,
 }
+RETRAIN_RECIPE = ("arch", "loss", "target", "epochs", "batch_size", "inputs")  # the policy's
 BACKOFF_S = 60.0
 BACKOFF_MAX_S = 6 * 3600.0
 
@@ -160,7 +162,7 @@ def evaluate_trigger(ws: Workspace, now: datetime | None = None) -> RetrainEvent
         )
     if new < policy["min_new_windows"]:
         return None
-    recipe = {k: policy[k] for k in ("arch", "loss", "target", "epochs", "inputs")}
+    recipe = {k: policy[k] for k in RETRAIN_RECIPE}
     request = RetrainJob(policy["dataset"], revision, recipe)
     with ws.session() as session:
         if _retrain_pending(session):  # another worker decided the same meanwhile

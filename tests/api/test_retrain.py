@@ -148,3 +148,38 @@ def test_a_failing_retrain_backs_off_and_says_so(live_server, api_settings, tmp_
     )
     api.put("/retrain/policy", json={"enabled": False})
     ws.close()
+
+
+def test_the_policy_s_batch_size_is_the_retrain_s(api_settings, tmp_path: Path):
+    """``batch_size`` is a recipe field of the policy, bounded as ``train --batch-size``, and
+    the retrain job it fires trains with it."""
+    from fastapi.testclient import TestClient
+
+    from api.http.app import create_app
+    from api.jobs.requests import job_request
+    from labeling import Job
+    from tests.conftest import make_tokens
+
+    ws = Workspace(api_settings)
+    sim = simulate_run(12.0, seed=1)
+    write_log(sim, tmp_path / "run.bag", "rosbag1")
+    (outcome,) = ingest_path(ws, tmp_path / "run.bag")
+    with ws.session() as session:
+        import_labels(session, outcome.run.run_id, sim.truth, "truth")
+    admin = {"Authorization": f"Bearer {make_tokens(api_settings)['admin']}"}
+    with TestClient(create_app(api_settings, run_worker=False)) as client:
+        assert client.get("/api/v1/retrain/policy", headers=admin).json()["batch_size"] == 64
+        policy = {"enabled": True, "min_new_windows": 50, "debounce_minutes": 0}
+        small = client.put("/api/v1/retrain/policy", headers=admin, json={"batch_size": 3})
+        assert small.status_code == 422 and "batch_size" in small.text
+        changed = client.put(
+            "/api/v1/retrain/policy", headers=admin, json=policy | {"batch_size": 16}
+        )
+        assert changed.status_code == 200 and changed.json()["batch_size"] == 16
+    event = evaluate_trigger(ws)
+    assert event is not None
+    with ws.reader() as session:
+        job = session.get(Job, event.job_id)
+        assert job is not None and job.params["recipe"]["batch_size"] == 16
+        assert job_request(job.kind, job.params).config().batch_size == 16
+    ws.close()

@@ -194,17 +194,13 @@ def test_models_over_http(trained):
         assert client.get("/api/v1/models/nope/versions", headers=viewer).status_code == 404
         refused = client.post("/api/v1/training-jobs", headers=viewer, json={"dataset": "source"})
         assert refused.status_code == 403
-        started = client.post(
-            "/api/v1/training-jobs",
-            headers=admin,
-            json={"dataset": "source", "epochs": 1, "arch": "facenet", "loss": "ce"},
-        )
+        recipe = {"dataset": "source", "epochs": 1, "arch": "facenet", "loss": "ce"}
+        recipe["batch_size"] = 16  # as `contactlab train --batch-size`: at least 4
+        small = client.post("/api/v1/training-jobs", headers=admin, json=recipe | {"batch_size": 3})
+        assert small.status_code == 422 and "batch_size" in small.text
+        started = client.post("/api/v1/training-jobs", headers=admin, json=recipe)
         assert started.status_code == 202
-        again = client.post(
-            "/api/v1/training-jobs",
-            headers=admin,
-            json={"dataset": "source", "epochs": 1, "arch": "facenet", "loss": "ce"},
-        )
+        again = client.post("/api/v1/training-jobs", headers=admin, json=recipe)
         assert again.json()["job_id"] == started.json()["job_id"]
         import time
 
@@ -215,6 +211,8 @@ def test_models_over_http(trained):
             time.sleep(0.1)
         assert job["state"] == "succeeded", job
         assert job["result"]["version"] == 3 and job["result"]["model"] == "contact-3class"
+        versions = client.get("/api/v1/models/contact-3class/versions", headers=viewer).json()
+        assert versions[2]["recipe"]["batch_size"] == "16"  # trained with it (MLflow's params)
 
 
 def test_sweep_runs_as_ray_tasks_on_a_local_cluster(trained, ray_cluster):
