@@ -16,6 +16,8 @@ from python_multipart.multipart import parse_options_header
 from starlette.concurrency import run_in_threadpool
 from starlette.requests import Request
 
+from dataset.schema import CONTACT_LABELS
+
 from ..jobs import queue
 from ..jobs.requests import IngestJob
 from ..services.errors import UploadTooLargeError
@@ -32,6 +34,16 @@ from ..services.workspace import Workspace
 
 # The form's text fields and their longest values.
 FIELDS = {"robot": 64, "topic": 256, "contact_label": 64}
+
+
+def check_contact_label(value: str | None) -> None:
+    """A named contact label is one of the vocabulary's, whatever the log (as the CLI's
+    ``--contact-label`` choice): refused before the log is stored, a tus upload before its
+    first byte. Empty or absent: none."""
+    if value and value not in CONTACT_LABELS:
+        raise BadUploadError(
+            f"contact_label {value[:64]!r} is not one of {', '.join(CONTACT_LABELS)}"
+        )
 
 
 async def receive_upload(request: Request, logs_dir: Path, limit_bytes: int) -> Received:
@@ -144,6 +156,8 @@ class _Form:
                 raise BadUploadError(f"{self._part} is not valid UTF-8") from err
             if len(value) > FIELDS[self._part]:
                 raise BadUploadError(f"{self._part} is longer than {FIELDS[self._part]} characters")
+            if self._part == "contact_label":
+                check_contact_label(value)
             self.fields[self._part] = value
 
     def flush(self) -> None:

@@ -6,6 +6,7 @@ A recording becomes a run with its label column imported as labels; every bad fi
 
 from __future__ import annotations
 
+from base64 import b64encode
 from pathlib import Path
 
 import httpx
@@ -136,6 +137,26 @@ def test_post_runs_takes_a_csv_with_its_contact_label(api, data_dir):
     assert len(contact) == stretches
     (stored,) = [p for p in (data_dir / "logs").iterdir() if not p.name.startswith(".")]
     assert stored.suffix == ".csv" and stored.read_bytes() == path.read_bytes()
+
+
+@pytest.mark.parametrize("database_url", ["sqlite"], indirect=True)
+def test_a_contact_label_outside_the_vocabulary_is_422_whatever_the_log(api, log_file, data_dir):
+    """As the CLI's --contact-label choice: refused for a bag too, where it would mean nothing,
+    and for a tus upload before its first byte."""
+    vocabulary = "intentional_link5, intentional_link6, incidental_link5, incidental_link6"
+    for bad in ("elbow", "non_contact"):
+        response = upload(api, log_file, contact_label=bad)
+        assert response.status_code == 422, response.text
+        assert response.json()["detail"] == f"contact_label {bad!r} is not one of {vocabulary}"
+        label = b64encode(bad.encode()).decode()
+        metadata = f"filename {b64encode(b'a.csv').decode()},contact_label {label}"
+        headers = {"Tus-Resumable": "1.0.0", "Upload-Length": "10", "Upload-Metadata": metadata}
+        created = api("POST", "/uploads", role="labeler", headers=headers)
+        assert created.status_code == 422, created.text
+        assert created.json()["detail"] == f"contact_label {bad!r} is not one of {vocabulary}"
+    assert list((data_dir / "logs").iterdir()) == []  # no log, staging or tus folder
+    assert api("GET", "/jobs", role="viewer").json() == []
+    assert upload(api, log_file, contact_label="intentional_link6").status_code == 202
 
 
 @pytest.mark.parametrize("case", ["another layout", "not a number", "label 2"])

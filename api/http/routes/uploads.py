@@ -35,7 +35,7 @@ from ...services.uploads import CHUNK, BadUploadError
 from ...services.workspace import Workspace
 from ..deps import Labeler, WorkspaceDep
 from ..schemas import PathName, errors
-from ..uploads import store_and_submit
+from ..uploads import check_contact_label, store_and_submit
 
 TUS_VERSION = "1.0.0"
 PATCH_TYPE = "application/offset+octet-stream"
@@ -114,6 +114,7 @@ def create_upload(request: Request, ws: WorkspaceDep, token: Labeler) -> Respons
     _check_version(request)
     length = _header_int(request, "Upload-Length")
     metadata = resumable.parse_metadata(request.headers.get("upload-metadata", ""))
+    check_contact_label(metadata.get("contact_label"))
     limit = ws.settings.upload_limit_bytes
     upload = resumable.create(_logs(ws), length, metadata, limit, owner=token.id)
     location = f"{request.scope.get('root_path', '')}/api/v1/uploads/{upload.state.id}"

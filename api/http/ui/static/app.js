@@ -42,6 +42,7 @@ function renderLogin() {
   };
 }
 
+const CONTACT_LABELS = LABELS.filter((l) => l !== "non_contact");  // what a CSV's 1s may be
 const fileName = (source) => source.split(/[\\/]/).pop();
 const recorded = (ns) => new Date(ns / 1e6).toISOString().slice(0, 19).replace("T", " ");
 
@@ -55,7 +56,10 @@ async function renderRuns() {
       <td>${(100 * r.labelled_fraction).toFixed(0)} %</td><td>${r.windows}</td><td>${r.topic}</td>
       <td><code>${r.run_id}</code></td></tr>`);
   show(view, html`<h2>Runs</h2>
-    <form id="upload"><input type="file" id="file" accept=".bag,.mcap,.zip,.tar">
+    <form id="upload"><input type="file" id="file" accept=".bag,.mcap,.zip,.tar,.csv">
+      <label title="what a 1 in the label column of one of the paper's authors' .csv recordings stands for (its 0s: non_contact)">contact label
+        <select id="contact-label"><option value="">none</option>
+          ${CONTACT_LABELS.map((l) => html`<option>${l}</option>`)}</select></label>
       <button>Upload</button> <progress id="upload-progress" value="0" max="1" hidden></progress>
       <span id="upload-state"></span></form>
     <table><thead><tr><th>file</th><th>robot</th><th>recorded</th><th>duration</th><th>quality</th>
@@ -80,7 +84,9 @@ async function uploadLog(event) {
     state.textContent = `${resumed ? "resuming at" : "uploaded"} ${(100 * f).toFixed(0)} %`;
   };
   try {
-    const jobId = await resumableUpload(file, {}, progress);
+    // The form field POST /runs and the tus metadata both take; validated by the server.
+    const fields = { contact_label: document.getElementById("contact-label").value };
+    const jobId = await resumableUpload(file, fields, progress);
     state.textContent = "ingesting…";
     const runIds = await ingested(jobId, (p) => { bar.value = p; });
     say(`ingested run ${runIds.join(", ")}`);
