@@ -9,6 +9,7 @@ import { API, Refusal, getJson, token } from "./api.js";
 const TUS = { "Tus-Resumable": "1.0.0" };
 export const CHUNK_BYTES = 8 * 1024 * 1024;
 const MIN_CHUNK_BYTES = 256 * 1024;
+const STORE_WAIT_MS = 10 * 60 * 1000;  // hashing and storing a multi-GB log takes a while
 const fileKey = (file) => `contactlab-upload:${file.name}:${file.size}:${file.lastModified}`;
 const b64 = (text) => btoa(String.fromCharCode(...new TextEncoder().encode(text)));
 
@@ -71,11 +72,16 @@ export async function resumableUpload(file, fields, onProgress) {
     onProgress(offset / file.size, false);
   }
   const id = target.url.split("/").pop();
-  for (;;) {  // the job is queued once the last byte is in and the log has been checked
+  // The job is queued once the last byte is in and the log has been checked; a log that was
+  // refused says why, and a server that stays silent is given up on rather than waited for ever.
+  const deadline = Date.now() + STORE_WAIT_MS;
+  while (Date.now() < deadline) {
     const status = await getJson(`/uploads/${id}`);
     if (status.job_id) { localStorage.removeItem(fileKey(file)); return status.job_id; }
+    if (status.complete && status.error) { localStorage.removeItem(fileKey(file)); throw new Error(status.error); }
     await new Promise((r) => setTimeout(r, 300));
   }
+  throw new Error(`the server has every byte but stored no log within ${STORE_WAIT_MS / 1000} s: try again later`);
 }
 
 // The one-request multipart upload (POST /runs), for a server without /uploads.
