@@ -13,3 +13,8 @@ class UnknownModelError(TrainerError):
 
 class CalibrationError(TrainerError):
     """A stretch of a run that cannot calibrate a model; the message says why."""
+
+
+class RegistryUnavailableError(Exception):
+    """The model registry (MLflow) cannot serve the request now: unreachable, or failing. Not
+    the caller's input, so no BadInputError: an empty answer would read as "no model"."""

@@ -30,6 +30,7 @@ from dataset.errors import did_you_mean
 
 from .decision import POLICY_TAG
 from .errors import TrainerError, UnknownModelError
+from .registry_errors import reaching, refused
 
 if TYPE_CHECKING:
     from mlflow.entities.model_registry import ModelVersion
@@ -66,6 +67,7 @@ class ModelRef:
 
 
 class Registry:
+    @reaching
     def __init__(self, tracking_uri: str, artifact_root: Path) -> None:
         import logging
 
@@ -74,6 +76,10 @@ class Registry:
 
         logging.getLogger("mlflow").setLevel(logging.WARNING)  # keep the CLI's stderr readable
         os.environ.setdefault("MLFLOW_ENABLE_ARTIFACTS_PROGRESS_BAR", "false")
+        # MLflow retries an unreachable server for about four minutes by default: a request
+        # would wait that long for its 503. About 6 s here, unless these are set.
+        os.environ.setdefault("MLFLOW_HTTP_REQUEST_MAX_RETRIES", "3")
+        os.environ.setdefault("MLFLOW_HTTP_REQUEST_BACKOFF_FACTOR", "1")
         self.mlflow = mlflow
         self.uri = tracking_uri
         self.cache_dir = artifact_root.parent / "model-cache"
@@ -93,6 +99,7 @@ class Registry:
             self.client.create_experiment(name, artifact_location=artifact_root.resolve().as_uri())
         )
 
+    @reaching
     def experiment(self, name: str) -> str:
         """The id of experiment ``name``, made on first use (its artifacts under its name)."""
         self._use()
@@ -103,6 +110,7 @@ class Registry:
         self.mlflow.set_tracking_uri(self.uri)
         self.mlflow.set_registry_uri(self.uri)
 
+    @reaching
     def log(
         self,
         *,
@@ -185,6 +193,7 @@ class Registry:
         )
         return int(version.version)
 
+    @reaching
     def log_calibrated(
         self, name: str, version: int, artifact: Path, calibration: dict[str, Any]
     ) -> int:
@@ -224,10 +233,13 @@ class Registry:
 
         try:
             self.client.get_registered_model(name)
-        except MlflowException:
+        except MlflowException as err:
+            if err.error_code != "RESOURCE_DOES_NOT_EXIST":
+                raise
             self.client.create_registered_model(name, description="contactlab contact classifier")
         return name
 
+    @reaching
     def version(self, ref: ModelRef) -> tuple[int, ModelVersion]:
         """(version number, MLflow ModelVersion) for a reference; TrainerError if unknown."""
         from mlflow.exceptions import MlflowException
@@ -238,6 +250,8 @@ class Registry:
             else:
                 mv = self.client.get_model_version(ref.name, str(ref.version))
         except MlflowException as err:
+            if not refused(err):
+                raise
             names = self.names()
             hint = "" if ref.name in names else did_you_mean(ref.name, names)
             raise UnknownModelError(
@@ -245,6 +259,7 @@ class Registry:
             ) from err
         return int(mv.version), mv
 
+    @reaching
     def names(self) -> list[str]:
         """The registered models' names, sorted."""
         return sorted(m.name for m in self.client.search_registered_models())
@@ -255,10 +270,12 @@ class Registry:
         except TrainerError:
             return None
 
+    @reaching
     def promote(self, name: str, version: int, reason: str) -> None:
         self.client.set_registered_model_alias(name, CHAMPION, str(version))
         self.client.set_model_version_tag(name, str(version), "promoted", reason)
 
+    @reaching
     def artifact(self, name: str, version: int, fmt: str = "torchscript") -> Path:
         """The version's deployable file (TorchScript or ONNX) as a local path (downloaded
         once, then cached); UnknownModelError if the version has none in that format."""
@@ -272,9 +289,11 @@ class Registry:
                 raise UnknownModelError(f"{name} v{version} has no {fmt} file")
         return self._cached(name, version, ARTIFACTS[fmt])
 
+    @reaching
     def plot(self, name: str, version: int, plot: str) -> Path:
         return self._cached(name, version, f"plots/{plot}")
 
+    @reaching
     def artifact_uri(self, name: str, version: int) -> str:
         """Where the version's run keeps its artifacts (plots/, deploy/), for people to open."""
         _, mv = self.version(ModelRef(name, version))
@@ -295,13 +314,16 @@ class Registry:
             Path(local).replace(cached)  # atomic: readers never see half a file
         return cached
 
+    @reaching
     def versions(self, name: str) -> list[dict[str, Any]]:
         from mlflow.exceptions import MlflowException
 
         try:
             rows = self.client.search_model_versions(f"name = '{name}'")
-        except MlflowException:
-            return []
+        except MlflowException as err:
+            if not refused(err):
+                raise
+            return []  # a name no filter can hold (a quote in it): no such model
         champion = self.champion(name)
         self._use()
         out = []
@@ -323,6 +345,7 @@ class Registry:
             )
         return out
 
+    @reaching
     def log_evaluation(
         self, result: dict[str, Any], manifest: dict[str, Any], dataset_path: str
     ) -> str:

@@ -3,10 +3,10 @@
 from __future__ import annotations
 
 from starlette.datastructures import Headers
-from starlette.exceptions import HTTPException
 from starlette.responses import JSONResponse
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
+from ..services.errors import UploadTooLargeError, status_for
 from ..services.settings import Settings
 from .schemas import PREDICT_BODY_LIMIT_BYTES
 
@@ -43,7 +43,9 @@ class BodyLimit:
         reason = f"request body exceeds the {limit} byte limit"
         declared = Headers(scope=scope).get("content-length", "")
         if declared.isdigit() and int(declared) > limit:
-            await JSONResponse({"detail": reason}, status_code=413)(scope, receive, send)
+            # Answered here, outside the app and its error handlers: the table's status still.
+            status = status_for(UploadTooLargeError(reason))
+            await JSONResponse({"detail": reason}, status_code=status or 413)(scope, receive, send)
             return
         received = 0
 
@@ -51,8 +53,8 @@ class BodyLimit:
             nonlocal received
             message = await receive()
             received += len(message.get("body", b""))
-            if received > limit:  # FastAPI re-raises an HTTPException met while reading a body
-                raise HTTPException(413, reason)
+            if received > limit:  # met inside a route: its handler (api.http.errors) answers
+                raise UploadTooLargeError(reason)
             return message
 
         await self.app(scope, limited, send)

@@ -1,19 +1,24 @@
-"""FastAPI dependencies: the workspace, a session, the caller's token and role checks."""
+"""FastAPI dependencies: the workspace, a session, the caller's token and role checks, the
+model registry."""
 
 from __future__ import annotations
 
+import threading
 from collections.abc import AsyncIterator
 from contextlib import AbstractContextManager, asynccontextmanager
 from functools import partial
 from typing import Annotated
 
 import anyio
-from fastapi import Depends, HTTPException, Request
+from fastapi import Depends, Request
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from sqlalchemy.orm import Session
 
-from labeling import AuthError, Token, authenticate, has_role
+from labeling import Token, authenticate, has_role
+from trainer.registry import Registry
 
+from ..services.errors import RoleError
+from ..services.training import open_registry
 from ..services.workspace import Turns, Workspace
 
 bearer = HTTPBearer(auto_error=False, description="An API token from `contactlab token create`.")
@@ -30,11 +35,8 @@ def current_token(
     ws: WorkspaceDep,
     credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(bearer)],
 ) -> Token:
-    with ws.reader() as session:
-        try:
-            return authenticate(session, credentials.credentials if credentials else None)
-        except AuthError as err:
-            raise HTTPException(401, str(err), headers={"WWW-Authenticate": "Bearer"}) from err
+    with ws.reader() as session:  # an AuthError is a 401 (api.http.errors)
+        return authenticate(session, credentials.credentials if credentials else None)
 
 
 CurrentToken = Annotated[Token, Depends(current_token)]
@@ -91,7 +93,7 @@ def require(role: str):  # type: ignore[no-untyped-def]
 
     def check(token: CurrentToken) -> Token:
         if not has_role(token, role):
-            raise HTTPException(403, f"this needs the {role} role; the token has {token.role}")
+            raise RoleError(f"this needs the {role} role; the token has {token.role}")
         return token
 
     check.role = role  # type: ignore[attr-defined]  # read by api.http.openapi (403 or not)
@@ -101,3 +103,22 @@ def require(role: str):  # type: ignore[no-untyped-def]
 Viewer = Annotated[Token, require("viewer")]
 Labeler = Annotated[Token, require("labeler")]
 Admin = Annotated[Token, require("admin")]
+
+
+_opening = threading.Lock()
+
+
+def get_registry(request: Request, ws: WorkspaceDep, _: CurrentToken) -> Registry:
+    """The app's model registry, opened from its workspace's settings on the first request
+    that needs it and kept on the app. An open that fails (MLflow unreachable: a 503) keeps
+    nothing, so the next request tries again. The token is checked first: a bad one is a 401
+    whatever MLflow's state."""
+    state = request.app.state
+    with _opening:  # one open per app, not one per concurrent first request
+        if getattr(state, "registry", None) is None:
+            state.registry = open_registry(ws.settings)
+        registry: Registry = state.registry
+    return registry
+
+
+RegistryDep = Annotated[Registry, Depends(get_registry)]  # MLflow loads when first opened

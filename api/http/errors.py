@@ -1,5 +1,7 @@
 """Errors as HTTP responses, statuses from the one table in ``api.services.errors``; every
-body is {"detail": ...}."""
+body is {"detail": ...}. Routes and dependencies raise the table's errors, never an
+HTTPException: what remains of those here is the framework's own (no route, a body it cannot
+parse)."""
 
 from __future__ import annotations
 
@@ -27,7 +29,9 @@ async def _handle(request: Request, exc: Exception) -> JSONResponse:
     if ws := getattr(request.app.state, "workspace", None):
         detail = ws.settings.without_paths(detail)
     retry_after = getattr(exc, "retry_after_s", None)
-    headers = {"Retry-After": str(retry_after)} if retry_after else None
+    headers = {"Retry-After": str(retry_after)} if retry_after else {}
+    if status == 401:  # RFC 9110: a 401 names the scheme that would authenticate
+        headers["WWW-Authenticate"] = "Bearer"
     body: dict[str, object] = {"detail": detail}
     if conflict := getattr(exc, "conflict", None):  # a label conflict: the interval in the way
         body["conflict"] = conflict
@@ -49,6 +53,11 @@ def _printable(part: object) -> object:
 
 
 async def _http(request: Request, exc: HTTPException) -> Response:
+    cause = exc.__cause__
+    if isinstance(cause, Exception) and status_for(cause) is not None:
+        # FastAPI wraps what reading the body raised (BodyLimit's UploadTooLargeError) in its
+        # 400: the error itself has its row.
+        return await _handle(request, cause)
     if exc.status_code == 400 and exc.__cause__ is not None:
         # FastAPI's "error parsing the body" (not UTF-8, a broken multipart): invalid input.
         return JSONResponse({"detail": "the request body cannot be parsed"}, status_code=422)

@@ -19,6 +19,7 @@ import time
 import traceback
 import uuid
 from collections.abc import Callable
+from contextlib import nullcontext
 from pathlib import Path
 from typing import Any
 
@@ -32,7 +33,7 @@ from ..services.models import calibrate_model
 from ..services.uploads import remove_partial_uploads
 from ..services.workspace import Workspace
 from . import queue
-from .lease import LOST, Lease
+from .lease import LOST, JobStoppedError, Lease, finish
 from .requests import BuildJob, CalibrateJob, IngestJob, RetrainJob, TrainJob, job_request
 from .supervisor import death, train_child
 
@@ -40,10 +41,6 @@ log = logging.getLogger("contactlab.worker")
 PROGRESS_EVERY_S = 0.5
 BACKGROUND_KINDS = (RetrainJob.kind,)  # what the worker starts by itself
 REQUEST_KINDS = tuple(k for k in queue.KINDS if k not in BACKGROUND_KINDS)  # what users ask for
-
-
-class JobStoppedError(Exception):
-    """The job's training process did not return a result; the message says why."""
 
 
 def start_up(ws: Workspace) -> None:
@@ -67,6 +64,10 @@ class Worker:
             threading.Thread(target=self._loop, args=(kinds,), name=f"{self.name}-{lane}")
             for lane, kinds in (("requests", REQUEST_KINDS), ("retrain", BACKGROUND_KINDS))
         ]
+        # Periodic sweeps, on a thread of their own so they run while both lanes are busy:
+        # each is called every ``job_heartbeat_s``; a sweep that wants less often keeps time itself.
+        self.sweeps: list[Callable[[], None]] = [self._expire_lapsed]
+        self._threads.append(threading.Thread(target=self._sweep, name=f"{self.name}-sweep"))
         for thread in self._threads:
             thread.daemon = True
         self.handlers: dict[str, Callable[[str, Any], dict[str, Any]]] = {
@@ -77,7 +78,6 @@ class Worker:
             "calibrate": self._calibrate,
         }
         self._last_check = float("-inf")
-        self._last_expiry = float("-inf")
         self._lanes = threading.local()  # per lane: the lease of the job it runs
 
     @property
@@ -99,11 +99,25 @@ class Worker:
 
     def _loop(self, kinds: tuple[str, ...]) -> None:
         while not self._stop.is_set():
-            if kinds is REQUEST_KINDS:  # the policy and the leases: looked after by one lane
+            if kinds is REQUEST_KINDS:  # the retrain policy: looked after by one lane
                 self._check_retrain()
-                self._expire_lapsed()
-            if not self.run_one(kinds):
+            try:
+                ran = self.run_one(kinds)
+            except Exception:  # the database down (claim or finish failed): the lane goes on
+                log.error("%s: running a job failed:\n%s", self.name, traceback.format_exc())
+                self._stop.wait(self.ws.settings.job_heartbeat_s)
+                continue
+            if not ran:
                 self._stop.wait(self.poll_s)
+
+    def _sweep(self) -> None:
+        """Every ``job_heartbeat_s``, each of ``sweeps``, whatever the lanes are running."""
+        while not self._stop.wait(self.ws.settings.job_heartbeat_s):
+            for sweep in self.sweeps:
+                try:
+                    sweep()
+                except Exception:  # a failed sweep must not stop the worker; the next retries
+                    log.error("sweep %s failed:\n%s", sweep.__name__, traceback.format_exc())
 
     def _check_retrain(self) -> None:
         """Evaluate the retrain policy every ``check_every_s`` seconds."""
@@ -122,16 +136,10 @@ class Worker:
             log.error("retrain check failed:\n%s", traceback.format_exc())
 
     def _expire_lapsed(self) -> None:
-        """Fail jobs whose worker stopped renewing, once a heartbeat: any worker may."""
-        if time.monotonic() - self._last_expiry < self.ws.settings.job_heartbeat_s:
-            return
-        self._last_expiry = time.monotonic()
-        try:
-            with self.ws.session() as session:
-                for job_id in queue.expire_lapsed(session):
-                    log.warning("%s failed job %s: its lease ran out", self.name, job_id)
-        except Exception:
-            log.error("expiring lapsed leases failed:\n%s", traceback.format_exc())
+        """Fail jobs whose worker stopped renewing (a sweep): any worker may."""
+        with self.ws.session() as session:
+            for job_id in queue.expire_lapsed(session):
+                log.warning("%s failed job %s: its lease ran out", self.name, job_id)
 
     def run_one(self, kinds: tuple[str, ...] | None = None) -> bool:
         """Run the next queued job (of ``kinds``, default any), if any, under a lease renewed
@@ -156,25 +164,30 @@ class Worker:
             else:
                 outcome = {"result": result}
         self._lease = None
-        with self.ws.session() as session:
-            recorded = queue.finish(session, claim.job_id, claim.token, **outcome)
-        if not recorded:
+        if not finish(self.ws, claim, outcome, self._stop):
             log.warning("job %s: outcome not recorded, the claim was lost", claim.job_id)
         return True
 
     def _check_lease(self) -> None:
         if self._lease is not None and self._lease.lost.is_set():
-            raise JobStoppedError(LOST)
+            raise JobStoppedError(self._lease.reason)
+
+    def _require_lease(self) -> None:
+        """Before registering: a renewal the database confirms, or the job stops. The
+        registry's writes then finish well within the fresh lease."""
+        lease = self._lease
+        if lease is None or not lease.renew():
+            raise JobStoppedError(LOST if lease is None else lease.reason)
 
     def _set_progress(self, job_id: str, progress: float) -> None:
         self._check_lease()
         lease = self._lease
         if lease is None:
             return
-        with self.ws.session() as session:
+        with lease.held(), self.ws.session() as session:
             held = queue.set_progress(session, job_id, lease.claim.token, progress)
         if not held:
-            lease.lost.set()
+            lease.lose(LOST)
             raise JobStoppedError(LOST)
 
     def _progress(self, job_id: str) -> Callable[[RunIngest], Callable[[int], None]]:
@@ -229,6 +242,7 @@ class Worker:
 
     def _calibrate(self, job_id: str, job: CalibrateJob) -> dict[str, Any]:
         """Fit and register in the worker's thread: one run's stretch, seconds of work."""
+        self._require_lease()  # its registration comes within seconds of this
         return calibrate_model(self.ws, job.model, job.version, job.run_id, job.start_s, job.end_s)
 
     def _retrain(self, job_id: str, job: RetrainJob) -> dict[str, Any]:
@@ -284,17 +298,14 @@ class Worker:
         if message[0] != "done":
             raise JobStoppedError(death(child.exitcode))
         self._stop_if_cancelled(job_id)  # a cancel that came while the child finished
-        # A fresh lease before the registry's writes: they finish well within it, so a model is
-        # registered only by a worker that still holds the job.
-        if self._lease is not None and not self._lease.renew():
-            raise JobStoppedError(LOST)
+        self._require_lease()  # a model is registered only by a worker that holds the job
         return register(self.ws, dataset, version, message[1])
 
     def _stop_if_cancelled(self, job_id: str) -> None:
         if self._stop.is_set():  # the server is stopping: end the child now, not at exit
             raise JobStoppedError(queue.INTERRUPTED)
         self._check_lease()
-        with self.ws.reader() as session:
+        with self._lease.held() if self._lease else nullcontext(), self.ws.reader() as session:
             reason = queue.cancel_requested(session, job_id)
         if reason:
             raise JobStoppedError(reason)

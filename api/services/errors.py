@@ -16,7 +16,15 @@ from labeling.errors import (
     UnknownRunError,
     UnknownTokenError,
 )
-from trainer.errors import UnknownModelError
+from trainer.errors import RegistryUnavailableError, UnknownModelError
+
+
+class RoleError(AuthError):
+    """A known token whose role is below the one the request needs."""
+
+
+class UnknownFileError(BadInputError):
+    """No static file of the web UI, or no plot of a model version, by that name."""
 
 
 class UploadTooLargeError(BadInputError):
@@ -75,12 +83,14 @@ ERRORS: tuple[tuple[type[Exception], int, int], ...] = (
     (UnknownModelError, 404, 2),
     (UnknownJobError, 404, 2),
     (UnknownUploadError, 404, 2),
+    (UnknownFileError, 404, 2),
     (LabelConflictError, 409, 2),
     (NotCancellableError, 409, 2),
     (NoPredictionsError, 409, 2),
     (UploadOffsetError, 409, 2),
     (TusVersionError, 412, 2),
     (UploadContentTypeError, 415, 2),
+    (RoleError, 403, 2),
     (AuthError, 401, 2),
     (UploadTooLargeError, 413, 2),
     (CorruptTableError, 503, 1),  # a dataset error, but the store's fault, not the caller's
@@ -88,6 +98,7 @@ ERRORS: tuple[tuple[type[Exception], int, int], ...] = (
     # A used data dir without its database: restore the file; a new, empty one would hide it.
     (DatabaseMissingError, 503, 2),
     (DatabaseUnavailableError, 503, 1),  # busy past db_wait_s (with Retry-After)
+    (RegistryUnavailableError, 503, 1),  # MLflow unreachable or failing: never "no model"
 )
 
 

@@ -21,19 +21,26 @@ Progress = Callable[[float, str], None]
 
 
 def registry_for(settings: Settings) -> Registry:
+    """The registry the settings name, opened once per process (``open_registry``)."""
+    return _registry(*_where(settings))
+
+
+def open_registry(settings: Settings) -> Registry:
+    """The registry the settings name, opened now; the HTTP app keeps its own (deps)."""
+    return _open(*_where(settings))
+
+
+def _where(settings: Settings) -> tuple[str, Path, str]:
     uri = settings.mlflow_uri or f"sqlite:///{(settings.data_dir / 'mlflow.db').resolve()}"
-    return _registry(
-        uri, (settings.data_dir / "mlartifacts").resolve(), settings.resolved_database_url
-    )
+    return uri, (settings.data_dir / "mlartifacts").resolve(), settings.resolved_database_url
 
 
-@cache
-def _registry(uri: str, artifact_root: Path, database_url: str) -> Registry:
-    """One registry per tracking URI, opened once per process under the database's start-up
-    lock: opening MLflow's store runs MLflow's own migrations on a fresh store, and processes
-    doing that at once break it for good (``table … already exists``). Workers sharing the
-    database share that lock, so one initialises the store and the others find it ready; the
-    lock holds up no request (it is not the database's write lock)."""
+def _open(uri: str, artifact_root: Path, database_url: str) -> Registry:
+    """A registry opened under the database's start-up lock: opening MLflow's store runs
+    MLflow's own migrations on a fresh store, and processes doing that at once break it for
+    good (``table … already exists``). Workers sharing the database share that lock, so one
+    initialises the store and the others find it ready; the lock holds up no request (it is
+    not the database's write lock)."""
     from trainer.registry import Registry
 
     engine = make_engine(database_url, pool_size=1)
@@ -44,6 +51,9 @@ def _registry(uri: str, artifact_root: Path, database_url: str) -> Registry:
     finally:
         engine.dispose()
     return registry
+
+
+_registry = cache(_open)  # one per tracking URI and process
 
 
 def train_model(

@@ -29,3 +29,37 @@ def test_statuses_and_exit_codes() -> None:
     for err, status, code in cases:
         assert (status_for(err), exit_code(err)) == (status, code), err
     assert all(issubclass(e, BadInputError) for e in (DatasetError, TrainerError))
+
+
+def test_the_rows_added_for_roles_files_and_the_registry() -> None:
+    from api.services.errors import RoleError, UnknownFileError
+    from labeling.errors import AuthError
+    from trainer.errors import RegistryUnavailableError
+
+    cases = [
+        (RoleError("needs admin"), 403, 2),
+        (AuthError("unknown token"), 401, 2),
+        (UnknownFileError("no plot x"), 404, 2),
+        (RegistryUnavailableError("MLflow down"), 503, 1),
+    ]
+    for err, status, code in cases:
+        assert (status_for(err), exit_code(err)) == (status, code), err
+    # Not the caller's input: an unreachable registry must never read as "no model".
+    assert not issubclass(RegistryUnavailableError, BadInputError)
+
+
+def test_no_route_raises_an_http_exception_of_its_own() -> None:
+    """Every refusal goes through the table: HTTPException is named only by the handler
+    that answers the framework's own (no route, a body it cannot parse)."""
+    import re
+    from pathlib import Path
+
+    import api
+
+    root = Path(api.__file__).parent
+    named = [
+        str(path.relative_to(root))
+        for path in root.rglob("*.py")
+        if re.search(r"\bHTTPException\b", path.read_text())
+    ]
+    assert named == ["http/errors.py"]

@@ -22,7 +22,7 @@ import numpy as np
 from fastapi import APIRouter, WebSocket, WebSocketDisconnect
 
 from dataset.errors import BadInputError
-from labeling import AuthError, authenticate, has_role
+from labeling import authenticate, has_role
 
 from ...services.detect import Detector, Model, Step, load_model
 from ...services.detect_stream import (
@@ -33,7 +33,7 @@ from ...services.detect_stream import (
     decode_frame,
 )
 from ...services.detect_stream import decisions_message as decisions
-from ...services.errors import one_line, status_for
+from ...services.errors import RoleError, one_line, status_for
 from ...services.workspace import Workspace
 
 router = APIRouter(tags=["models"])
@@ -57,9 +57,11 @@ async def detect_stream(
     try:
         model = await anyio.to_thread.run_sync(_admit, ws, secret, name, version, policy)
         batcher = _batcher(websocket, model)
-    except BadInputError as err:
-        code = 4403 if isinstance(err, RoleError) else 4000 + (status_for(err) or 422)
-        return await websocket.close(code, _reason(err))
+    except Exception as err:  # closed with 4000 + the table's status: 4401, 4403, 4404, 4503
+        status = status_for(err)
+        if status is None:
+            raise
+        return await websocket.close(4000 + status, _reason(err))
     await websocket.send_text(json.dumps(_ready(model)))
     await Connection(websocket, model, batcher).serve()
 
@@ -72,10 +74,6 @@ def _admit(ws: Workspace, secret: str | None, name: str, version: str, policy: s
     if not has_role(token, ROLE):
         raise RoleError(f"this needs the {ROLE} role; the token has {token.role}")
     return load_model(ws, f"{name}@{version}", Policy.parse(policy) if policy else None)
-
-
-class RoleError(AuthError):
-    """A token below the role a socket needs (closed with 4403)."""
 
 
 def _batcher(websocket: WebSocket, model: Model) -> Batcher:

@@ -1,10 +1,13 @@
-"""Training jobs and the model registry: versions, metrics, lineage, the artifact, predictions."""
+"""Training jobs and the model registry: versions, metrics, lineage, the artifact, predictions.
+
+Thin: each route hands the app's registry (``RegistryDep``) to ``api.services.models``, which
+does the MLflow and torch work."""
 
 from __future__ import annotations
 
 from typing import Annotated, Any, Literal
 
-from fastapi import APIRouter, HTTPException, Query, Request
+from fastapi import APIRouter, Query, Request
 from fastapi.responses import FileResponse
 from starlette.concurrency import run_in_threadpool
 
@@ -13,10 +16,9 @@ from labeling import require_run
 
 from ...jobs import queue
 from ...jobs.requests import RECIPE, CalibrateJob, TrainJob
+from ...services import models
 from ...services.predictions import run_predictions
-from ...services.training import registry_for
-from ...services.workspace import Workspace
-from ..deps import Admin, SessionDep, Viewer, WorkspaceDep
+from ..deps import Admin, RegistryDep, SessionDep, Viewer, WorkspaceDep
 from ..payloads import ARROW_TYPE, predict_windows, window_array
 from ..schemas import (
     INT64_MAX,
@@ -49,31 +51,21 @@ def create_training_job(
     return JobAccepted(job_id=queue.enqueue(session, job).id)
 
 
-def _registry(ws):  # type: ignore[no-untyped-def]
-    return registry_for(ws.settings)
-
-
 @router.get("/models", response_model=list[str])
-def list_models(ws: WorkspaceDep, _: Viewer) -> list[str]:
-    return sorted(m.name for m in _registry(ws).client.search_registered_models())
+def list_models(_: Viewer, registry: RegistryDep) -> list[str]:
+    return models.model_names(registry)
 
 
 @router.get(
     "/models/{name}/versions", response_model=list[ModelVersionPublic], responses=errors(404)
 )
-def list_model_versions(name: PathName, ws: WorkspaceDep, _: Viewer) -> list[dict[str, Any]]:
-    rows = _registry(ws).versions(name)
-    if not rows:
-        raise HTTPException(404, f"no model {name}")
-    return rows
+def list_model_versions(name: PathName, _: Viewer, registry: RegistryDep) -> list[dict[str, Any]]:
+    return models.model_versions(registry, name)
 
 
 @router.get("/models/{name}/champion", response_model=ModelVersionPublic, responses=errors(404))
-def get_champion(name: PathName, ws: WorkspaceDep, _: Viewer) -> dict[str, Any]:
-    for row in _registry(ws).versions(name):
-        if row["champion"]:
-            return row
-    raise HTTPException(404, f"model {name} has no champion")
+def get_champion(name: PathName, _: Viewer, registry: RegistryDep) -> dict[str, Any]:
+    return models.champion_version(registry, name)
 
 
 @router.get(
@@ -91,11 +83,11 @@ def get_champion(name: PathName, ws: WorkspaceDep, _: Viewer) -> dict[str, Any]:
 def get_artifact(
     name: PathName,
     version: int,
-    ws: WorkspaceDep,
     _: Viewer,
+    registry: RegistryDep,
     format: Literal["torchscript", "onnx"] = "torchscript",
 ) -> FileResponse:
-    path = _registry(ws).artifact(name, version, format)
+    path = models.artifact_file(registry, name, version, format)
     suffix = ".onnx" if format == "onnx" else ".pt"
     return FileResponse(
         path, media_type="application/octet-stream", filename=f"{name}-v{version}{suffix}"
@@ -119,8 +111,8 @@ def get_artifact(
 async def predict(
     name: PathName,
     request: Request,
-    ws: WorkspaceDep,
     _: Viewer,
+    registry: RegistryDep,
     version: Annotated[
         int | None, Query(description="with an Arrow body; default: champion")
     ] = None,
@@ -129,31 +121,12 @@ async def predict(
     JSON ``{"windows": [...], "version"}``, or an Arrow IPC stream with a ``features`` column."""
     kind = request.headers.get("content-type", "application/json").split(";")[0].strip()
     data = await request.body()  # bounded by BodyLimit: PREDICT_BODY_LIMIT_BYTES
-    return await run_in_threadpool(_predict, ws, name, predict_windows(data, kind, version))
+    body = predict_windows(data, kind, version)
 
+    def scored() -> dict[str, Any]:  # in a thread: the array and the model are CPU work
+        return models.predict(registry, name, body.version, window_array(body.windows))
 
-def _predict(ws: Workspace, name: str, body: PredictRequest) -> Prediction:
-    from trainer.evaluate import predict as run_model
-    from trainer.export import load
-    from trainer.registry import ModelRef
-
-    x = window_array(body.windows)
-    registry = _registry(ws)
-    number, _mv = registry.version(
-        ModelRef(name, body.version, None if body.version else "champion")
-    )
-    module, meta = load(registry.artifact(name, number))
-    probs, _ = run_model(module, x.reshape(-1, 28, 28))
-    return Prediction(
-        model=name,
-        version=number,
-        classes=meta["classes"],
-        probabilities=probs.round(6).tolist(),
-        predicted=[meta["classes"][i] for i in probs.argmax(axis=1)],
-    )
-
-
-PLOTS = ("confusion_matrix.png", "embedding_pca.png", "training_curves.png")
+    return Prediction(**await run_in_threadpool(scored))
 
 
 @router.get(
@@ -163,11 +136,10 @@ PLOTS = ("confusion_matrix.png", "embedding_pca.png", "training_curves.png")
     | {200: {"content": {"image/png": {}}, "description": "A plot of the version (PNG)"}},
 )
 def get_plot(
-    name: PathName, version: int, plot: PathName, ws: WorkspaceDep, _: Viewer
+    name: PathName, version: int, plot: PathName, _: Viewer, registry: RegistryDep
 ) -> FileResponse:
-    if plot not in PLOTS:
-        raise HTTPException(404, f"no plot {plot}; plots are {', '.join(PLOTS)}")
-    return FileResponse(_registry(ws).plot(name, version, plot), media_type="image/png")
+    path = models.plot_file(registry, name, version, plot)
+    return FileResponse(path, media_type="image/png")
 
 
 @router.get("/runs/{run_id}/predictions", response_model=RunPredictions, responses=errors(404))
@@ -199,20 +171,17 @@ def create_calibration(
     name: PathName,
     version: int,
     body: CalibrationRequest,
-    ws: WorkspaceDep,
-    session: SessionDep,
     _: Admin,
+    registry: RegistryDep,  # opened before the write turn is taken, not while holding it
+    session: SessionDep,
 ) -> JobAccepted:
     """Calibrate a version for a new robot in a background job: a new version, not promoted.
 
     An unknown version or run, or a stretch too short, is refused now; a stretch outside the
     run or holding contact or motion fails the job, with the reason.
     """
-    from trainer.calibration import check_span
-    from trainer.registry import ModelRef
-
-    _registry(ws).version(ModelRef(name, version))
-    require_run(session, body.run_id)
-    check_span(body.start_s, body.end_s)
+    models.check_calibration(
+        registry, session, name, version, body.run_id, body.start_s, body.end_s
+    )
     job = CalibrateJob(name, version, body.run_id, body.start_s, body.end_s)
     return JobAccepted(job_id=queue.enqueue(session, job).id)

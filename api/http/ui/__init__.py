@@ -14,10 +14,12 @@ from pathlib import Path
 
 import fastapi_offline
 import plotly
-from fastapi import APIRouter, HTTPException
+from fastapi import APIRouter
 from fastapi.responses import FileResponse, JSONResponse
 from starlette.datastructures import MutableHeaders
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
+
+from ...services.errors import UnknownFileError
 
 STATIC = Path(__file__).with_name("static")
 SWAGGER = Path(fastapi_offline.__file__).with_name("static")
@@ -103,5 +105,5 @@ def static(name: str) -> FileResponse:
         return FileResponse(VENDORED[name], media_type=TYPES[Path(name).suffix])
     path = STATIC / name
     if "/" in name or path.suffix not in TYPES or not path.is_file():
-        raise HTTPException(404, f"no static file {name}")
+        raise UnknownFileError(f"no static file {name}")
     return FileResponse(path, media_type=TYPES[path.suffix])
