@@ -4,10 +4,10 @@ model registry."""
 from __future__ import annotations
 
 import threading
-from collections.abc import AsyncIterator
+from collections.abc import AsyncIterator, Callable
 from contextlib import AbstractContextManager, asynccontextmanager
 from functools import partial
-from typing import Annotated
+from typing import Annotated, Any
 
 import anyio
 from fastapi import Depends, Request
@@ -108,17 +108,21 @@ Admin = Annotated[Token, require("admin")]
 _opening = threading.Lock()
 
 
-def get_registry(request: Request, ws: WorkspaceDep, _: CurrentToken) -> Registry:
-    """The app's model registry, opened from its workspace's settings on the first request
-    that needs it and kept on the app. An open that fails (MLflow unreachable: a 503) keeps
-    nothing, so the next request tries again. The token is checked first: a bad one is a 401
-    whatever MLflow's state."""
-    state = request.app.state
+def get_registry(request: Request) -> Callable[[], Registry]:
+    """The app's model registry, as a function that opens it on its first call and keeps it
+    on the app, opened from the workspace's settings. Called in the route, so only a request
+    that passed validation and its token check opens it (FastAPI runs dependencies even for a
+    request it then refuses). An open that fails (MLflow unreachable: a 503) keeps nothing,
+    so the next request tries again."""
+    return partial(_registry_of, request.app.state)
+
+
+def _registry_of(state: Any) -> Registry:  # the app's Starlette State
     with _opening:  # one open per app, not one per concurrent first request
         if getattr(state, "registry", None) is None:
-            state.registry = open_registry(ws.settings)
+            state.registry = open_registry(state.workspace.settings)
         registry: Registry = state.registry
     return registry
 
 
-RegistryDep = Annotated[Registry, Depends(get_registry)]  # MLflow loads when first opened
+RegistryDep = Annotated[Callable[[], Registry], Depends(get_registry)]

@@ -1,5 +1,6 @@
 """The background worker: two threads (lanes) that run queued jobs, one at a time each: one
 runs what users asked for, the other the automatic retrains, so neither waits for the other.
+A third thread runs the periodic sweeps (``Worker.sweeps``: lapsed leases), whatever the lanes run.
 
 Training (``train``, ``retrain``, and the champion's re-scoring for the gate) runs in a child
 process started with ``spawn``: the child gets the job's parameters and the settings, never
@@ -117,7 +118,8 @@ class Worker:
                 try:
                     sweep()
                 except Exception:  # a failed sweep must not stop the worker; the next retries
-                    log.error("sweep %s failed:\n%s", sweep.__name__, traceback.format_exc())
+                    name = getattr(sweep, "__name__", repr(sweep))
+                    log.error("sweep %s failed:\n%s", name, traceback.format_exc())
 
     def _check_retrain(self) -> None:
         """Evaluate the retrain policy every ``check_every_s`` seconds."""

@@ -1,7 +1,7 @@
 """Training jobs and the model registry: versions, metrics, lineage, the artifact, predictions.
 
-Thin: each route hands the app's registry (``RegistryDep``) to ``api.services.models``, which
-does the MLflow and torch work."""
+Thin: each route hands the app's registry (``RegistryDep``, opened on first use) to
+``api.services.models``, which does the MLflow and torch work."""
 
 from __future__ import annotations
 
@@ -53,19 +53,19 @@ def create_training_job(
 
 @router.get("/models", response_model=list[str])
 def list_models(_: Viewer, registry: RegistryDep) -> list[str]:
-    return models.model_names(registry)
+    return models.model_names(registry())
 
 
 @router.get(
     "/models/{name}/versions", response_model=list[ModelVersionPublic], responses=errors(404)
 )
 def list_model_versions(name: PathName, _: Viewer, registry: RegistryDep) -> list[dict[str, Any]]:
-    return models.model_versions(registry, name)
+    return models.model_versions(registry(), name)
 
 
 @router.get("/models/{name}/champion", response_model=ModelVersionPublic, responses=errors(404))
 def get_champion(name: PathName, _: Viewer, registry: RegistryDep) -> dict[str, Any]:
-    return models.champion_version(registry, name)
+    return models.champion_version(registry(), name)
 
 
 @router.get(
@@ -87,7 +87,7 @@ def get_artifact(
     registry: RegistryDep,
     format: Literal["torchscript", "onnx"] = "torchscript",
 ) -> FileResponse:
-    path = models.artifact_file(registry, name, version, format)
+    path = models.artifact_file(registry(), name, version, format)
     suffix = ".onnx" if format == "onnx" else ".pt"
     return FileResponse(
         path, media_type="application/octet-stream", filename=f"{name}-v{version}{suffix}"
@@ -124,7 +124,7 @@ async def predict(
     body = predict_windows(data, kind, version)
 
     def scored() -> dict[str, Any]:  # in a thread: the array and the model are CPU work
-        return models.predict(registry, name, body.version, window_array(body.windows))
+        return models.predict(registry(), name, body.version, window_array(body.windows))
 
     return Prediction(**await run_in_threadpool(scored))
 
@@ -138,7 +138,7 @@ async def predict(
 def get_plot(
     name: PathName, version: int, plot: PathName, _: Viewer, registry: RegistryDep
 ) -> FileResponse:
-    path = models.plot_file(registry, name, version, plot)
+    path = models.plot_file(registry(), name, version, plot)
     return FileResponse(path, media_type="image/png")
 
 
@@ -171,9 +171,9 @@ def create_calibration(
     name: PathName,
     version: int,
     body: CalibrationRequest,
-    _: Admin,
-    registry: RegistryDep,  # opened before the write turn is taken, not while holding it
     session: SessionDep,
+    _: Admin,
+    registry: RegistryDep,
 ) -> JobAccepted:
     """Calibrate a version for a new robot in a background job: a new version, not promoted.
 
@@ -181,7 +181,7 @@ def create_calibration(
     run or holding contact or motion fails the job, with the reason.
     """
     models.check_calibration(
-        registry, session, name, version, body.run_id, body.start_s, body.end_s
+        registry(), session, name, version, body.run_id, body.start_s, body.end_s
     )
     job = CalibrateJob(name, version, body.run_id, body.start_s, body.end_s)
     return JobAccepted(job_id=queue.enqueue(session, job).id)
