@@ -28,15 +28,17 @@ def predict(
 
 
 def macro_f1(y_true: np.ndarray, y_pred: np.ndarray) -> float:
-    """Mean F1 over the classes that occur in either labels or predictions (sklearn's
-    ``f1_score(average="macro")``): the selection score, blind to class imbalance."""
+    """Mean F1 over the classes that occur in either labels or predictions: the selection
+    score, blind to class imbalance. A class absent from both (a fold without collisions)
+    counts for nothing, and no classes at all score 0."""
+    from sklearn.metrics import f1_score  # here: scikit-learn takes seconds to import
+
     present = np.union1d(y_true, y_pred)
-    scores = []
-    for c in present:
-        tp = int(np.sum((y_true == c) & (y_pred == c)))
-        denominator = int(np.sum(y_true == c) + np.sum(y_pred == c))
-        scores.append(2 * tp / denominator if denominator else 0.0)
-    return float(np.mean(scores)) if scores else 0.0
+    if not len(present):
+        return 0.0
+    # labels= spelled out: the classes scored are these, whatever sklearn's default becomes; a
+    # class only predicted has F1 0 (its recall is 0/0), as zero_division says.
+    return float(f1_score(y_true, y_pred, labels=present, average="macro", zero_division=0.0))
 
 
 def knn_predict(

@@ -67,6 +67,16 @@ def test_macro_f1_against_its_definition():
     assert macro_f1(y_true, y_pred) == pytest.approx((4 / 5 + 1 / 2 + 2 / 3) / 3)
 
 
+def test_macro_f1_scores_only_the_classes_a_fold_has():
+    """A fold without collisions (class 2) averages over the classes it holds; a class only
+    predicted scores 0 and counts; no windows at all score 0."""
+    y_true = np.array([0, 0, 1, 1])
+    assert macro_f1(y_true, np.array([0, 0, 1, 1])) == 1.0  # not 2/3: class 2 is not there
+    # class 0: tp 1, 2 true, 1 predicted → 2/3; class 1: 2/2 → 1; class 2: predicted only → 0
+    assert macro_f1(y_true, np.array([0, 2, 1, 1])) == pytest.approx((2 / 3 + 1 + 0) / 3)
+    assert macro_f1(np.array([], dtype=int), np.array([], dtype=int)) == 0.0
+
+
 class LargestTensor(TorchDispatchMode):
     """Records the largest tensor any torch operation allocates while the mode is on (views
     and ``from_numpy``'s wrapping of the caller's array allocate nothing and are skipped)."""
