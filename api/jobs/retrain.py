@@ -101,13 +101,25 @@ def _aware(t: datetime) -> datetime:
     return t if t.tzinfo else t.replace(tzinfo=UTC)  # SQLite returns naive UTC times
 
 
-def _backoffs(session: Session) -> dict[int, dict[str, Any]]:
+def _events(session: Session) -> list[tuple[RetrainEvent, Job | None]]:
+    """Every retrain event with its job, oldest first, read in one statement. On PostgreSQL
+    each statement of a session sees the latest commits: a row's state and its backoff read
+    apart could disagree (a job failing between the two reads showed as failed, no backoff)."""
+    rows = session.execute(
+        select(RetrainEvent, Job)
+        .outerjoin(Job, Job.id == RetrainEvent.job_id)
+        .order_by(RetrainEvent.id)
+        .execution_options(populate_existing=True)  # this read's state, not one held before
+    )
+    return [(event, job) for event, job in rows]
+
+
+def _backoffs(events: list[tuple[RetrainEvent, Job | None]]) -> dict[int, dict[str, Any]]:
     """Per event id of a failed retrain: its place in its revision's run of failures and the
     earliest time the next retry on that revision may start."""
     out: dict[int, dict[str, Any]] = {}
     streak: dict[int, int] = {}
-    for event in session.scalars(select(RetrainEvent).order_by(RetrainEvent.id)):
-        job = session.get(Job, event.job_id)
+    for event, job in events:
         if job is None or job.state != "failed":
             streak[event.label_revision] = 0
             continue
@@ -151,7 +163,7 @@ def evaluate_trigger(ws: Workspace, now: datetime | None = None) -> RetrainEvent
             return None
         revision = latest_revision(session)
         if last is not None and last.label_revision == revision:
-            backoff = _backoffs(session).get(last.id)
+            backoff = _backoffs(_events(session)).get(last.id)
             if backoff is not None and now < backoff["retry_after"]:
                 return None
         baseline = _baseline_revision(ws, session, policy["target"])
@@ -182,9 +194,9 @@ def evaluate_trigger(ws: Workspace, now: datetime | None = None) -> RetrainEvent
 
 def history(session: Session) -> list[dict[str, Any]]:
     rows = []
-    backoffs = _backoffs(session)
-    for event in session.scalars(select(RetrainEvent).order_by(RetrainEvent.id)).all():
-        job = session.get(Job, event.job_id)
+    events = _events(session)  # once: each row's state and backoff from the same read
+    backoffs = _backoffs(events)
+    for event, job in events:
         backoff = backoffs.get(event.id, {})
         result = job.result if job else None
         rows.append(

@@ -9,22 +9,26 @@ from pathlib import Path
 
 import httpx
 import pytest
+from sqlalchemy import event
 
-from api.jobs.retrain import evaluate_trigger
+from api.jobs import queue
+from api.jobs.requests import RetrainJob
+from api.jobs.retrain import evaluate_trigger, history
 from api.services.ingest import ingest_path
 from api.services.workspace import Workspace
 from ingest.simulate import simulate_run, write_log
 from labeling import import_labels
+from labeling.models import RetrainEvent
 
 
-def wait_for(check, timeout: float = 180.0):
+def wait_for(check, what: str, timeout: float = 180.0):
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         value = check()
         if value:
             return value
         time.sleep(0.25)
-    raise AssertionError("timed out")
+    raise AssertionError(f"{what}: not within {timeout:.0f} s")
 
 
 def test_labels_arriving_retrain_and_promote_only_better_models(live_server, tmp_path: Path):
@@ -52,7 +56,8 @@ def test_labels_arriving_retrain_and_promote_only_better_models(live_server, tmp
         with path.open("rb") as f:
             job_id = api.post("/runs", files={"file": (path.name, f)}).json()["job_id"]
         job = wait_for(
-            lambda: (j := api.get(f"/jobs/{job_id}").json())["state"] == "succeeded" and j
+            lambda: (j := api.get(f"/jobs/{job_id}").json())["state"] == "succeeded" and j,
+            f"ingest job {job_id} succeeded",
         )
         run_id = job["result"]["run_ids"][0]
         for item in sim.truth:
@@ -64,11 +69,13 @@ def test_labels_arriving_retrain_and_promote_only_better_models(live_server, tmp
     api.put("/retrain/policy", json={"enabled": True})
     # No training request: the worker notices the labelled windows and retrains.
     champion = wait_for(
-        lambda: (r := api.get("/models/contact-3class/champion")).status_code == 200 and r.json()
+        lambda: (r := api.get("/models/contact-3class/champion")).status_code == 200 and r.json(),
+        "a champion of contact-3class",
     )
     assert champion["version"] == 1
     (first,) = wait_for(
-        lambda: [e for e in api.get("/retrain/history").json() if e["state"] == "succeeded"]
+        lambda: [e for e in api.get("/retrain/history").json() if e["state"] == "succeeded"],
+        "a succeeded retrain",
     )
     assert "newly labelled windows" in first["reason"] and first["new_windows"] >= 100
     assert first["result"]["promoted"] and first["result"]["dataset"] == "auto"
@@ -81,7 +88,8 @@ def test_labels_arriving_retrain_and_promote_only_better_models(live_server, tmp
             )
             >= 2
             and done
-        )
+        ),
+        "a second succeeded retrain",
     )
     second = events[1]["result"]
     assert second["dataset_version"] == 2 and second["version"] == 2
@@ -127,7 +135,7 @@ def test_a_failing_retrain_backs_off_and_says_so(live_server, api_settings, tmp_
     def failed() -> list[dict]:
         return [e for e in api.get("/retrain/history").json() if e["state"] == "failed"]
 
-    (first,) = wait_for(failed)
+    (first,) = wait_for(failed, "a failed retrain")
     assert first["error"] == (
         "auto@1 has no test windows: build it from more runs (or with the random split)"
     )
@@ -141,10 +149,45 @@ def test_a_failing_retrain_backs_off_and_says_so(live_server, api_settings, tmp_
     assert len(api.get("/retrain/history").json()) == 1
     # ...and once it has come, it retries; a second failure doubles the wait.
     assert evaluate_trigger(ws, now=retry_after + timedelta(seconds=1)) is not None
-    second = wait_for(lambda: len(rows := failed()) == 2 and rows[1])
+    second = wait_for(lambda: len(rows := failed()) == 2 and rows[1], "a second failed retrain")
     assert second["label_revision"] == revision
     assert second["backoff"] == (
         f"failure 2 in a row on label revision {revision}: the next retry on it waits 120 s"
     )
     api.put("/retrain/policy", json={"enabled": False})
+    ws.close()
+
+
+def test_the_history_reads_a_row_s_state_and_its_backoff_together(api_settings):
+    """A retrain whose job fails while the history is being read shows as it was when read:
+    running, without a backoff. (On PostgreSQL each statement sees the latest commits: read
+    twice, the job showed as failed without the backoff its failure sets.)"""
+    ws = Workspace(api_settings)
+    with ws.session() as session:
+        job = queue.enqueue(session, RetrainJob("auto", 1))
+        session.add(RetrainEvent(reason="test", new_windows=60, label_revision=1, job_id=job.id))
+    with ws.session() as session:
+        claim = queue.claim_next(session, "a worker", lease_s=60)
+    assert claim is not None and claim.job_id == job.id
+    failed: list[str] = []
+
+    def fail_after_the_first_read_of_jobs(conn, cursor, statement, *_) -> None:
+        if failed or " jobs" not in statement:
+            return
+        failed.append(statement)
+        with ws.session() as other:  # another connection: committed before history goes on
+            assert queue.finish(other, claim.job_id, claim.token, error="out of memory")
+
+    event.listen(ws.engine, "after_cursor_execute", fail_after_the_first_read_of_jobs)
+    try:
+        with ws.reader() as session:
+            (row,) = history(session)
+    finally:
+        event.remove(ws.engine, "after_cursor_execute", fail_after_the_first_read_of_jobs)
+    assert failed, "history never read the jobs table"
+    assert (row["state"], row["backoff"]) == ("running", None)
+    with ws.reader() as session:
+        (row,) = history(session)
+    assert (row["state"], row["error"]) == ("failed", "out of memory")
+    assert row["backoff"] == "failure 1 in a row on label revision 1: the next retry on it waits 60 s"
     ws.close()
