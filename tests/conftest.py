@@ -3,7 +3,10 @@
 from __future__ import annotations
 
 import json
+import logging
 import os
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import pytest
@@ -196,35 +199,93 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-@pytest.fixture
-def live_server(api_settings: Settings):
-    """contactlab's app under a real uvicorn server on 127.0.0.1, in a thread."""
+# A healthy start takes seconds; a loaded 2-core machine may need tens of them.
+SERVER_START_S = 120.0
+
+
+class _ServerLog(logging.Handler):
+    """What a server in a thread logs (its stderr, were it a process of its own)."""
+
+    def __init__(self) -> None:
+        super().__init__(logging.WARNING)
+        self.lines: list[str] = []
+        self.setFormatter(logging.Formatter("%(levelname)s %(name)s: %(message)s"))
+
+    def emit(self, record: logging.LogRecord) -> None:
+        self.lines.append(self.format(record))
+
+
+@contextmanager
+def serving(app) -> Iterator[int]:
+    """``app`` under a real uvicorn server on 127.0.0.1, in a thread: yields its port once it
+    has started (lifespan done, socket bound) and answers /api/v1/health. A server that stops
+    or does not answer within SERVER_START_S fails the test with what it logged and raised;
+    one that stops before the test ends fails it at teardown."""
     import threading
     import time
+    import traceback
 
     import httpx
     import uvicorn
 
+    port = free_port()
+    server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning"))
+    log, raised = _ServerLog(), []
+    loggers = [logging.getLogger("uvicorn"), logging.getLogger()]  # uvicorn's do not propagate
+
+    def run() -> None:
+        try:
+            server.run()
+        except BaseException:  # uvicorn exits (SystemExit) when it cannot bind or start
+            raised.append(traceback.format_exc())
+
+    def what_it_said() -> str:
+        return "\n".join(log.lines + raised) or "(it logged nothing)"
+
+    for logger in loggers:
+        logger.addHandler(log)
+    thread = threading.Thread(target=run, daemon=True, name=f"uvicorn-{port}")
+    thread.start()
+    try:
+        deadline, last = time.monotonic() + SERVER_START_S, "no answer"
+        while True:
+            if not thread.is_alive():
+                pytest.fail(
+                    f"the server stopped before it answered:\n{what_it_said()}", pytrace=False
+                )
+            if server.started:
+                try:
+                    health = httpx.get(f"http://127.0.0.1:{port}/api/v1/health", timeout=10)
+                    if health.status_code == 200:
+                        break
+                    last = f"{health.status_code} {health.text[:200]}"
+                except httpx.TransportError as err:
+                    last = repr(err)
+            if time.monotonic() > deadline:
+                pytest.fail(
+                    f"the server did not answer /api/v1/health within {SERVER_START_S:.0f} s"
+                    f" (last: {last}):\n{what_it_said()}",
+                    pytrace=False,
+                )
+            time.sleep(0.05)
+        yield port
+        if not thread.is_alive():
+            pytest.fail(f"the server stopped during the test:\n{what_it_said()}", pytrace=False)
+    finally:
+        server.should_exit = True
+        thread.join(timeout=20)
+        for logger in loggers:
+            logger.removeHandler(log)
+
+
+@pytest.fixture
+def live_server(api_settings: Settings):
+    """contactlab's app under a real uvicorn server on 127.0.0.1, in a thread."""
     from api.http.app import create_app
 
     tokens = make_tokens(api_settings)
-    port = free_port()
-    server = uvicorn.Server(
-        uvicorn.Config(create_app(api_settings), host="127.0.0.1", port=port, log_level="warning")
-    )
-    thread = threading.Thread(target=server.run, daemon=True)
-    thread.start()
-    base = f"http://127.0.0.1:{port}"
-    deadline = time.monotonic() + 20
-    while time.monotonic() < deadline:
-        try:
-            if httpx.get(f"{base}/api/v1/health").status_code == 200:
-                break
-        except httpx.TransportError:
-            time.sleep(0.05)
-    yield base, tokens
-    server.should_exit = True
-    thread.join(timeout=20)
+    with serving(create_app(api_settings)) as port:
+        yield f"http://127.0.0.1:{port}", tokens
 
 
 @pytest.fixture(scope="session")

@@ -8,44 +8,53 @@ import signal
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import httpx
 from deltalake import DeltaTable
 
 from ingest.simulate import simulate_run, write_log
-from tests.conftest import free_port, make_tokens
+from tests.conftest import SERVER_START_S, free_port, make_tokens
+
+# A job's every step here takes seconds; a loaded machine may need minutes.
+JOB_S = 300.0
 
 
-def start_server(settings, port: int) -> subprocess.Popen:
+def start_server(settings, port: int, stderr: Path) -> subprocess.Popen:
+    """``contactlab serve`` in a process of its own, once it answers; one that exits or does
+    not answer in time fails the test with the end of its stderr."""
     # Short leases: the killed server's job lapses in seconds rather than a minute.
     env = dict(os.environ, CONTACTLAB_JOB_LEASE_S="2", CONTACTLAB_JOB_HEARTBEAT_S="0.5")
     if settings.database_url:
         env["CONTACTLAB_DATABASE_URL"] = settings.database_url
-    proc = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "api",
-            "serve",
-            "--data-dir",
-            str(settings.data_dir),
-            "--port",
-            str(port),
-        ],
-        env=env,
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.DEVNULL,
-    )
-    deadline = time.monotonic() + 30
-    while time.monotonic() < deadline:
+    command = ["serve", "--data-dir", str(settings.data_dir), "--port", str(port)]
+    with stderr.open("ab") as err:
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "api", *command], env=env, stdout=subprocess.DEVNULL, stderr=err
+        )
+    deadline = time.monotonic() + SERVER_START_S
+    while proc.poll() is None and time.monotonic() < deadline:
         try:
             if httpx.get(f"http://127.0.0.1:{port}/api/v1/health").status_code == 200:
                 return proc
         except httpx.TransportError:
-            time.sleep(0.05)
+            pass
+        time.sleep(0.05)
     proc.kill()
-    raise AssertionError("server did not start")
+    said = stderr.read_text(errors="replace")[-3000:]
+    raise AssertionError(f"the server (exit {proc.wait()}) did not answer in time:\n{said}")
+
+
+def poll(read: Callable[[], Any], until: Callable[[Any], bool], what: str) -> Any:
+    """``read()`` again and again until ``until`` holds of it; JOB_S at most."""
+    deadline = time.monotonic() + JOB_S
+    while not until(value := read()):
+        if time.monotonic() > deadline:
+            raise AssertionError(f"{what}: not within {JOB_S:.0f} s; last seen {value}")
+        time.sleep(0.05)
+    return value
 
 
 def test_kill_during_ingest_then_restart(api_settings, tmp_path: Path):
@@ -57,30 +66,34 @@ def test_kill_during_ingest_then_restart(api_settings, tmp_path: Path):
     headers = {"Authorization": f"Bearer {token}"}
     port = free_port()
     base = f"http://127.0.0.1:{port}/api/v1"
-    server = start_server(api_settings, port)
+
+    def job(job_id: str) -> dict:
+        return httpx.get(f"{base}/jobs/{job_id}", headers=headers).json()
+
+    stderr = tmp_path / "server.stderr"
+    server = start_server(api_settings, port, stderr)
     try:
         with archive.open("rb") as f:
             job_id = httpx.post(
                 f"{base}/runs", headers=headers, files={"file": ("long.tar", f)}, timeout=60
             ).json()["job_id"]
-        while httpx.get(f"{base}/jobs/{job_id}", headers=headers).json()["state"] == "queued":
-            time.sleep(0.005)
+        started = poll(lambda: job(job_id), lambda j: j["state"] != "queued", "the ingest started")
         server.send_signal(signal.SIGKILL)  # mid-ingest: the worker is decoding
         server.wait()
     finally:
         server.kill()
+    # Killed a second of decoding before its one commit: the ingest committed nothing, so the
+    # windows table (created by the first commit) does not exist.
+    assert started["state"] == "running", started
     windows = api_settings.layout.windows_table
-    assert not (windows / "_delta_log").exists() or DeltaTable(str(windows)).version() is None
+    assert not (windows / "_delta_log").exists(), list((windows / "_delta_log").iterdir())
     (api_settings.layout.logs_dir / ".incoming-leftover").write_bytes(b"half an upload")
 
-    server = start_server(api_settings, port)
+    server = start_server(api_settings, port, stderr)
     try:
         # Its lease lapses, and the new server's worker fails it with the reason.
-        while (job := httpx.get(f"{base}/jobs/{job_id}", headers=headers).json())["state"] == (
-            "running"
-        ):
-            time.sleep(0.05)
-        assert job["state"] == "failed" and "stopped renewing its lease" in job["error"]
+        lapsed = poll(lambda: job(job_id), lambda j: j["state"] != "running", "the lease lapsed")
+        assert lapsed["state"] == "failed" and "stopped renewing its lease" in lapsed["error"]
         assert httpx.get(f"{base}/runs", headers=headers).json() == []
         assert not (api_settings.layout.logs_dir / ".incoming-leftover").exists()
         with archive.open("rb") as f:  # the same upload again: a new job, which now succeeds
@@ -88,14 +101,21 @@ def test_kill_during_ingest_then_restart(api_settings, tmp_path: Path):
                 f"{base}/runs", headers=headers, files={"file": ("long.tar", f)}, timeout=60
             ).json()["job_id"]
         assert retry != job_id
-        while (state := httpx.get(f"{base}/jobs/{retry}", headers=headers).json())["state"] in (
-            "queued",
-            "running",
-        ):
-            time.sleep(0.05)
-        assert state["state"] == "succeeded"
+        done = poll(
+            lambda: job(retry),
+            lambda j: j["state"] not in ("queued", "running"),
+            f"the retried ingest {retry} finished",
+        )
+        assert done["state"] == "succeeded", done
         (run,) = httpx.get(f"{base}/runs", headers=headers).json()
         assert run["windows"] > 0
     finally:
         server.send_signal(signal.SIGTERM)
         server.wait(timeout=30)
+    # The killed writer's data files were removed, not committed: the table holds the retry's
+    # windows once, and no file that its log does not name.
+    table = DeltaTable(str(windows))
+    assert table.to_pyarrow_dataset().count_rows() == run["windows"]
+    named = {os.path.normpath(uri.removeprefix("file://")) for uri in table.file_uris()}
+    data = [p for p in windows.rglob("*.parquet") if "_delta_log" not in p.parts]
+    assert {os.path.normpath(p.absolute()) for p in data} == named

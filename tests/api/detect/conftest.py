@@ -60,28 +60,9 @@ def served_ws(served: Served):
 @pytest.fixture(scope="session")
 def live(served: Served):
     """The app on the served data dir under uvicorn on 127.0.0.1: (ws base URL, tokens)."""
-    import threading
-    import time
-
-    import httpx
-    import uvicorn
-
     from api.http.app import create_app
-    from tests.conftest import free_port, make_tokens
+    from tests.conftest import make_tokens, serving
 
     tokens = make_tokens(served.settings)
-    port = free_port()
-    app = create_app(served.settings, run_worker=False)
-    server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning"))
-    thread = threading.Thread(target=server.run, daemon=True)
-    thread.start()
-    deadline = time.monotonic() + 30
-    while time.monotonic() < deadline:
-        try:
-            if httpx.get(f"http://127.0.0.1:{port}/api/v1/health").status_code == 200:
-                break
-        except httpx.TransportError:
-            time.sleep(0.05)
-    yield f"ws://127.0.0.1:{port}/api/v1", tokens
-    server.should_exit = True
-    thread.join(timeout=20)
+    with serving(create_app(served.settings, run_worker=False)) as port:
+        yield f"ws://127.0.0.1:{port}/api/v1", tokens
