@@ -12,6 +12,7 @@ from ingest.simulate import simulate_run, write_log
 
 CLIENTS = 20
 OPS = 12  # intervals per client
+INGEST_S = 300.0  # a 30 s log ingests in seconds; a loaded machine may take minutes
 
 
 def test_concurrent_label_writes_are_all_kept_and_consistent(live_server, tmp_path: Path):
@@ -22,8 +23,11 @@ def test_concurrent_label_writes_are_all_kept_and_consistent(live_server, tmp_pa
     with httpx.Client(base_url=f"{base}/api/v1", headers=headers, timeout=60) as client:
         with path.open("rb") as f:
             job_id = client.post("/runs", files={"file": ("run.bag", f)}).json()["job_id"]
+        deadline = time.monotonic() + INGEST_S
         while (job := client.get(f"/jobs/{job_id}").json())["state"] not in ("succeeded", "failed"):
+            assert time.monotonic() < deadline, f"ingest job {job_id} not done in {INGEST_S:.0f} s"
             time.sleep(0.05)
+        assert job["state"] == "succeeded", job
         (run_id,) = job["result"]["run_ids"]
         t0 = client.get(f"/runs/{run_id}").json()["t_start_ns"]
 

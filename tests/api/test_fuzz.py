@@ -16,6 +16,7 @@ from pathlib import Path
 import httpx
 
 EXAMPLES = 8  # per operation and phase; bounded so the test runs in about a minute
+INGEST_S = 300  # the one run's ingest: seconds, minutes on a loaded machine
 # A schema cannot say "a ROS bag" or "inside the run": besides the usual statuses, a
 # schema-valid request may meet the domain's documented refusals (412 for a tus request
 # without its Tus-Resumable header, 413, 415, 422).
@@ -32,10 +33,13 @@ def test_every_operation_conforms_to_the_spec(live_server, log_file, tmp_path):
         job = httpx.post(
             f"{base}/api/v1/runs", headers=headers, files={"file": ("a.bag", f)}, timeout=60
         ).json()
+    deadline = time.monotonic() + INGEST_S
     while (done := httpx.get(f"{base}/api/v1/jobs/{job['job_id']}", headers=headers).json())[
         "state"
     ] in ("queued", "running"):
+        assert time.monotonic() < deadline, f"ingest job {job['job_id']} not done in {INGEST_S} s"
         time.sleep(0.05)
+    assert done["state"] == "succeeded", done
     (run_id,) = done["result"]["run_ids"]
     spec = httpx.get(f"{base}/openapi.json").json()
     assert "put" in spec["paths"]["/api/v1/retrain/policy"]
