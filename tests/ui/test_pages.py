@@ -124,15 +124,15 @@ def test_prediction_windows_become_one_strip_trace(live_server):
 
 
 def test_csv_export_link(live_server, tmp_path):
-
     base, tokens = live_server
     info = uploaded_run(base, tokens, tmp_path / "run.mcap", 8.0, seed=2)
     run_id, t0 = info["run_id"], info["t_start_ns"]
     headers = {"Authorization": f"Bearer {tokens['labeler']}"}
     labels = f"{base}/api/v1/runs/{run_id}/labels"
+    # A server without the CSV export fails here, saying so: the run view links to it.
     probe = httpx.get(labels, params={"format": "csv"}, headers=headers)
-    if not probe.headers.get("content-type", "").startswith("text/csv"):
-        pytest.skip("this server has no CSV label export yet (GET .../labels?format=csv)")
+    assert probe.status_code == 200, f"GET .../labels?format=csv: {probe.status_code} {probe.text}"
+    assert probe.headers["content-type"].startswith("text/csv"), probe.headers["content-type"]
     body = {"start_ns": t0 + 2 * 10**9, "end_ns": t0 + 3 * 10**9 + 7, "label": "incidental_link6"}
     assert httpx.post(labels, headers=headers, json=body).status_code == 201
     saved = exported(base, tokens["labeler"], run_id, "#export-csv", tmp_path)

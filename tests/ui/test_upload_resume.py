@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import httpx
-import pytest
 
 from ingest.simulate import simulate_run, write_log
 
@@ -16,8 +15,9 @@ def test_an_upload_cut_at_half_resumes_after_a_reload(live_server, tmp_path):
     from playwright.sync_api import expect, sync_playwright
 
     base, tokens = live_server
-    if "/api/v1/uploads" not in httpx.get(f"{base}/openapi.json").json()["paths"]:
-        pytest.skip("this server has no resumable uploads (/api/v1/uploads) yet")
+    # A server without resumable uploads fails here, saying so: the feature is promised.
+    paths = httpx.get(f"{base}/openapi.json").json()["paths"]
+    assert "/api/v1/uploads" in paths, "the server has no resumable uploads (/api/v1/uploads)"
     log = tmp_path / "resumed.bag"
     write_log(simulate_run(20.0, seed=8), log, "rosbag1")  # about 50 MB: several 8 MiB chunks
     size = log.stat().st_size
