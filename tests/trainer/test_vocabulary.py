@@ -3,13 +3,22 @@
 from __future__ import annotations
 
 import click
+import pytest
+import torch
 
 from api.cli import main
 from api.http.schemas import TrainingRequest
 from api.jobs.retrain import DEFAULT_POLICY
 from trainer.data import TARGETS as TARGET_CLASSES
 from trainer.networks import NETWORKS
-from trainer.objectives import LOSSES, make_objective
+from trainer.objectives import (
+    LOSSES,
+    CrossEntropyObjective,
+    MagnetObjective,
+    PairwiseObjective,
+    TripletObjective,
+    make_objective,
+)
 from trainer.vocabulary import ARCHITECTURES, HEADS, OBJECTIVES, SPLITS, TARGETS
 
 
@@ -27,7 +36,39 @@ def test_every_name_has_an_implementation_and_nothing_else_does() -> None:
     assert tuple(NETWORKS) == ARCHITECTURES
     assert tuple(LOSSES) == OBJECTIVES
     assert tuple(TARGET_CLASSES) == TARGETS
-    assert all(make_objective(name, 3) is not None for name in OBJECTIVES)
+
+
+# The paper's objective (II.F-II.H) each name stands for.
+IMPLEMENTS = {
+    "triplet": TripletObjective,
+    "pairwise": PairwiseObjective,
+    "magnet": MagnetObjective,
+    "ce": CrossEntropyObjective,
+}
+
+
+@pytest.mark.parametrize("name", OBJECTIVES)
+def test_each_objective_name_builds_its_loss_and_the_loss_trains(name: str) -> None:
+    """The name builds its own objective, whose loss on a batch of three classes is a finite
+    scalar with a gradient for every input."""
+    objective = make_objective(name, 3, seed=1)
+    assert type(objective) is IMPLEMENTS[name]
+    g = torch.Generator().manual_seed(0)
+    # Cross-entropy takes the classifier's logits (three), the DML losses 64-d embeddings.
+    inputs = torch.randn(24, 3 if objective.joint_classifier else 64, generator=g)
+    inputs.requires_grad_(True)
+    labels = torch.arange(24) % 3
+    loss = objective(inputs, labels)
+    assert loss.dim() == 0 and torch.isfinite(loss) and loss.item() > 0
+    loss.backward()
+    assert inputs.grad is not None and torch.isfinite(inputs.grad).all()
+    assert inputs.grad.abs().sum() > 0
+
+
+def test_an_unknown_objective_is_refused_with_the_names() -> None:
+    expected = "unknown loss 'arcface'; choose triplet, pairwise, magnet, ce$"
+    with pytest.raises(ValueError, match=expected):
+        make_objective("arcface", 3)
 
 
 def test_the_cli_and_the_http_schema_offer_exactly_the_vocabulary() -> None:
