@@ -7,11 +7,12 @@ import json
 import os
 import subprocess
 import sys
+import threading
 import time
 import uuid
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
-import botocore.exceptions
 import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
@@ -19,19 +20,13 @@ import sqlalchemy as sa
 
 from api.services.settings import Settings
 from dataset.commits import atomic_write
+from dataset.errors import StorageError
 from dataset.schema import WindowSpec, window_schema
 from dataset.storage import s3_options_from_env
 from ingest.simulate import simulate_run, write_log
 from tests.api.test_s3 import BUCKET, s3_server  # noqa: F401  (the moto server fixture)
 
 PREFIX = f"s3://{BUCKET}/shared"
-
-
-def test_moto_honours_conditional_puts(s3_server):  # noqa: F811
-    s3_server.put_object(Bucket=BUCKET, Key="k", Body=b"first", IfNoneMatch="*")
-    with pytest.raises(botocore.exceptions.ClientError, match="PreconditionFailed"):
-        s3_server.put_object(Bucket=BUCKET, Key="k", Body=b"second", IfNoneMatch="*")
-    assert s3_server.get_object(Bucket=BUCKET, Key="k")["Body"].read() == b"first"
 
 
 def test_no_unsafe_rename_and_no_lock_on_s3():
@@ -125,6 +120,96 @@ def window_batches(n: int, fail_after: int | None = None):
         ).cast(schema)
 
 
+def gated(run_id: str, n: int, barrier: threading.Barrier) -> Iterator[pa.RecordBatch]:
+    """``n`` batches of ``run_id``'s windows, the last held until every writer has begun: each
+    has read the table's version by then, so all of them commit on the same one."""
+    for i, batch in enumerate(window_batches(n)):
+        if i == n - 1:
+            barrier.wait(timeout=120)
+        ids = pa.array([run_id] * batch.num_rows)
+        yield pa.RecordBatch.from_arrays([ids, *batch.columns[1:]], schema=batch.schema)
+
+
+def at_once(*writes: Callable[[], int]) -> list[int | Exception]:
+    """Run the writes in threads of their own; what each returned, or raised."""
+    outcomes: list[int | Exception] = [RuntimeError("did not finish")] * len(writes)
+
+    def run(i: int) -> None:
+        try:
+            outcomes[i] = writes[i]()
+        except Exception as err:
+            outcomes[i] = err
+
+    threads = [threading.Thread(target=run, args=(i,)) for i in range(len(writes))]
+    for thread in threads:
+        thread.start()
+    for thread in threads:
+        thread.join(timeout=300)
+    return outcomes
+
+
+def test_appends_racing_for_one_s3_version_are_both_kept(s3_server, tmp_path):  # noqa: F811
+    """Two writers append on the same version with no lock: one commits it, the other's
+    conditional put is refused and it commits the next. Neither append is lost."""
+    store = Settings(data_dir=tmp_path / "data", storage_url=PREFIX).table_store()
+    schema = window_schema(WindowSpec(), fixed_size=False)
+    assert atomic_write(store, ("windows",), window_batches(1), schema, mode="append") == 1
+    barrier = threading.Barrier(2)
+    outcomes = at_once(
+        *(
+            lambda run=run: atomic_write(
+                store,
+                ("windows",),
+                gated(run, 3, barrier),
+                schema,
+                mode="append",
+                metadata={"contactlab.run_id": run},
+            )
+            for run in ("a", "b")
+        )
+    )
+    assert all(isinstance(o, int) for o in outcomes), outcomes
+    table = store.table("windows")
+    assert table.version() == 3  # a commit each, on top of version 1
+    commits = {c["version"]: c.get("contactlab.run_id") for c in table.history()}
+    assert {commits[2], commits[3]} == {"a", "b"}
+    runs = table.to_pyarrow_dataset().to_table(columns=["run_id"])["run_id"].to_pylist()
+    assert {run: runs.count(run) for run in set(runs)} == {"r": 4, "a": 12, "b": 12}
+
+
+def test_numbered_commits_racing_for_one_s3_version_keep_one_and_refuse_the_other(
+    s3_server,  # noqa: F811
+    tmp_path,
+):
+    """Two builds of dataset version 2 (Delta version 1) at once: one lands, the other is
+    refused with the reason, not committed as version 3 under a manifest saying 2."""
+    store = Settings(data_dir=tmp_path / "data", storage_url=PREFIX).table_store()
+    schema = window_schema(WindowSpec(), fixed_size=False)
+    parts = ("datasets", "race")
+    first = atomic_write(store, parts, window_batches(1), schema, mode="overwrite", as_version=0)
+    assert first == 0
+    barrier = threading.Barrier(2)
+    outcomes = at_once(
+        *(
+            lambda run=run: atomic_write(
+                store, parts, gated(run, 2, barrier), schema, mode="overwrite", as_version=1
+            )
+            for run in ("a", "b")
+        )
+    )
+    (refused,) = [o for o in outcomes if isinstance(o, Exception)]
+    assert [o for o in outcomes if not isinstance(o, Exception)] == [1]
+    assert isinstance(refused, StorageError), refused
+    assert str(refused) == (
+        "another writer committed to datasets/race first (version 1 is taken): build again"
+    )
+    winner = "ab"[outcomes.index(1)]
+    table = store.table(*parts)
+    assert table.version() == 1
+    runs = table.to_pyarrow_dataset().to_table(columns=["run_id"])["run_id"].to_pylist()
+    assert runs == [winner] * 8
+
+
 def test_a_failed_s3_append_commits_nothing_and_vacuum_removes_only_unnamed_files(
     s3_server,  # noqa: F811
     tmp_path,
@@ -186,8 +271,6 @@ def test_vacuum_keeps_old_versions_of_a_local_table(tmp_path):
 def test_a_numbered_commit_fails_when_another_writer_took_its_version(where, tmp_path, request):
     """Dataset version N is Delta version N - 1: a build whose number another build took
     fails, saying so, instead of landing as the next Delta version under a wrong number."""
-    from dataset.errors import StorageError
-
     storage = None
     if where == "s3":
         request.getfixturevalue("s3_server")
