@@ -78,17 +78,31 @@ def test_an_unlabelled_log_has_no_scores_and_bad_input_is_refused(served, tmp_pa
     assert result.exit_code == 2 and "not-a-log.bag" in result.stderr
 
 
+# Paced runs tried before the test fails: a machine shared with other work can stall this
+# process for longer than 50 ms (0.64 s was seen at a load of 15 on 2 cores), which no pacing
+# undoes; a pacer that drifts, or sleeps past a sample's due time, misses on every run.
+PACED_RUNS = 3
+
+
 @pytest.mark.parametrize("seconds", [3.0])
 def test_realtime_keeps_to_the_log_s_clock(served, tmp_path, seconds):
-    """Within 5 % (or 0.25 s) of the log's span in total, each sample at most 50 ms late."""
+    """Within 5 % (or 0.25 s) of the log's span in total, each sample at most 50 ms late, on
+    one of PACED_RUNS runs; never ahead of the log's clock, and the same steps, on any."""
     cli = Cli(served.settings.data_dir)
     log = tmp_path / "paced.bag"
     write_log(simulate_run(seconds, seed=4), log, "rosbag1")
     *_, fast = cli.json("detect", str(log), "--model", MODEL)
-    *_, paced = cli.json("detect", str(log), "--model", MODEL, "--realtime")
-    assert paced["steps"] == fast["steps"]
-    assert fast["wall_s"] < 0.8 * paced["log_s"]  # unpaced, it runs ahead of the clock
-    assert paced["log_s"] <= paced["wall_s"] <= paced["log_s"] + max(0.25, 0.05 * seconds)
-    assert paced["lag_ms"]["max"] <= 50
-    assert np.isclose(paced["log_s"], fast["log_s"])
-    json.dumps(paced)
+    assert fast["wall_s"] < 0.8 * fast["log_s"]  # unpaced, it runs ahead of the clock
+    missed = []
+    for _ in range(PACED_RUNS):
+        *_, paced = cli.json("detect", str(log), "--model", MODEL, "--realtime")
+        json.dumps(paced)
+        assert paced["steps"] == fast["steps"]
+        assert np.isclose(paced["log_s"], fast["log_s"])
+        assert paced["wall_s"] >= paced["log_s"]  # paced: no sample before its time
+        behind = paced["wall_s"] - paced["log_s"]
+        if behind <= max(0.25, 0.05 * seconds) and paced["lag_ms"]["max"] <= 50:
+            break
+        missed.append(f"{behind:.3f} s behind at the end, lag {paced['lag_ms']} ms")
+    else:
+        raise AssertionError(f"behind the log's clock on every run: {missed}")
