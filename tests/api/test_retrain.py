@@ -189,5 +189,7 @@ def test_the_history_reads_a_row_s_state_and_its_backoff_together(api_settings):
     with ws.reader() as session:
         (row,) = history(session)
     assert (row["state"], row["error"]) == ("failed", "out of memory")
-    assert row["backoff"] == "failure 1 in a row on label revision 1: the next retry on it waits 60 s"
+    assert row["backoff"] == (
+        "failure 1 in a row on label revision 1: the next retry on it waits 60 s"
+    )
     ws.close()
