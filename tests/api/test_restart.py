@@ -22,9 +22,11 @@ from tests.conftest import SERVER_START_S, free_port, make_tokens
 JOB_S = 300.0
 
 
-def start_server(settings, port: int, stderr: Path) -> subprocess.Popen:
+def start_server(settings, port: int) -> subprocess.Popen:
     """``contactlab serve`` in a process of its own, once it answers; one that exits or does
-    not answer in time fails the test with the end of its stderr."""
+    not answer in time fails the test with the end of its stderr (kept beside the data dir,
+    every start of the test appending to it)."""
+    stderr = settings.data_dir.with_name("server.stderr")
     # Short leases: the killed server's job lapses in seconds rather than a minute.
     env = dict(os.environ, CONTACTLAB_JOB_LEASE_S="2", CONTACTLAB_JOB_HEARTBEAT_S="0.5")
     if settings.database_url:
@@ -70,8 +72,7 @@ def test_kill_during_ingest_then_restart(api_settings, tmp_path: Path):
     def job(job_id: str) -> dict:
         return httpx.get(f"{base}/jobs/{job_id}", headers=headers).json()
 
-    stderr = tmp_path / "server.stderr"
-    server = start_server(api_settings, port, stderr)
+    server = start_server(api_settings, port)
     try:
         with archive.open("rb") as f:
             job_id = httpx.post(
@@ -89,7 +90,7 @@ def test_kill_during_ingest_then_restart(api_settings, tmp_path: Path):
     assert not (windows / "_delta_log").exists(), list((windows / "_delta_log").iterdir())
     (api_settings.layout.logs_dir / ".incoming-leftover").write_bytes(b"half an upload")
 
-    server = start_server(api_settings, port, stderr)
+    server = start_server(api_settings, port)
     try:
         # Its lease lapses, and the new server's worker fails it with the reason.
         lapsed = poll(lambda: job(job_id), lambda j: j["state"] != "running", "the lease lapsed")
