@@ -10,8 +10,8 @@ import pytest
 from api.http.payloads import STREAM_ROWS
 from api.jobs.retrain import DEFAULT_POLICY
 from api.services.errors import ERRORS
+from api.services.log_store import BadArchiveError
 from api.services.settings import Settings
-from api.services.uploads import BadArchiveError
 from dataset.labelling import SUBSTANTIAL
 from dataset.schema import WindowSpec
 from ingest.errors import UnsupportedLogError

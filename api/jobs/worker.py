@@ -31,14 +31,14 @@ from ingest import RunIngest
 from ..services.datasets import build_dataset, manifest_summary
 from ..services.errors import job_error, status_for
 from ..services.ingest import ingest_path, run_summary
+from ..services.log_store import remove_partial_uploads
 from ..services.models import calibrate_model
-from ..services.uploads import remove_partial_uploads
 from ..services.workspace import Workspace
 from . import queue
+from .finish_upload import sweep_every_s, sweep_uploads
 from .lease import LOST, JobStoppedError, Lease, finish
 from .requests import BuildJob, CalibrateJob, IngestJob, RetrainJob, TrainJob, job_request
 from .supervisor import death, train_child
-from .uploads import sweep_every_s, sweep_uploads
 
 log = logging.getLogger("contactlab.worker")
 PROGRESS_EVERY_S = 0.5
@@ -147,7 +147,7 @@ class Worker:
                 log.warning("%s failed job %s: its lease ran out", self.name, job_id)
 
     def _sweep_uploads(self) -> None:
-        """Expire abandoned resumable uploads and store stranded ones (api.jobs.uploads)."""
+        """Expire abandoned resumable uploads and store stranded ones (api.jobs.finish_upload)."""
         if time.monotonic() - self._last_upload_sweep < sweep_every_s(self.ws):
             return
         self._last_upload_sweep = time.monotonic()

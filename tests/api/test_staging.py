@@ -53,12 +53,12 @@ def test_a_worker_starting_keeps_an_upload_in_flight(live_server, api_settings: 
 @SQLITE_ONLY
 def test_start_up_removes_what_a_dead_process_left(api_settings: Settings, workspace):
     """A staging folder whose process died goes; one a live process holds stays."""
-    from api.services.uploads import new_staging, remove_staging
+    from api.services.log_store import new_staging, remove_staging
 
     logs = api_settings.layout.logs_dir
     # A process that began an upload and died: the kernel dropped its lock.
     script = (
-        "import sys; from pathlib import Path; from api.services.uploads import new_staging;"
+        "import sys; from pathlib import Path; from api.services.log_store import new_staging;"
         " (new_staging(Path(sys.argv[1])) / 'body').write_bytes(b'half')"
     )
     subprocess.run([sys.executable, "-c", script, str(logs)], check=True)

@@ -134,7 +134,7 @@ def test_a_rosbag2_zipped_from_inside_its_folder_is_stored_in_its_own(
 
 
 def test_cleanup_refuses_anything_but_a_staging_folder(tmp_path):
-    from api.http.uploads import remove_staging
+    from api.http.multipart import remove_staging
 
     logs = tmp_path / "logs"
     (logs / "abc").mkdir(parents=True)

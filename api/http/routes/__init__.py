@@ -2,10 +2,21 @@
 
 from fastapi import APIRouter
 
-from . import datasets, detect, health, jobs, models, retrain, runs, suggestions, tokens, uploads
+from . import datasets, detect, health, jobs, models, resumable, retrain, runs, suggestions, tokens
 
 api_router = APIRouter(prefix="/api/v1")
-for module in (health, runs, uploads, jobs, datasets, models, detect, retrain, tokens, suggestions):
+for module in (
+    health,
+    runs,
+    resumable,
+    jobs,
+    datasets,
+    models,
+    detect,
+    retrain,
+    tokens,
+    suggestions,
+):
     api_router.include_router(module.router)
 
 __all__ = ["api_router"]

@@ -23,9 +23,10 @@ from labeling import delete_label as delete_interval
 from labeling import list_runs as stored_runs
 from labeling import update_label as update_interval
 
-from ...jobs.uploads import store_and_submit
+from ...jobs.finish_upload import store_and_submit
 from ...services.label_files import MEDIA_TYPES, LabelFormat, label_rows, write_labels
 from ..deps import Labeler, ReaderDep, SessionDep, Viewer, WorkspaceDep
+from ..multipart import FIELDS, receive_upload
 from ..payloads import WINDOW_RESPONSES, WindowFormat, windows_response
 from ..schemas import (
     INT64_MAX,
@@ -40,7 +41,6 @@ from ..schemas import (
     Signals,
     errors,
 )
-from ..uploads import FIELDS, receive_upload
 
 router = APIRouter(prefix="/runs", tags=["runs"])
 

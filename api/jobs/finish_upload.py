@@ -29,8 +29,8 @@ from ..services.errors import (
     one_line,
     status_for,
 )
+from ..services.log_store import Received, remove_partial_uploads, stored_for_ingest
 from ..services.resumable_sweep import remove_expired, stranded
-from ..services.uploads import Received, remove_partial_uploads, stored_for_ingest
 from ..services.workspace import Workspace
 from . import queue
 from .requests import IngestJob

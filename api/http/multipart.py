@@ -1,8 +1,8 @@
 """Upload bodies: the multipart form streamed to disk, hashed, under the size limit.
 
 The body is never held whole in memory and is refused the moment it passes the limit. It lands
-in the upload's own staging folder; ``api.services.uploads`` unpacks, checks and stores it,
-and ``api.jobs.uploads`` queues its ingest.
+in the upload's own staging folder; ``api.services.log_store`` unpacks, checks and stores it,
+and ``api.jobs.finish_upload`` queues its ingest.
 """
 
 from __future__ import annotations
@@ -20,7 +20,7 @@ from starlette.requests import Request
 from dataset.schema import CONTACT_LABELS
 
 from ..services.errors import UploadTooLargeError
-from ..services.uploads import (
+from ..services.log_store import (
     CHUNK,
     BadUploadError,
     Received,

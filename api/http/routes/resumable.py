@@ -28,18 +28,18 @@ from starlette.requests import ClientDisconnect
 from dataset.errors import BadInputError
 from labeling import Token, has_role
 
-from ...jobs.uploads import finish
+from ...jobs.finish_upload import finish
 from ...services import resumable
 from ...services.errors import (
     TusVersionError,
     UploadContentTypeError,
     UploadOffsetError,
 )
-from ...services.uploads import CHUNK, BadUploadError
+from ...services.log_store import CHUNK, BadUploadError
 from ...services.workspace import Workspace
 from ..deps import Labeler, WorkspaceDep
+from ..multipart import check_contact_label
 from ..schemas import PathName, errors
-from ..uploads import check_contact_label
 
 TUS_VERSION = "1.0.0"
 PATCH_TYPE = "application/offset+octet-stream"
