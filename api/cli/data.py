@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import click
 import pyarrow.parquet as pq
@@ -142,7 +142,7 @@ def simulate_campaign(settings: Settings, output: Output, **opts: Any) -> None:
     messages = spec.runs * spec.duration_s * spec.rate_hz  # before the simulated drops
     with output.count_bar(messages, "msg", f"{spec.runs} logs") as progress:
         for entry in write_campaign(opts["out"], spec, progress):
-            events: dict[str, int] = entry["events"]  # type: ignore[assignment]
+            events = cast("dict[str, int]", entry["events"])  # the campaign's event counts
             totals = {k: totals[k] + events[k] for k in totals}
             output.emit(
                 entry,

@@ -97,7 +97,10 @@ class Output:
         """For ``ingest_path(progress=...)``: a bar of the log's messages, or None."""
         if not self.shows_progress:
             return None
-        return self.bar(job.info.messages_expected, "msg", job.info.topic).update
+        update: Callable[[int], None] = self.bar(
+            job.info.messages_expected, "msg", job.info.topic
+        ).update
+        return update
 
     @contextmanager
     def fraction_bar(self, desc: str) -> Iterator[Callable[[float, str], None]]:
@@ -178,7 +181,7 @@ def dataset_ref(text: str) -> tuple[str, int | None]:
     return name, int(version) if version else None
 
 
-def choice(names: tuple[str, ...]) -> click.Choice:
+def choice(names: tuple[str, ...]) -> click.Choice[str]:
     """A click choice from one of the vocabularies, so options never drift from them."""
     return click.Choice(list(names))
 

@@ -25,7 +25,8 @@ bearer = HTTPBearer(auto_error=False, description="An API token from `contactlab
 
 
 def get_workspace(request: Request) -> Workspace:
-    return request.app.state.workspace
+    workspace: Workspace = request.app.state.workspace  # set by create_app
+    return workspace
 
 
 WorkspaceDep = Annotated[Workspace, Depends(get_workspace)]
@@ -88,7 +89,7 @@ SessionDep = Annotated[Session, Depends(get_session, scope="function")]  # reque
 ReaderDep = Annotated[Session, Depends(get_reader, scope="function")]  # requests that only read
 
 
-def require(role: str):  # type: ignore[no-untyped-def]
+def require(role: str) -> Any:  # Any: what fastapi.Depends is typed to give
     """A route dependency: the caller's token must have ``role`` (or a higher one)."""
 
     def check(token: CurrentToken) -> Token:

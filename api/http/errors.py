@@ -19,8 +19,13 @@ from ..services.errors import ERRORS, status_for
 def install(app: FastAPI) -> None:
     for kind, _status, _exit in ERRORS:
         app.add_exception_handler(kind, _handle)
-    app.add_exception_handler(RequestValidationError, _invalid)  # type: ignore[arg-type]
-    app.add_exception_handler(HTTPException, _http)  # type: ignore[arg-type]
+    # Starlette types a handler as taking any Exception; each of these two takes the one class
+    # it is registered for, which is all it is ever called with.
+    app.add_exception_handler(
+        RequestValidationError,
+        _invalid,  # type: ignore[arg-type]  # takes this class only
+    )
+    app.add_exception_handler(HTTPException, _http)  # type: ignore[arg-type]  # this class only
 
 
 async def _handle(request: Request, exc: Exception) -> JSONResponse:

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import hashlib
 from pathlib import Path
-from typing import BinaryIO
+from typing import TYPE_CHECKING, BinaryIO
 
 from python_multipart import MultipartParser
 from python_multipart.exceptions import MultipartParseError
@@ -28,6 +28,9 @@ from ..services.log_store import (
     original_name,
     remove_staging,
 )
+
+if TYPE_CHECKING:  # a TypedDict that python_multipart defines for type checkers only
+    from python_multipart.multipart import MultipartCallbacks
 
 # The form's text fields and their longest values.
 FIELDS = {"robot": 64, "topic": 256, "contact_label": 64}
@@ -88,7 +91,7 @@ class _Form:
         self._part: str | None = None  # "file", a field's name, or None: ignored
         self._value = bytearray()
 
-    def callbacks(self) -> dict:
+    def callbacks(self) -> MultipartCallbacks:
         return {
             "on_part_begin": self._begin,
             "on_header_field": lambda d, s, e: self._add("_header_name", d[s:e]),
@@ -120,8 +123,8 @@ class _Form:
                 raise BadUploadError("the upload has more than one 'file' part")
             self.has_file = True
             filename = options.get(b"filename", b"").decode("utf-8", "replace")
-            if filename := original_name(filename):
-                self.fields["filename"] = filename
+            if original := original_name(filename):
+                self.fields["filename"] = original
         self._part = name if name == "file" or name in FIELDS else None
 
     def _data(self, data: bytes, start: int, end: int) -> None:

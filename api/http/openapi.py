@@ -41,14 +41,14 @@ def install(app: FastAPI) -> None:
         # Routes of included routers are reached through their contexts (the path prefixed).
         for route in routing.iter_route_contexts(app.routes):
             if isinstance(route.original_route, APIRoute) and route.include_in_schema:
-                for method in route.methods:
+                for method in route.methods or ():  # an APIRoute always has its methods
                     _document_errors(route, spec["paths"][route.path_format][method.lower()])
         schemas = spec.setdefault("components", {}).setdefault("schemas", {})
         for name, schema in _error_schemas().items():
             schemas.setdefault(name, schema)
         return spec
 
-    app.openapi = openapi  # type: ignore[method-assign]
+    app.openapi = openapi  # type: ignore[method-assign]  # FastAPI's way to extend the spec
 
 
 def _document_errors(route: Any, operation: dict[str, Any]) -> None:  # an APIRoute's context

@@ -130,4 +130,5 @@ def _arrow_windows(data: bytes) -> np.ndarray:
     values = column.flatten()
     if values.null_count:
         raise TrainerError("windows must hold finite numbers only")
-    return values.to_numpy(zero_copy_only=False).reshape(-1, WINDOW_FEATURES)
+    matrix: np.ndarray = values.to_numpy(zero_copy_only=False)  # pyarrow's stubs say Any
+    return matrix.reshape(-1, WINDOW_FEATURES)

@@ -25,16 +25,16 @@ from ..jobs.queue import STATES
 
 # Literals made from the vocabularies, so the schema offers exactly what the code accepts.
 # (mypy cannot see through a tuple variable in Literal; pydantic and the OpenAPI spec do.)
-LabelName = Literal[LABELS]  # type: ignore[valid-type]
-Architecture = Literal[ARCHITECTURES]  # type: ignore[valid-type]
-Objective = Literal[OBJECTIVES]  # type: ignore[valid-type]
-Target = Literal[TARGETS]  # type: ignore[valid-type]
-Head = Literal[HEADS]  # type: ignore[valid-type]
-Inputs = Literal[INPUTS]  # type: ignore[valid-type]
-Policy = Literal[POLICIES]  # type: ignore[valid-type]
-Split = Literal[SPLITS]  # type: ignore[valid-type]
-Role = Literal[ROLES]  # type: ignore[valid-type]
-JobState = Literal[STATES]  # type: ignore[valid-type]
+LabelName = Literal[LABELS]  # type: ignore[valid-type]  # a tuple; pydantic reads it
+Architecture = Literal[ARCHITECTURES]  # type: ignore[valid-type]  # a tuple; pydantic reads it
+Objective = Literal[OBJECTIVES]  # type: ignore[valid-type]  # a tuple; pydantic reads it
+Target = Literal[TARGETS]  # type: ignore[valid-type]  # a tuple; pydantic reads it
+Head = Literal[HEADS]  # type: ignore[valid-type]  # a tuple; pydantic reads it
+Inputs = Literal[INPUTS]  # type: ignore[valid-type]  # a tuple; pydantic reads it
+Policy = Literal[POLICIES]  # type: ignore[valid-type]  # a tuple; pydantic reads it
+Split = Literal[SPLITS]  # type: ignore[valid-type]  # a tuple; pydantic reads it
+Role = Literal[ROLES]  # type: ignore[valid-type]  # a tuple; pydantic reads it
+JobState = Literal[STATES]  # type: ignore[valid-type]  # a tuple; pydantic reads it
 
 INT64_MIN, INT64_MAX = -(2**63), 2**63 - 1
 # Nanosecond times are stored as 64-bit integers (Arrow, SQLite, PostgreSQL BIGINT).

@@ -11,9 +11,9 @@ import uuid
 from collections.abc import Collection
 from dataclasses import dataclass
 from datetime import UTC, datetime, timedelta
-from typing import Any
+from typing import Any, cast
 
-from sqlalchemy import func, or_, select, text, update
+from sqlalchemy import ColumnElement, CursorResult, Executable, func, or_, select, text, update
 from sqlalchemy.dialects.postgresql import insert as pg_insert
 from sqlalchemy.dialects.sqlite import insert as sqlite_insert
 from sqlalchemy.orm import Session
@@ -43,7 +43,7 @@ def submit(session: Session, kind: str, key: str, params: dict[str, Any]) -> Job
     existing = _live(session, kind, key)
     if existing is not None:
         return existing
-    row = {"id": uuid.uuid4().hex, "kind": kind, "key": key, "state": "queued"}
+    row: dict[str, Any] = {"id": uuid.uuid4().hex, "kind": kind, "key": key, "state": "queued"}
     row |= {"progress": 0.0, "params": params, "created_at": _now(session)}
     row["updated_at"] = row["created_at"]
     insert = pg_insert if session.get_bind().dialect.name == "postgresql" else sqlite_insert
@@ -103,7 +103,8 @@ def claim_next(
     if candidate is None:
         return None
     now, token = _now(session), uuid.uuid4().hex
-    claimed = session.execute(
+    claimed = _changed(
+        session,
         update(Job)
         .where(Job.id == candidate, Job.state == "queued")
         .values(
@@ -112,13 +113,19 @@ def claim_next(
             claim_token=token,
             lease_expires_at=now + timedelta(seconds=lease_s),
             updated_at=now,
-        )
+        ),
     )
-    if claimed.rowcount != 1:
+    if claimed != 1:
         return None
     job = session.get(Job, candidate, populate_existing=True)
     assert job is not None
     return Claim(job.id, job.kind, dict(job.params), token)
+
+
+def _changed(session: Session, statement: Executable) -> int:
+    """The rows an UPDATE changed. Its result is a CursorResult, which has a rowcount; the
+    type of ``Session.execute`` says only Result, which has not."""
+    return cast("CursorResult[Any]", session.execute(statement)).rowcount
 
 
 def _held(job_id: str, token: str) -> Any:
@@ -130,19 +137,20 @@ def renew(session: Session, job_id: str, token: str, lease_s: float) -> bool:
     """Extend a claim's lease; False if the claim is lost (expired and failed by another
     worker, or finished)."""
     expires = _now(session) + timedelta(seconds=lease_s)
-    result = session.execute(
-        update(Job).where(_held(job_id, token)).values(lease_expires_at=expires)
+    result = _changed(
+        session, update(Job).where(_held(job_id, token)).values(lease_expires_at=expires)
     )
-    return bool(result.rowcount == 1)
+    return result == 1
 
 
 def set_progress(session: Session, job_id: str, token: str, progress: float) -> bool:
-    result = session.execute(
+    result = _changed(
+        session,
         update(Job)
         .where(_held(job_id, token))
-        .values(progress=min(max(progress, 0.0), 1.0), updated_at=_now(session))
+        .values(progress=min(max(progress, 0.0), 1.0), updated_at=_now(session)),
     )
-    return bool(result.rowcount == 1)
+    return result == 1
 
 
 def finish(
@@ -150,11 +158,12 @@ def finish(
     job_id: str,
     token: str,
     *,
-    result: dict | None = None,
+    result: dict[str, Any] | None = None,
     error: str | None = None,
 ) -> bool:
     """Record a claim's outcome; False (and nothing written) if the claim was lost meanwhile."""
-    written = session.execute(
+    written = _changed(
+        session,
         update(Job)
         .where(_held(job_id, token))
         .values(
@@ -164,9 +173,9 @@ def finish(
             error=error[:2000] if error else None,
             lease_expires_at=None,
             updated_at=_now(session),
-        )
+        ),
     )
-    return bool(written.rowcount == 1)
+    return written == 1
 
 
 def expire_lapsed(session: Session, now: datetime | None = None) -> list[str]:
@@ -186,6 +195,7 @@ def expire_lapsed(session: Session, now: datetime | None = None) -> list[str]:
     ).all()
     failed = []
     for job_id, worker, token, expires in lapsed:
+        same_claim: ColumnElement[bool]
         if expires is None:
             reason = f"{INTERRUPTED} (it ran before job leases existed)"
             same_claim = Job.lease_expires_at.is_(None)
@@ -196,7 +206,8 @@ def expire_lapsed(session: Session, now: datetime | None = None) -> list[str]:
             )
             same_claim = Job.lease_expires_at == expires
         token_matches = Job.claim_token.is_(None) if token is None else Job.claim_token == token
-        done = session.execute(
+        done = _changed(
+            session,
             update(Job)
             .where(Job.id == job_id, Job.state == "running", token_matches, same_claim)
             .values(
@@ -204,9 +215,9 @@ def expire_lapsed(session: Session, now: datetime | None = None) -> list[str]:
                 error=func.coalesce(Job.error, reason),
                 lease_expires_at=None,
                 updated_at=now,
-            )
+            ),
         )
-        if done.rowcount == 1:
+        if done == 1:
             failed.append(job_id)
     return failed
 
@@ -239,12 +250,13 @@ def cancel(session: Session, job: Job, by: str) -> Job:
     """
     reason = f"cancelled by {by}"
     now = datetime.now(UTC)
-    queued = session.execute(
+    queued = _changed(
+        session,
         update(Job)
         .where(Job.id == job.id, Job.state == "queued")
-        .values(state="failed", error=reason, updated_at=now)
+        .values(state="failed", error=reason, updated_at=now),
     )
-    if queued.rowcount != 1:  # not (or no longer) queued
+    if queued != 1:  # not (or no longer) queued
         session.refresh(job)
         if job.state != "running":
             raise NotCancellableError(f"job {job.id} has already {job.state}")

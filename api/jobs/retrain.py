@@ -14,6 +14,7 @@ revision, start afresh. The history says when the next try may come.
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from datetime import UTC, datetime, timedelta
 from typing import Any
 
@@ -22,7 +23,7 @@ from sqlalchemy.orm import Session
 
 from dataset.schema import WindowSpec
 from dataset.versions import get_manifest
-from labeling import Job, current_labels, latest_revision
+from labeling import Interval, Job, current_labels, latest_revision
 from labeling.models import RetrainEvent, RetrainPolicy
 from trainer.vocabulary import DEFAULT_INPUTS
 
@@ -68,7 +69,7 @@ def set_policy(
     return policy
 
 
-def labelled_windows(intervals, spec: WindowSpec = WindowSpec()) -> int:  # type: ignore[no-untyped-def]
+def labelled_windows(intervals: Iterable[Interval], spec: WindowSpec = WindowSpec()) -> int:
     """How many whole windows the intervals hold (a cheap count, no table scan)."""
     total = 0
     for i in intervals:

@@ -10,8 +10,15 @@ import os
 import signal
 import sys
 import traceback
+from typing import TYPE_CHECKING, Any
 
 from ..services.errors import job_error, status_for
+
+if TYPE_CHECKING:
+    from multiprocessing.connection import Connection
+    from pathlib import Path
+
+    from ..services.settings import Settings
 
 log = logging.getLogger("contactlab.worker")
 PR_SET_PDEATHSIG = 1  # prctl(2)
@@ -38,7 +45,14 @@ def _die_with_parent() -> None:
         os._exit(1)  # the worker died before the tie was made
 
 
-def train_child(conn, settings, dataset: str, version: int, params: dict, champion) -> None:  # type: ignore[no-untyped-def]
+def train_child(
+    conn: Connection,
+    settings: Settings,
+    dataset: str,
+    version: int,
+    params: dict[str, Any],
+    champion: tuple[int, Path] | None,
+) -> None:
     """The child process: fit and score one recipe (and the champion), send the result."""
     _die_with_parent()
     try:

@@ -287,7 +287,7 @@ class Worker:
         child.start()
         send.close()  # the child holds the only writing end: EOF once it is gone
         update = self._fraction_progress(job_id, start)
-        message: tuple = ("running",)
+        message: tuple[Any, ...] = ("running",)
         try:
             while message[0] in ("running", "progress"):
                 self._stop_if_cancelled(job_id)

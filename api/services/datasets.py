@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Callable
+from typing import Any
 
 from dataset.schema import LABELS
 from dataset.versions import BuildRequest, LabelInterval, build_version
@@ -13,7 +14,7 @@ from .workspace import Workspace
 
 def build_dataset(
     ws: Workspace, request: BuildRequest, progress: Callable[[float, str], None] | None = None
-) -> tuple[dict, bool]:
+) -> tuple[dict[str, Any], bool]:
     """Build the next version of a dataset from the current labels; (manifest, created)."""
     with ws.session() as session:
         revision = latest_revision(session)
@@ -24,7 +25,7 @@ def build_dataset(
     return build_version(ws.windows, ws.tables, request, labels, revision, progress)
 
 
-def manifest_summary(manifest: dict) -> dict:
+def manifest_summary(manifest: dict[str, Any]) -> dict[str, Any]:
     """The fields INTERFACE.md promises for ``dataset build``."""
     keys = ("name", "version", "windows", "splits", "excluded_ambiguous", "digest")
     counts = {label: manifest["counts"][label] for label in LABELS}  # vocabulary order

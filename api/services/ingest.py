@@ -3,11 +3,12 @@
 from __future__ import annotations
 
 import os
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Generator, Iterator
 from concurrent.futures import Future
 from dataclasses import dataclass
 from itertools import chain
 from pathlib import Path
+from typing import Any, cast
 
 import pyarrow as pa
 
@@ -68,7 +69,8 @@ def _ingest_run(
     progress: Callable[[int], None] | None,
     filename: str | None = None,
 ) -> IngestOutcome:
-    windows = job.batches(progress)
+    # A generator (its close stops the decoding), though ``batches`` declares an Iterator.
+    windows = cast("Generator[pa.RecordBatch, None, None]", job.batches(progress))
     # Decode while the digest thread hashes the log; the run id needs the digest.
     ahead = _prefetch(windows, plan.digest)
     plan.resolve()
@@ -211,7 +213,12 @@ def ingest_many_on_ray(
 
     ray.init(address=ws.settings.ray_address, ignore_reinit_error=True, log_to_driver=False)
     aws = {k: v for k, v in os.environ.items() if k.startswith("AWS_")}
-    task = ray.remote(num_cpus=1, runtime_env={"env_vars": aws} if aws else None)(ingest_on_worker)
+    env = {"env_vars": aws} if aws else None
+    # Any: ray types remote functions of at most a few arguments, and this one takes six.
+    task: Any = ray.remote(
+        num_cpus=1,
+        runtime_env=env,  # type: ignore[arg-type]  # None (no env) is ray's own default
+    )(ingest_on_worker)
     settings_json = ws.settings.model_dump_json()
     pending = [
         task.remote(settings_json, str(p.resolve()), topic, robot, stride, contact_label)

@@ -28,7 +28,7 @@ class LabelFileError(BadInputError):
 
 def label_rows(intervals: Iterable[Interval]) -> list[dict[str, object]]:
     rows = [{"start_ns": i.start_ns, "end_ns": i.end_ns, "label": i.label} for i in intervals]
-    return sorted(rows, key=lambda r: (r["start_ns"], r["end_ns"]))  # type: ignore[arg-type, return-value]
+    return sorted(rows, key=lambda r: (r["start_ns"], r["end_ns"]))
 
 
 def write_labels(rows: list[dict[str, object]], fmt: LabelFormat) -> str:

@@ -21,7 +21,7 @@ import zipfile
 import zlib
 from dataclasses import dataclass, field
 from pathlib import Path, PurePosixPath
-from typing import Any, BinaryIO, TextIO
+from typing import IO, Any, TextIO
 
 from dataset.storage import copy_to_store
 from ingest import open_log
@@ -271,7 +271,7 @@ class _Budget:
             )
 
 
-def _extract(src: BinaryIO, folder: Path, member: PurePosixPath, budget: _Budget) -> None:
+def _extract(src: IO[bytes], folder: Path, member: PurePosixPath, budget: _Budget) -> None:
     target = folder.joinpath(*member.parts)
     target.parent.mkdir(parents=True, exist_ok=True)
     with target.open("wb") as dst:
@@ -297,17 +297,17 @@ def unpack(archive: Path, kind: str, folder: Path, limits: ArchiveLimits) -> Non
                             _extract(src, folder, member, budget)
         else:
             with tarfile.open(archive) as tf:
-                for info in tf:  # one header at a time: a million entries is not a million objects
-                    member = _check_member(info.name)
-                    if not (info.isfile() or info.isdir()):
+                for entry in tf:  # one header at a time: a million entries is not a million objects
+                    member = _check_member(entry.name)
+                    if not (entry.isfile() or entry.isdir()):
                         raise BadArchiveError(
-                            f"archive entry {info.name!r} is not a plain file; refused"
+                            f"archive entry {entry.name!r} is not a plain file; refused"
                         )
                     budget.entry()
-                    if info.isfile():
-                        src = tf.extractfile(info)
-                        assert src is not None  # a regular file always has content
-                        _extract(src, folder, member, budget)
+                    if entry.isfile():
+                        content = tf.extractfile(entry)
+                        assert content is not None  # a regular file always has content
+                        _extract(content, folder, member, budget)
     except (
         zipfile.BadZipFile,
         tarfile.TarError,

@@ -28,17 +28,17 @@ class Settings(BaseSettings):
     body_limit_bytes: int = 4 << 20  # any other request body (JSON): a few hundred windows
     # A resumable upload nobody has written to for this long is removed with its bytes (tus's
     # expiration extension), and so is a finished one's record this long after it finished.
-    upload_ttl_s: float = Field(24 * 3600.0, gt=0, allow_inf_nan=False)
+    upload_ttl_s: float = Field(default=24 * 3600.0, gt=0, allow_inf_nan=False)
     retrain_enabled: bool = True  # the retrain policy's default; the stored policy overrides
     # Database connections per process: half for requests that read, a quarter for requests
     # that write (SQLite: one, its single writer), the rest for authentication and the worker.
-    db_pool_size: int = Field(20, ge=4)
+    db_pool_size: int = Field(default=20, ge=4)
     # The longest a request waits for a connection, a write turn or a lock: then 503 Retry-After.
-    db_wait_s: float = Field(5.0, gt=0, allow_inf_nan=False)
+    db_wait_s: float = Field(default=5.0, gt=0, allow_inf_nan=False)
     # A claimed job's lease: renewed every ``job_heartbeat_s`` while it runs; a job whose lease
     # has been out for ``job_lease_s`` lost its worker and is failed by any other (api.jobs).
-    job_lease_s: float = Field(60.0, gt=0, allow_inf_nan=False)
-    job_heartbeat_s: float = Field(10.0, gt=0, allow_inf_nan=False)
+    job_lease_s: float = Field(default=60.0, gt=0, allow_inf_nan=False)
+    job_heartbeat_s: float = Field(default=10.0, gt=0, allow_inf_nan=False)
 
     @model_validator(mode="after")
     def _heartbeat_within_lease(self) -> Settings:

@@ -1,6 +1,6 @@
 """Dataset versions: build, list, read manifests, download labelled windows."""
 
-from typing import Annotated, Literal
+from typing import Annotated, Any, Literal
 
 from fastapi import APIRouter, Query
 from fastapi.responses import Response
@@ -56,13 +56,17 @@ def list_datasets(ws: WorkspaceDep, _: Viewer) -> list[DatasetPublic]:
 
 
 @router.get("/{name}/versions", response_model=list[Manifest], responses=errors(404))
-def list_dataset_versions(name: DatasetPathName, ws: WorkspaceDep, _: Viewer) -> list[dict]:
+def list_dataset_versions(
+    name: DatasetPathName, ws: WorkspaceDep, _: Viewer
+) -> list[dict[str, Any]]:
     get_manifest(ws.tables, name)  # 404 for an unknown dataset
     return list_versions(ws.tables, name)
 
 
 @router.get("/{name}/versions/{version}", response_model=Manifest, responses=errors(404))
-def get_dataset_version(name: DatasetPathName, version: int, ws: WorkspaceDep, _: Viewer) -> dict:
+def get_dataset_version(
+    name: DatasetPathName, version: int, ws: WorkspaceDep, _: Viewer
+) -> dict[str, Any]:
     return get_manifest(ws.tables, name, version)
 
 

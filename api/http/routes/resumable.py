@@ -17,6 +17,7 @@ from __future__ import annotations
 import contextlib
 import re
 from email.utils import formatdate
+from pathlib import Path
 from typing import Any
 
 from fastapi import APIRouter, Request
@@ -78,7 +79,7 @@ def _header_int(request: Request, name: str) -> int:
     return int(value)
 
 
-def _logs(ws: Workspace):  # type: ignore[no-untyped-def]
+def _logs(ws: Workspace) -> Path:
     return ws.settings.layout.logs_dir
 
 

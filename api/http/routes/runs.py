@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Annotated
+from typing import Annotated, Any
 
 from fastapi import APIRouter, Query, Request
 from fastapi.responses import Response
@@ -12,6 +12,8 @@ from dataset.pyramid import SignalPyramid
 from dataset.schema import CONTACT_LABELS
 from dataset.signals import run_signals
 from labeling import (
+    Interval,
+    LabelRevision,
     Run,
     UnknownLabelError,
     add_label,
@@ -119,7 +121,7 @@ def get_signals(
     start_ns: Annotated[int | None, Query(ge=INT64_MIN, le=INT64_MAX)] = None,
     end_ns: Annotated[int | None, Query(ge=INT64_MIN, le=INT64_MAX)] = None,
     max_points: Annotated[int, Query(ge=2, le=100_000)] = 2000,
-) -> dict:
+) -> dict[str, Any]:
     """The 28 channels between two times, min/max-downsampled to at most max_points each."""
     found = require_run(session, run_id)
     start = found.t_start_ns if start_ns is None else start_ns
@@ -191,7 +193,9 @@ def list_labels(
     status_code=201,
     responses=errors(404, 409),
 )
-def create_label(run_id: PathName, body: LabelCreate, session: SessionDep, token: Labeler):
+def create_label(
+    run_id: PathName, body: LabelCreate, session: SessionDep, token: Labeler
+) -> Interval:
     interval, _created = add_label(
         session, run_id, body.start_ns, body.end_ns, body.label, token.name
     )
@@ -201,7 +205,7 @@ def create_label(run_id: PathName, body: LabelCreate, session: SessionDep, token
 @router.patch("/{run_id}/labels/{label_id}", response_model=LabelPublic, responses=errors(404, 409))
 def update_label(
     run_id: PathName, label_id: PathName, body: LabelUpdate, session: SessionDep, token: Labeler
-):
+) -> Interval:
     return update_interval(
         session,
         run_id,
@@ -226,7 +230,9 @@ def delete_label(
     response_model=list[LabelRevisionPublic],
     responses=errors(404),
 )
-def get_label_history(run_id: PathName, label_id: PathName, session: ReaderDep, _: Viewer) -> list:
+def get_label_history(
+    run_id: PathName, label_id: PathName, session: ReaderDep, _: Viewer
+) -> list[LabelRevision]:
     require_run(session, run_id)
     rows = [r for r in label_history(session, label_id) if r.run_id == run_id]
     if not rows:
