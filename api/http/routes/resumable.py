@@ -17,6 +17,7 @@ from __future__ import annotations
 import contextlib
 import re
 from email.utils import formatdate
+from pathlib import Path
 from typing import Any
 
 from fastapi import APIRouter, Request
@@ -28,18 +29,18 @@ from starlette.requests import ClientDisconnect
 from dataset.errors import BadInputError
 from labeling import Token, has_role
 
-from ...jobs.uploads import finish
+from ...jobs.finish_upload import finish
 from ...services import resumable
 from ...services.errors import (
     TusVersionError,
     UploadContentTypeError,
     UploadOffsetError,
 )
-from ...services.uploads import CHUNK, BadUploadError
+from ...services.log_store import CHUNK, BadUploadError
 from ...services.workspace import Workspace
 from ..deps import Labeler, WorkspaceDep
+from ..multipart import check_contact_label
 from ..schemas import PathName, errors
-from ..uploads import check_contact_label
 
 TUS_VERSION = "1.0.0"
 PATCH_TYPE = "application/offset+octet-stream"
@@ -78,7 +79,7 @@ def _header_int(request: Request, name: str) -> int:
     return int(value)
 
 
-def _logs(ws: Workspace):  # type: ignore[no-untyped-def]
+def _logs(ws: Workspace) -> Path:
     return ws.settings.layout.logs_dir
 
 
