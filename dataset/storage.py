@@ -178,7 +178,7 @@ def s3_options_from_env(environ: dict[str, str]) -> dict[str, str]:
     if options.get("AWS_ENDPOINT_URL", "").startswith("http://"):
         options["AWS_ALLOW_HTTP"] = "true"
     # No AWS_S3_ALLOW_UNSAFE_RENAME: delta-rs then commits with If-None-Match conditional puts,
-    # which AWS S3 and MinIO honour (and moto, tests/api/test_s3_commits.py).
+    # which AWS S3 and MinIO honour (and moto, tests/api/storage/test_s3_commits.py).
     return options
 
 

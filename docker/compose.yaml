@@ -1,6 +1,6 @@
 # A lab deployment: API + UI, a separate worker, PostgreSQL, MinIO (S3) and an MLflow server.
 #   docker compose -f docker/compose.yaml up --build
-# tests/api/test_compose.py checks that this file runs what the tests run (the services, their
+# tests/api/deployment/test_compose.py checks that this file runs what the tests run (the services, their
 # commands and variables); no Docker engine was available to build or start it.
 # Change the passwords below (or put them in an .env file) before exposing anything.
 name: contactlab

@@ -23,7 +23,7 @@ SUFFIX = {"rosbag1": ".bag", "mcap": ".mcap", "rosbag2": ""}
 REAL_SAMPLE = Path(__file__).resolve().parents[2] / "shared" / "real-sample"
 REAL_FILES = {"link5_c2_5.csv": "incidental_link5", "link6_b2_4.csv": "incidental_link6"}
 
-# Automatic retraining stays off unless a test turns it on (tests/api/test_retrain.py does):
+# Automatic retraining stays off unless a test turns it on (tests/api/jobs/test_retrain.py does):
 # a retrain firing in the background of an unrelated test would change what it sees.
 os.environ.setdefault("CONTACTLAB_RETRAIN_ENABLED", "false")
 

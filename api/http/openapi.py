@@ -7,8 +7,8 @@ follow from how it is built, so they are added here rather than repeated on ever
 read), 413 where there is a request body (the body limit), and FastAPI's 422 only where a
 parameter or the body can fail validation (an unconstrained text in the path cannot), with
 the one error body (``detail``: a line of text, or FastAPI's list of invalid fields).
-``tests/api/test_openapi.py`` reaches every documented error of every operation, and the
-Schemathesis run (``tests/api/test_fuzz.py``) fails on any status the spec leaves out.
+``tests/api/http/test_openapi.py`` reaches every documented error of every operation, and the
+Schemathesis run (``tests/api/http/test_fuzz.py``) fails on any status the spec leaves out.
 """
 
 from __future__ import annotations

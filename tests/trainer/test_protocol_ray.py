@@ -11,7 +11,7 @@ import torch
 from api.services.settings import Settings
 from api.services.training import labels_of_version
 from api.services.workspace import Workspace
-from tests.api.test_s3 import BUCKET, s3_server  # noqa: F401  (the moto server fixture)
+from tests.api.storage.test_s3 import BUCKET, s3_server  # noqa: F401  (the moto server fixture)
 from tests.conftest import Cli
 from trainer.data import classes_for
 from trainer.protocol import ProtocolSpec, load_corpus, run_protocol

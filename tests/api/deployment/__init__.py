@@ -1,0 +1,1 @@
+"""Deployment: compose, MLflow as a server, S3, Ray, separate worker processes."""

@@ -1,0 +1,1 @@
+"""The HTTP API: its spec, error table, validation, limits and predictions."""

@@ -1,0 +1,1 @@
+"""Durable jobs: the queue, leases, the worker, retraining, restarts."""

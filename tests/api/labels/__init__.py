@@ -1,0 +1,1 @@
+"""Labels over HTTP: edits, exports, concurrent writers, suggestions, the run view's data."""

@@ -1,0 +1,1 @@
+"""Tables on disk and on S3: damage, a lost database file, concurrent commits."""

@@ -1,0 +1,1 @@
+"""Uploads: multipart and resumable (tus) bodies, staging, the upload's metadata."""
