@@ -199,6 +199,16 @@ def free_port() -> int:
 @pytest.fixture
 def live_server(api_settings: Settings):
     """contactlab's app under a real uvicorn server on 127.0.0.1, in a thread."""
+    yield from _serve(api_settings, run_worker=True)
+
+
+@pytest.fixture
+def live_server_without_worker(api_settings: Settings):
+    """As ``live_server``, with no background worker: queued jobs wait until a test runs one."""
+    yield from _serve(api_settings, run_worker=False)
+
+
+def _serve(api_settings: Settings, run_worker: bool):  # type: ignore[no-untyped-def]
     import threading
     import time
 
@@ -209,9 +219,8 @@ def live_server(api_settings: Settings):
 
     tokens = make_tokens(api_settings)
     port = free_port()
-    server = uvicorn.Server(
-        uvicorn.Config(create_app(api_settings), host="127.0.0.1", port=port, log_level="warning")
-    )
+    app = create_app(api_settings, run_worker=run_worker)
+    server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning"))
     thread = threading.Thread(target=server.run, daemon=True)
     thread.start()
     base = f"http://127.0.0.1:{port}"

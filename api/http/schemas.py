@@ -315,6 +315,19 @@ class RunPredictions(BaseModel):
     segments: list[PredictionSegment]
 
 
+class PredictionsPending(BaseModel):
+    """A run the champion has not scored yet: the worker's job that scores it. Follow the job
+    (``GET /jobs/{job_id}``) or ask again; once it succeeds the answer is 200 with segments."""
+
+    model: str
+    version: int
+    run_id: str
+    status: Literal["scoring"] = "scoring"
+    job_id: str
+    state: JobState
+    progress: float
+
+
 class RetrainPolicyPublic(BaseModel):
     enabled: bool
     min_new_windows: int

@@ -27,9 +27,10 @@ KINDS = tuple(REQUESTS)
 LIVE = text("state != 'failed'")  # the predicate of the unique index uq_jobs_live_key
 INTERRUPTED = "interrupted: the server stopped while the job ran"
 STATES = ("queued", "running", "succeeded", "failed")
-# Kinds whose running work happens in a child process the worker can stop: the others (ingest,
-# dataset build) run in the worker's thread and can only be cancelled while queued.
-STOPPABLE = ("train", "retrain")
+# Kinds whose running work the worker can stop: a training's child process, a scoring between
+# chunks of windows (it writes nothing until a run is scored). The others (ingest, dataset
+# build) can only be cancelled while queued.
+STOPPABLE = ("train", "retrain", "score")
 
 
 def submit(session: Session, kind: str, key: str, params: dict[str, Any]) -> Job:
@@ -250,8 +251,8 @@ def cancel(session: Session, job: Job, by: str) -> Job:
             raise NotCancellableError(f"job {job.id} has already {job.state}")
         if job.kind not in STOPPABLE:
             raise NotCancellableError(
-                f"a running {job.kind} job cannot be stopped; only queued jobs and running "
-                "trainings can be cancelled"
+                f"a running {job.kind} job cannot be stopped; only queued jobs, running "
+                "trainings and running scorings can be cancelled"
             )
         session.execute(
             update(Job)

@@ -7,6 +7,7 @@ first one made instead of queueing it twice.
 
 from __future__ import annotations
 
+import hashlib
 from dataclasses import asdict, dataclass, field
 from typing import TYPE_CHECKING, Any, ClassVar
 
@@ -165,9 +166,40 @@ class CalibrateJob:
         return cls(**params)
 
 
-JobRequest = IngestJob | BuildJob | TrainJob | RetrainJob | CalibrateJob
+@dataclass(frozen=True)
+class ScoreJob:
+    """A champion's predictions for some runs, scored ahead of their first request.
+
+    The key names the runs by a digest of their ids and counts the earlier jobs on the same
+    runs that succeeded (``attempt``): two workers that find the same runs unscored make one
+    job, and runs whose cached predictions were since removed can be scored again."""
+
+    kind: ClassVar[str] = "score"
+    model: str
+    version: int
+    run_ids: tuple[str, ...]
+    attempt: int = 0
+
+    def key(self) -> str:
+        return f"{self.runs_key(self.model, self.version, self.run_ids)}{self.attempt}"
+
+    @staticmethod
+    def runs_key(model: str, version: int, run_ids: tuple[str, ...]) -> str:
+        """What every attempt's key begins with."""
+        digest = hashlib.sha256("\n".join(sorted(run_ids)).encode()).hexdigest()[:32]
+        return f"score:{model}@{version}:{digest}:"
+
+    def params(self) -> dict[str, Any]:
+        return asdict(self) | {"run_ids": list(self.run_ids)}
+
+    @classmethod
+    def from_params(cls, params: dict[str, Any]) -> ScoreJob:
+        return cls(**params | {"run_ids": tuple(params["run_ids"])})
+
+
+JobRequest = IngestJob | BuildJob | TrainJob | RetrainJob | CalibrateJob | ScoreJob
 REQUESTS: dict[str, type[JobRequest]] = {
-    cls.kind: cls for cls in (IngestJob, BuildJob, TrainJob, RetrainJob, CalibrateJob)
+    cls.kind: cls for cls in (IngestJob, BuildJob, TrainJob, RetrainJob, CalibrateJob, ScoreJob)
 }
 
 

@@ -1,5 +1,6 @@
-"""The background worker: two threads (lanes) that run queued jobs, one at a time each: one
-runs what users asked for, the other the automatic retrains, so neither waits for the other.
+"""The background worker: three threads (lanes) that run queued jobs, one at a time each: one
+runs what users asked for, one the automatic retrains, one the champions' scoring of runs
+ahead of their first view (``api.jobs.scoring``), so none waits for another.
 
 Training (``train``, ``retrain``, and the champion's re-scoring for the gate) runs in a child
 process started with ``spawn``: the child gets the job's parameters and the settings, never
@@ -33,12 +34,23 @@ from ..services.uploads import remove_partial_uploads
 from ..services.workspace import Workspace
 from . import queue
 from .lease import LOST, Lease
-from .requests import BuildJob, CalibrateJob, IngestJob, RetrainJob, TrainJob, job_request
+from .requests import (
+    BuildJob,
+    CalibrateJob,
+    IngestJob,
+    RetrainJob,
+    ScoreJob,
+    TrainJob,
+    job_request,
+)
+from .scoring import ScoreSweep, score_runs
 from .supervisor import death, train_child
 
 log = logging.getLogger("contactlab.worker")
 PROGRESS_EVERY_S = 0.5
-BACKGROUND_KINDS = (RetrainJob.kind,)  # what the worker starts by itself
+RETRAIN_KINDS = (RetrainJob.kind,)
+SCORE_KINDS = (ScoreJob.kind,)
+BACKGROUND_KINDS = RETRAIN_KINDS + SCORE_KINDS  # what the worker starts by itself
 REQUEST_KINDS = tuple(k for k in queue.KINDS if k not in BACKGROUND_KINDS)  # what users ask for
 
 
@@ -61,11 +73,12 @@ class Worker:
         self.poll_s = poll_s
         self.name = f"worker-{uuid.uuid4().hex[:8]}"
         self._stop = threading.Event()
-        # Two lanes, so a user's request never waits behind a background retrain (which holds
-        # a lane for minutes): one runs every kind but ``retrain``, the other only retrains.
+        # Three lanes, so a user's request never waits behind a background retrain or scoring
+        # (each holds its lane for minutes), nor a new run's scoring behind a retrain.
+        lanes = (("requests", REQUEST_KINDS), ("retrain", RETRAIN_KINDS), ("scoring", SCORE_KINDS))
         self._threads = [
             threading.Thread(target=self._loop, args=(kinds,), name=f"{self.name}-{lane}")
-            for lane, kinds in (("requests", REQUEST_KINDS), ("retrain", BACKGROUND_KINDS))
+            for lane, kinds in lanes
         ]
         for thread in self._threads:
             thread.daemon = True
@@ -75,7 +88,9 @@ class Worker:
             "train": self._train,
             "retrain": self._retrain,
             "calibrate": self._calibrate,
+            "score": self._score,
         }
+        self.scores = ScoreSweep(ws)  # the scoring lane's look for unscored runs
         self._last_check = float("-inf")
         self._last_expiry = float("-inf")
         self._lanes = threading.local()  # per lane: the lease of the job it runs
@@ -102,6 +117,8 @@ class Worker:
             if kinds is REQUEST_KINDS:  # the policy and the leases: looked after by one lane
                 self._check_retrain()
                 self._expire_lapsed()
+            if kinds is SCORE_KINDS:
+                self._sweep_scores()
             if not self.run_one(kinds):
                 self._stop.wait(self.poll_s)
 
@@ -120,6 +137,15 @@ class Worker:
             evaluate_trigger(self.ws)
         except Exception:  # a failed check must not stop the worker; the next one retries
             log.error("retrain check failed:\n%s", traceback.format_exc())
+
+    def _sweep_scores(self) -> None:
+        """Queue scoring for unscored runs: at the lane's start, then every few seconds."""
+        if not self.scores.due():
+            return
+        try:
+            self.scores.sweep()
+        except Exception:  # the next look retries
+            log.error("looking for unscored runs failed:\n%s", traceback.format_exc())
 
     def _expire_lapsed(self) -> None:
         """Fail jobs whose worker stopped renewing, once a heartbeat: any worker may."""
@@ -219,10 +245,16 @@ class Worker:
             contact_label=job.contact_label,
             filename=job.filename,
         )
+        self.scores.wake()  # the champion scores the new runs next
         return {
             "run_ids": [o.run.run_id for o in outcomes],
             "runs": [run_summary(o.run) | {"created": o.created} for o in outcomes],
         }
+
+    def _score(self, job_id: str, job: ScoreJob) -> dict[str, Any]:
+        """Score in the lane's thread: reading windows and the forward pass release the GIL."""
+        check = lambda: self._stop_if_cancelled(job_id)  # noqa: E731
+        return score_runs(self.ws, job, self._fraction_progress(job_id), check)
 
     def _train(self, job_id: str, job: TrainJob) -> dict[str, Any]:
         return self._train_isolated(job_id, job.dataset, job.version, job.config())

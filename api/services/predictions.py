@@ -5,15 +5,16 @@ to where the last one's successor starts (or the last one ends), with the mean o
 windows' top probability as its confidence. Segments are cached in a small Delta
 table per run and model version, ``tables/predictions/<model>/v<version>/<run_id>`` (no
 database table), so an hour
-of windows is predicted the first time it is asked for, and read back after that. A version's
-weights never change, so a cached entry never goes stale; a new champion is a new version.
+of windows is predicted once, and read back after that. A version's weights never change, so a
+cached entry never goes stale; a new champion is a new version. The worker scores runs ahead of
+their first request (``api.jobs.scoring``); ``champion_segments`` scores a run nobody has yet.
 """
 
 from __future__ import annotations
 
 import json
 import re
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from typing import Any
 
@@ -34,6 +35,7 @@ TABLE = "predictions"
 _NAME = re.compile(r"[A-Za-z0-9_.-]{1,128}")
 CHUNK_NS = 5 * 60 * 1_000_000_000  # windows are read and scored five minutes at a time
 BATCH = 1024  # windows per forward pass
+Progress = Callable[[float], None]  # the fraction of a run's windows scored so far
 
 SCHEMA = pa.schema(
     [
@@ -68,6 +70,18 @@ def run_predictions(
     return clipped(segments, model, version, start_ns, end_ns)
 
 
+def ready_predictions(
+    ws: Workspace, run: Run, model: str, start_ns: int, end_ns: int
+) -> tuple[int, dict[str, Any] | None]:
+    """The champion's version, and its segments clipped to [start_ns, end_ns) if it has scored
+    the run; None if not yet (nothing is scored here: that is the worker's job)."""
+    version = champion_version(ws, model)
+    segments = cached_segments(ws.tables, model, version, run.run_id)
+    if segments is None:
+        return version, None
+    return version, clipped(segments, model, version, start_ns, end_ns)
+
+
 def champion_version(ws: Workspace, model: str) -> int:
     """The version number of ``model``'s champion; UnknownModelError if it has none."""
     from trainer.registry import ModelRef
@@ -80,7 +94,7 @@ def champion_segments(ws: Workspace, run: Run, model: str) -> tuple[int, pa.Tabl
     version = champion_version(ws, model)
     segments = cached_segments(ws.tables, model, version, run.run_id)
     if segments is None:
-        segments = _compute_once(ws, run, model, version)
+        segments = score_once(ws, run, model, version)
     return version, segments
 
 
@@ -92,17 +106,27 @@ def _parts(model: str, version: int, run_id: str) -> tuple[str, ...]:
 
 
 def cached_segments(store: TableStore, model: str, version: int, run_id: str) -> pa.Table | None:
+    """The run's stored segments (none for a run without windows); None if it is not scored."""
     try:
         table = store.table(*_parts(model, version, run_id))
     except TableNotFoundError:
         return None
     with reading(TABLE):
         found = table.to_pyarrow_dataset().to_table()
-    return found.sort_by("t_start_ns") if found.num_rows else None
+    return found.sort_by("t_start_ns")
 
 
-def _compute_once(ws: Workspace, run: Run, model: str, version: int) -> pa.Table:
-    """Score and store under a lock of its own, so two first requests score the run once."""
+def scored_runs(store: TableStore, model: str, version: int) -> set[str]:
+    """The runs whose predictions by this version are stored: one listing, no table opened."""
+    _parts(model, version, "x")  # a registered name only
+    return set(store.list_tables(TABLE, model, f"v{version}"))
+
+
+def score_once(
+    ws: Workspace, run: Run, model: str, version: int, progress: Progress | None = None
+) -> pa.Table:
+    """Score and store under a lock of its own, so that two at once (the worker and a request,
+    two workers) score the run once: the second finds the first one's segments."""
     from trainer.export import load
 
     parts = _parts(model, version, run.run_id)
@@ -112,16 +136,18 @@ def _compute_once(ws: Workspace, run: Run, model: str, version: int) -> pa.Table
             return found
         registry = registry_for(ws.settings)
         module, meta = load(registry.artifact(model, version))
-        scored = score_run(ws.windows, run, module)
+        scored = score_run(ws.windows, run, module, progress)
         table = segments_table(scored, meta["classes"], model, version, run.run_id)
         atomic_write(ws.tables, parts, table.to_batches(), SCHEMA, mode="overwrite")
         return table
 
 
-def score_run(windows: WindowsTable, run: Run, module: Any) -> Scored:
+def score_run(
+    windows: WindowsTable, run: Run, module: Any, progress: Progress | None = None
+) -> Scored:
     """Every window of the run through the model, a few minutes of windows at a time."""
     starts, ends, predicted, confidence = [], [], [], []
-    for table in _window_chunks(windows, run):
+    for table in _window_chunks(windows, run, progress):
         probs = _probabilities(module, table)
         starts.append(table.column("t_start_ns").to_numpy())
         ends.append(table.column("t_end_ns").to_numpy())
@@ -133,14 +159,19 @@ def score_run(windows: WindowsTable, run: Run, module: Any) -> Scored:
     return Scored(*(np.concatenate(a) for a in (starts, ends, predicted, confidence)))
 
 
-def _window_chunks(windows: WindowsTable, run: Run) -> Iterator[pa.Table]:
-    for lo in range(run.t_start_ns, run.t_end_ns + 1, CHUNK_NS):
+def _window_chunks(
+    windows: WindowsTable, run: Run, progress: Progress | None = None
+) -> Iterator[pa.Table]:
+    chunks = range(run.t_start_ns, run.t_end_ns + 1, CHUNK_NS)
+    for done, lo in enumerate(chunks, 1):
         table = windows.read_range(run.run_id, lo, lo + CHUNK_NS)
         starts = table.column("t_start_ns")
         mine = pc.and_(pc.greater_equal(starts, lo), pc.less(starts, lo + CHUNK_NS))
         table = table.filter(mine)  # a window across the chunk's edge is the next chunk's
         if table.num_rows:
             yield table.sort_by("t_start_ns")
+        if progress is not None:  # once the chunk is scored: the caller resumes us after it
+            progress(done / len(chunks))
 
 
 def _probabilities(module: Any, table: pa.Table) -> np.ndarray:

@@ -1,4 +1,5 @@
-"""Predictions computed once per (run, model version) as segments; ragged predict input."""
+"""Predictions computed once per (run, model version) as segments, by the worker's scoring;
+ragged predict input."""
 
 from __future__ import annotations
 
@@ -8,6 +9,7 @@ import numpy as np
 import pytest
 import torch
 
+from api.jobs.worker import SCORE_KINDS, Worker
 from api.services.settings import Settings
 from api.services.training import registry_for, train_model
 from api.services.workspace import Workspace
@@ -19,7 +21,8 @@ from trainer.train import TrainConfig
 
 @pytest.fixture(scope="module")
 def served(tmp_path_factory):
-    """A data dir with three labelled runs and a small champion, and a client on it."""
+    """A data dir with three labelled runs and a small champion that the worker's scoring job
+    has scored them with, and a client on it."""
     from fastapi.testclient import TestClient
 
     from api.http.app import create_app
@@ -32,6 +35,8 @@ def served(tmp_path_factory):
     with ws.reader() as session:
         ids = [r.run_id for r in list_runs(session)]
     train_model(ws, "source", None, TrainConfig(arch="facenet", loss="ce", epochs=2, seed=0))
+    worker = Worker(ws)
+    assert worker.scores.sweep() and worker.run_one(SCORE_KINDS)
     tokens = make_tokens(settings)
     with TestClient(create_app(settings, run_worker=False)) as client:
         yield ws, client, {"Authorization": f"Bearer {tokens['viewer']}"}, ids
@@ -75,9 +80,9 @@ def test_computed_once_then_read_back_and_clipped(served):
     ws, client, viewer, ids = served
     run_id = ids[1]
     url = f"/api/v1/runs/{run_id}/predictions"
-    first = client.get(url, headers=viewer).json()
     cache = ("predictions", "contact-3class", "v1", run_id)
-    versions_after_first = ws.tables.table(*cache).version()
+    versions_after_first = ws.tables.table(*cache).version()  # the worker's one commit
+    first = client.get(url, headers=viewer).json()
     again = client.get(url, headers=viewer).json()
     assert again == first
     assert ws.tables.table(*cache).version() == versions_after_first  # no new commit

@@ -9,6 +9,7 @@ from pathlib import Path
 import pyarrow as pa
 import pytest
 
+from api.jobs.worker import SCORE_KINDS, Worker
 from api.services.ingest import ingest_path
 from api.services.predictions import SCHEMA
 from api.services.settings import Settings
@@ -156,9 +157,12 @@ def test_across_runs_ranks_every_scored_run_and_counts_the_unscored(served):
     viewer = as_role(tokens, "viewer")
     t0 = scored.t_start_ns / S
     cache(ws, segments(scored.run_id, [(t0, t0 + 2, "intentional", 0.34)]), scored.run_id)
-    # The champion's own predictions of the second run, as the run view computes them.
-    predictions = client.get(f"/api/v1/runs/{computed.run_id}/predictions", headers=viewer)
-    assert predictions.status_code == 200
+    # The champion's own predictions of the second run, as the worker's scoring computes them
+    # when the run view asks for a run not scored yet.
+    url = f"/api/v1/runs/{computed.run_id}/predictions"
+    assert client.get(url, headers=viewer).status_code == 202
+    assert Worker(ws).run_one(SCORE_KINDS)
+    assert client.get(url, headers=viewer).status_code == 200
     got = client.get("/api/v1/suggestions", params={"limit": 1000}, headers=viewer)
     assert got.status_code == 200
     found = got.json()

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+import time
 
 import numpy as np
 import pytest
@@ -174,7 +175,13 @@ def test_models_over_http(trained):
         )
         assert png.status_code == 200 and png.content[:4] == b"\x89PNG"
         run_id = windows.run_ids[0]
-        strip = client.get(f"/api/v1/runs/{run_id}/predictions", headers=viewer).json()
+        url = f"/api/v1/runs/{run_id}/predictions"
+        deadline = time.monotonic() + 300
+        # The app's worker scores the run in the background: 202 until it has.
+        while (answer := client.get(url, headers=viewer)).status_code == 202:
+            assert time.monotonic() < deadline, "the worker did not score the run"
+            time.sleep(0.2)
+        strip = answer.json()
         table = ws.windows.read_run(run_id)
         x = np.stack(table.column("features").to_numpy(zero_copy_only=False)).reshape(-1, 28, 28)
         champion_says = module(torch.from_numpy(x.astype(np.float32))).argmax(dim=1).tolist()
@@ -206,8 +213,6 @@ def test_models_over_http(trained):
             json={"dataset": "source", "epochs": 1, "arch": "facenet", "loss": "ce"},
         )
         assert again.json()["job_id"] == started.json()["job_id"]
-        import time
-
         for _ in range(600):
             job = client.get(f"/api/v1/jobs/{started.json()['job_id']}", headers=viewer).json()
             if job["state"] in ("succeeded", "failed"):

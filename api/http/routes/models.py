@@ -5,7 +5,7 @@ from __future__ import annotations
 from typing import Annotated, Any, Literal
 
 from fastapi import APIRouter, HTTPException, Query, Request
-from fastapi.responses import FileResponse
+from fastapi.responses import FileResponse, JSONResponse
 from starlette.concurrency import run_in_threadpool
 
 from dataset.versions import get_manifest
@@ -13,7 +13,8 @@ from labeling import require_run
 
 from ...jobs import queue
 from ...jobs.requests import RECIPE, CalibrateJob, TrainJob
-from ...services.predictions import run_predictions
+from ...jobs.scoring import request_scoring
+from ...services.predictions import ready_predictions
 from ...services.training import registry_for
 from ...services.workspace import Workspace
 from ..deps import Admin, SessionDep, Viewer, WorkspaceDep
@@ -26,6 +27,7 @@ from ..schemas import (
     ModelVersionPublic,
     PathName,
     Prediction,
+    PredictionsPending,
     PredictRequest,
     RunPredictions,
     TrainingRequest,
@@ -170,7 +172,19 @@ def get_plot(
     return FileResponse(_registry(ws).plot(name, version, plot), media_type="image/png")
 
 
-@router.get("/runs/{run_id}/predictions", response_model=RunPredictions, responses=errors(404))
+SCORING = {
+    202: {
+        "model": PredictionsPending,
+        "description": "the champion is still scoring the run: the job that does it",
+    }
+}
+
+
+@router.get(
+    "/runs/{run_id}/predictions",
+    response_model=RunPredictions,
+    responses=errors(404) | SCORING,
+)
 def list_run_predictions(
     run_id: PathName,
     ws: WorkspaceDep,
@@ -178,15 +192,28 @@ def list_run_predictions(
     model: str = "contact-3class",
     start_ns: Annotated[int | None, Query(ge=INT64_MIN, le=INT64_MAX)] = None,
     end_ns: Annotated[int | None, Query(ge=INT64_MIN, le=INT64_MAX)] = None,
-) -> dict[str, Any]:
-    """The champion's classes over a run as segments (pre-labelling): computed on first
-    request per (run, model version), then read from the cache. No session is held while
-    the first request scores the run."""
+) -> Any:
+    """The champion's classes over a run as segments (pre-labelling), read from the cache the
+    worker fills in the background. A run it has not scored yet: 202 with the job scoring it
+    (queued here if none is), and ``Retry-After``; a request never scores a run itself."""
     with ws.reader() as session:
         found = require_run(session, run_id)
     start = found.t_start_ns if start_ns is None else start_ns
     end = found.t_end_ns + 1 if end_ns is None else end_ns
-    return run_predictions(ws, found, model, start, end)
+    version, ready = ready_predictions(ws, found, model, start, end)
+    if ready is not None:
+        return ready
+    with ws.session() as session:  # a write turn only for a run that is not scored yet
+        job = request_scoring(session, model, version, run_id)
+        body = PredictionsPending(
+            model=model,
+            version=version,
+            run_id=run_id,
+            job_id=job.id,
+            state=job.state,
+            progress=job.progress,
+        )
+    return JSONResponse(body.model_dump(), status_code=202, headers={"Retry-After": "1"})
 
 
 @router.post(

@@ -10,6 +10,8 @@ import { LabelNext, labelFor, spanOf } from "./suggestions.js";
 import { clock, parseClock } from "./time.js";
 
 let current = null;  // {info, plot, editor, regions, selection, selected} while a run view is open
+const SCORING_POLL_MS = 1000;           // how often a run still being scored asks again
+const SCORING_DEADLINE_MS = 10 * 60e3;  // and for how long, before it stops asking
 
 export async function renderRun(view, runId) {
   const info = await getJson(`/runs/${path(runId)}`);
@@ -31,9 +33,13 @@ export async function renderRun(view, runId) {
   const editor = new LabelEditor(info);
   const regions = new RegionList(document.getElementById("regions"), info, jumpToLabel);
   current = { info, plot, editor, regions, selection: null, selected: null, next: null };
-  // Nothing waits on the model: the signals and labels draw first, the strip when it comes.
+  // Nothing waits on the model: the signals and labels draw first, the strip when it comes,
+  // and the label next list once the champion's predictions are there (it ranks them).
   championOf("contact-3class").catch(() => null)
-    .then((found) => { if (found && current?.info === info) { predictions(info, found); labelNext(info, found); } });
+    .then(async (found) => {
+      if (!found || current?.info !== info) return;
+      if (await predictions(info, found) && current?.info === info) labelNext(info, found);
+    });
   await Promise.all([editor.refresh().then(drawLabels), plot.open()]);
   wire(plot, info);
 }
@@ -44,25 +50,65 @@ async function championOf(name) {
   return (await getJson(`/models/${path(name)}/versions`)).find((v) => v.champion) || null;
 }
 
-function predictions(info, champion) {
+// The strip: drawn when the champion's predictions are there. A run the worker is still
+// scoring answers 202 with its job: "scoring…" is shown and the job asked after, with a
+// deadline. True once the strip is drawn.
+async function predictions(info, champion) {
   const legend = document.getElementById("class-legend");
   show(legend, html`<b>Strip on top: ${champion.name} v${champion.version}</b>
-    ${Object.keys(CLASS_COLORS).map((c) => html`<span><i data-color="${c}"></i>${c}</span>`)}`);
+    ${Object.keys(CLASS_COLORS).map((c) => html`<span><i data-color="${c}"></i>${c}</span>`)}
+    <span id="strip-state"></span>`);
   paintSwatches(legend, CLASS_COLORS);
+  const state = (text) => { const el = document.getElementById("strip-state"); if (el) el.textContent = text; };
   const query = `model=${path(champion.name)}&start_ns=${info.t_start_ns}&end_ns=${info.t_end_ns + 1}`;
-  getJson(`/runs/${info.run_id}/predictions?${query}`)
-    .then((answer) => { if (current?.info === info) current.plot.showPredictions(answer, champion); })
-    .catch((err) => say(`predictions: ${err.message}`, "error"));
+  const ask = () => getJson(`/runs/${info.run_id}/predictions?${query}`);
+  const deadline = Date.now() + SCORING_DEADLINE_MS;
+  try {
+    let answer = await ask();
+    while (answer.status === "scoring") {
+      state(`scoring… ${answer.state === "running" ? `${Math.round(100 * answer.progress)} %` : "(queued)"}`);
+      showWaiting();
+      if (Date.now() > deadline) throw new Error("still scoring after 10 minutes: open the run again later");
+      await new Promise((resolve) => setTimeout(resolve, SCORING_POLL_MS));
+      if (current?.info !== info) return false;
+      const job = await getJson(`/jobs/${path(answer.job_id)}`);
+      if (job.state === "failed") throw new Error(`scoring failed: ${job.error}`);
+      answer = job.state === "succeeded" ? await ask() : { ...answer, state: job.state, progress: job.progress };
+    }
+    if (current?.info !== info) return false;
+    state("");
+    current.plot.showPredictions(answer, champion);
+    return true;
+  } catch (err) {
+    state("no strip");
+    say(`predictions: ${err.message}`, "error");
+    return false;
+  }
+}
+
+function showWaiting() {
+  const box = document.getElementById("label-next");
+  if (box && !box.dataset.waiting) {
+    box.dataset.waiting = "1";
+    current.waiting = true;
+    show(box, html`<h3>Label next <small>once the champion has scored this run</small></h3>`);
+  }
 }
 
 function labelNext(info, champion) {
+  delete document.getElementById("label-next").dataset.waiting;
+  current.waiting = false;
   current.next = new LabelNext(document.getElementById("label-next"), info, champion, goToSuggestion);
   current.next.refresh();
 }
 
 // j: the next suggestion, selected, so that a accepts it and 1–5 label it otherwise.
 function goToSuggestion(suggestion) {
-  if (!suggestion) return say(current.next ? "nothing left to suggest" : "no champion: no suggestions", "error");
+  if (!suggestion) {
+    const why = current.next ? "nothing left to suggest"
+      : current.waiting ? "no suggestions until the champion has scored this run" : "no champion: no suggestions";
+    return say(why, "error");
+  }
   current.selection = spanOf(suggestion);
   current.selected = null;
   const pad = Math.max((suggestion.end_ns - suggestion.start_ns) / 2, 1e9);
