@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import logging
 import time
+import traceback
 from collections.abc import Callable, Iterable, Sequence
 from typing import Any
 
@@ -34,6 +35,7 @@ from .requests import ScoreJob
 
 log = logging.getLogger("contactlab.worker")
 CHECK_EVERY_S = 5.0  # how often the scoring lane looks for unscored runs
+SCORE_KINDS = (ScoreJob.kind,)  # what the worker's scoring lane runs
 LIVE = ("queued", "running")
 
 
@@ -110,8 +112,15 @@ class ScoreSweep:
         """Look at the next chance (a run has just arrived)."""
         self._last = float("-inf")
 
-    def due(self) -> bool:
-        return time.monotonic() - self._last >= self.every_s
+    def tick(self) -> None:
+        """Look if it is time to: at the lane's start, then every ``every_s``. A failed look is
+        logged, and the next one retries."""
+        if time.monotonic() - self._last < self.every_s:
+            return
+        try:
+            self.sweep()
+        except Exception:
+            log.error("looking for unscored runs failed:\n%s", traceback.format_exc())
 
     def sweep(self) -> list[Job]:
         """Queue scoring for the runs no champion has scored or is scoring; the jobs queued."""

@@ -34,22 +34,13 @@ from ..services.uploads import remove_partial_uploads
 from ..services.workspace import Workspace
 from . import queue
 from .lease import LOST, Lease
-from .requests import (
-    BuildJob,
-    CalibrateJob,
-    IngestJob,
-    RetrainJob,
-    ScoreJob,
-    TrainJob,
-    job_request,
-)
-from .scoring import ScoreSweep, score_runs
+from .requests import BuildJob, CalibrateJob, IngestJob, RetrainJob, TrainJob, job_request
+from .scoring import SCORE_KINDS, ScoreJob, ScoreSweep, score_runs
 from .supervisor import death, train_child
 
 log = logging.getLogger("contactlab.worker")
 PROGRESS_EVERY_S = 0.5
 RETRAIN_KINDS = (RetrainJob.kind,)
-SCORE_KINDS = (ScoreJob.kind,)
 BACKGROUND_KINDS = RETRAIN_KINDS + SCORE_KINDS  # what the worker starts by itself
 REQUEST_KINDS = tuple(k for k in queue.KINDS if k not in BACKGROUND_KINDS)  # what users ask for
 
@@ -118,7 +109,7 @@ class Worker:
                 self._check_retrain()
                 self._expire_lapsed()
             if kinds is SCORE_KINDS:
-                self._sweep_scores()
+                self.scores.tick()
             if not self.run_one(kinds):
                 self._stop.wait(self.poll_s)
 
@@ -137,15 +128,6 @@ class Worker:
             evaluate_trigger(self.ws)
         except Exception:  # a failed check must not stop the worker; the next one retries
             log.error("retrain check failed:\n%s", traceback.format_exc())
-
-    def _sweep_scores(self) -> None:
-        """Queue scoring for unscored runs: at the lane's start, then every few seconds."""
-        if not self.scores.due():
-            return
-        try:
-            self.scores.sweep()
-        except Exception:  # the next look retries
-            log.error("looking for unscored runs failed:\n%s", traceback.format_exc())
 
     def _expire_lapsed(self) -> None:
         """Fail jobs whose worker stopped renewing, once a heartbeat: any worker may."""

@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 import torch
 
-from api.jobs.worker import SCORE_KINDS, Worker
+from api.jobs.scoring import SCORE_KINDS
+from api.jobs.worker import Worker
 from api.services.settings import Settings
 from api.services.training import registry_for, train_model
 from api.services.workspace import Workspace

@@ -9,8 +9,8 @@ import pytest
 
 from api.cli.main import main
 from api.jobs import queue
-from api.jobs.scoring import score_runs
-from api.jobs.worker import SCORE_KINDS, Worker
+from api.jobs.scoring import SCORE_KINDS, score_runs
+from api.jobs.worker import Worker
 from api.services.predictions import cached_segments, scored_runs
 from api.services.settings import Settings
 from api.services.training import registry_for, train_model

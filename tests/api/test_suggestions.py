@@ -9,7 +9,8 @@ from pathlib import Path
 import pyarrow as pa
 import pytest
 
-from api.jobs.worker import SCORE_KINDS, Worker
+from api.jobs.scoring import SCORE_KINDS
+from api.jobs.worker import Worker
 from api.services.ingest import ingest_path
 from api.services.predictions import SCHEMA
 from api.services.settings import Settings

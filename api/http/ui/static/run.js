@@ -10,10 +10,14 @@ import { LabelNext, labelFor, spanOf } from "./suggestions.js";
 import { clock, parseClock } from "./time.js";
 
 let current = null;  // {info, plot, editor, regions, selection, selected} while a run view is open
+const MODEL = "contact-3class";         // whose champion draws the strip
 const SCORING_POLL_MS = 1000;           // how often a run still being scored asks again
 const SCORING_DEADLINE_MS = 10 * 60e3;  // and for how long, before it stops asking
 
 export async function renderRun(view, runId) {
+  // The strip's requests need only the run's id: they start beside the run's own, so that the
+  // strip is most often there for the plot's first drawing.
+  const strip = firstPredictions(runId);
   const info = await getJson(`/runs/${path(runId)}`);
   const labelLegend = LABELS.map((l, i) => html`<span><i data-color="${l}"></i>${i + 1} ${l}</span>`);
   show(view, html`<h2>Run ${runId} <small>${info.robot}, ${info.topic}</small></h2>
@@ -33,56 +37,61 @@ export async function renderRun(view, runId) {
   const editor = new LabelEditor(info);
   const regions = new RegionList(document.getElementById("regions"), info, jumpToLabel);
   current = { info, plot, editor, regions, selection: null, selected: null, next: null };
-  // Nothing waits on the model: the signals and labels draw first, the strip when it comes,
-  // and the label next list once the champion's predictions are there (it ranks them).
-  championOf("contact-3class").catch(() => null)
-    .then(async (found) => {
-      if (!found || current?.info !== info) return;
-      if (await predictions(info, found) && current?.info === info) labelNext(info, found);
-    });
+  // Nothing waits on the model: the signals and labels draw when they come, the strip when it
+  // comes, and the label next list once the champion's predictions are there (it ranks them).
+  strip.then(async (first) => {
+    if (!first || current?.info !== info) return;
+    const champion = await predictions(info, first);
+    if (champion && current?.info === info) labelNext(info, champion);
+  });
   await Promise.all([editor.refresh().then(drawLabels), plot.open()]);
   wire(plot, info);
 }
 
-// Asked only of a model that exists, so that a run view without one logs no failed request.
-async function championOf(name) {
-  if (!(await getJson("/models")).includes(name)) return null;
-  return (await getJson(`/models/${path(name)}/versions`)).find((v) => v.champion) || null;
+// The champion's predictions over the whole run, asked only where the model exists, so that
+// a run view without one logs no failed request: {answer}, {error}, or null (no model).
+async function firstPredictions(runId) {
+  try {
+    if (!(await getJson("/models")).includes(MODEL)) return null;
+  } catch { return null; }
+  return getJson(predictionsOf(runId)).then((answer) => ({ answer }), (error) => ({ error }));
 }
+const predictionsOf = (runId) => `/runs/${path(runId)}/predictions?model=${path(MODEL)}`;
 
 // The strip: drawn when the champion's predictions are there. A run the worker is still
 // scoring answers 202 with its job: "scoring…" is shown and the job asked after, with a
-// deadline. True once the strip is drawn.
-async function predictions(info, champion) {
+// deadline. The champion ({name, version}) once the strip is drawn, else null.
+async function predictions(info, first) {
   const legend = document.getElementById("class-legend");
-  show(legend, html`<b>Strip on top: ${champion.name} v${champion.version}</b>
-    ${Object.keys(CLASS_COLORS).map((c) => html`<span><i data-color="${c}"></i>${c}</span>`)}
-    <span id="strip-state"></span>`);
-  paintSwatches(legend, CLASS_COLORS);
   const state = (text) => { const el = document.getElementById("strip-state"); if (el) el.textContent = text; };
-  const query = `model=${path(champion.name)}&start_ns=${info.t_start_ns}&end_ns=${info.t_end_ns + 1}`;
-  const ask = () => getJson(`/runs/${info.run_id}/predictions?${query}`);
+  const ask = () => getJson(predictionsOf(info.run_id));
   const deadline = Date.now() + SCORING_DEADLINE_MS;
   try {
-    let answer = await ask();
+    if (first.error) throw first.error;
+    let answer = first.answer;
+    const champion = { name: answer.model ?? MODEL, version: answer.version };
+    show(legend, html`<b>Strip on top: ${champion.name} v${champion.version}</b>
+      ${Object.keys(CLASS_COLORS).map((c) => html`<span><i data-color="${c}"></i>${c}</span>`)}
+      <span id="strip-state"></span>`);
+    paintSwatches(legend, CLASS_COLORS);
     while (answer.status === "scoring") {
       state(`scoring… ${answer.state === "running" ? `${Math.round(100 * answer.progress)} %` : "(queued)"}`);
       showWaiting();
       if (Date.now() > deadline) throw new Error("still scoring after 10 minutes: open the run again later");
       await new Promise((resolve) => setTimeout(resolve, SCORING_POLL_MS));
-      if (current?.info !== info) return false;
+      if (current?.info !== info) return null;
       const job = await getJson(`/jobs/${path(answer.job_id)}`);
       if (job.state === "failed") throw new Error(`scoring failed: ${job.error}`);
       answer = job.state === "succeeded" ? await ask() : { ...answer, state: job.state, progress: job.progress };
     }
-    if (current?.info !== info) return false;
+    if (current?.info !== info) return null;
     state("");
     current.plot.showPredictions(answer, champion);
-    return true;
+    return champion;
   } catch (err) {
     state("no strip");
     say(`predictions: ${err.message}`, "error");
-    return false;
+    return null;
   }
 }
 
