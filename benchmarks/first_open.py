@@ -6,7 +6,9 @@ freshly started ``contactlab serve`` whose registry is already loaded (a GET of 
 any earlier page would have done). Timed inside the page, from the click on the run's row:
 
   * open: the four plots drawn with the server's detail for the whole run;
-  * strip: the champion's prediction strip drawn.
+  * strip: the champion's prediction strip drawn,
+
+both watched on every animation frame, medians of ``--repeats`` tries (the best in brackets).
 
 Two ways to open it:
 
@@ -42,6 +44,24 @@ HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
 MODEL = "contact-3class"
 READY_TIMEOUT_S = 1800.0
+# Both times in one pass over the animation frames, so that the strip's is not late by a
+# round trip to the page: the plots drawn with the whole run's detail, and the strip drawn.
+BOTH = """(timeout) => new Promise((resolve) => {
+  const times = {};
+  const check = () => {
+    const now = performance.now() - window.inputAt, gd = document.getElementById('plot');
+    if (times.open === undefined && gd?._fullLayout?.xaxis && gd.data?.length >= 28) {
+      const [a, b] = gd._fullLayout.xaxis.range, xs = gd.data[0].x, w = b - a;
+      const near = (x, end) => Math.abs(x - end) <= 0.02 * w;
+      if (xs.length && near(xs[0], a) && near(xs[xs.length - 1], b)) times.open = now;
+    }
+    if (times.strip === undefined && gd?.data?.some((t) => t.type === 'heatmap' && t.x.length))
+      times.strip = now;
+    if ((times.open !== undefined && times.strip !== undefined) || now > timeout) resolve(times);
+    else requestAnimationFrame(check);
+  };
+  requestAnimationFrame(check);
+})"""
 
 
 def _load(name: str):  # type: ignore[no-untyped-def]
@@ -87,21 +107,21 @@ def one_try(browser, ui, work: Path, run_id: str, env: dict, ready: bool) -> dic
         page.goto(f"{base}/#/runs")
         page.wait_for_selector(f"tr[data-run='{run_id}']")
         page.click(f"tr[data-run='{run_id}']")
-        limit = ["inputAt", READY_TIMEOUT_S * 1000]
-        opened = page.evaluate(ui.DETAIL, limit)
-        strip = page.evaluate(ui.STRIP, limit)
+        times = page.evaluate(BOTH, READY_TIMEOUT_S * 1000)
         page.close()
     finally:
         proc.terminate()
         proc.wait(timeout=60)
-    return {"open": opened, "strip": strip, "scored": scored}
+    return {"open": times.get("open"), "strip": times.get("strip"), "scored": scored}
 
 
 def seconds(values: list) -> str:
+    """The median, and the best in brackets."""
     got = [v for v in values if v is not None]
     if not got:
         return "never" if values else "—"
-    return f"{statistics.median(got):.2f} s" + (" (some never)" if len(got) < len(values) else "")
+    text = f"{statistics.median(got):.2f} s ({min(got):.2f} s)"
+    return text + (" (some never)" if len(got) < len(values) else "")
 
 
 def main() -> None:

@@ -25,7 +25,7 @@ from typing import Any
 from sqlalchemy import func, select
 from sqlalchemy.orm import Session
 
-from labeling import Job, get_run, list_runs
+from labeling import Job, Run, get_run
 
 from ..services.predictions import score_once, scored_runs
 from ..services.training import registry_for
@@ -62,8 +62,9 @@ def pending(session: Session, model: str, version: int) -> dict[str, Job]:
 
 
 def enqueue(session: Session, model: str, version: int, run_ids: Iterable[str]) -> Job:
-    """The score job for these runs: the live one with the same runs, or a new one."""
-    runs = tuple(sorted(set(run_ids)))
+    """The score job for these runs (scored in this order): the live one with the same runs,
+    or a new one."""
+    runs = tuple(dict.fromkeys(run_ids))
     prefix = ScoreJob.runs_key(model, version, runs)
     done = session.scalar(
         select(func.count())
@@ -123,14 +124,15 @@ class ScoreSweep:
             log.error("looking for unscored runs failed:\n%s", traceback.format_exc())
 
     def sweep(self) -> list[Job]:
-        """Queue scoring for the runs no champion has scored or is scoring; the jobs queued."""
+        """Queue scoring for the runs no champion has scored or is scoring, the newest first
+        (the likeliest to be opened next); the jobs queued."""
         self._last = time.monotonic()
         current = champions(self.ws)
         self._tried = {k: v for k, v in self._tried.items() if current.get(k[0]) == k[1]}
         if not current:
             return []
-        with self.ws.reader() as session:
-            run_ids = [r.run_id for r in list_runs(session)]
+        with self.ws.reader() as session:  # ids only: this runs every few seconds
+            run_ids = list(session.scalars(select(Run.run_id).order_by(Run.t_start_ns.desc())))
         jobs = []
         for model, version in current.items():
             tried = self._tried.setdefault((model, version), set())
