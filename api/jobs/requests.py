@@ -194,7 +194,9 @@ class ScoreJob:
 
     @classmethod
     def from_params(cls, params: dict[str, Any]) -> ScoreJob:
-        return cls(**params | {"run_ids": tuple(params["run_ids"])})
+        fields: dict[str, Any] = dict(params)
+        fields["run_ids"] = tuple(fields["run_ids"])  # stored as a JSON list
+        return cls(**fields)
 
 
 JobRequest = IngestJob | BuildJob | TrainJob | RetrainJob | CalibrateJob | ScoreJob
