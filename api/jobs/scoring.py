@@ -100,8 +100,8 @@ class ScoreSweep:
     """One worker's look for unscored runs, every ``CHECK_EVERY_S`` seconds and at its start.
 
     Each run is queued at most once per champion version by this worker (``tried``), so a run
-    whose job failed is not queued again on every look: its next request, or the next worker,
-    tries again."""
+    whose own job failed is not queued again on every look: its next request, or the next
+    worker, tries again. A run another job held is looked at again once that job is over."""
 
     def __init__(self, ws: Workspace, every_s: float = CHECK_EVERY_S) -> None:
         self.ws = ws
@@ -140,13 +140,16 @@ class ScoreSweep:
                 continue
             with self.ws.reader() as session:
                 held = pending(session, model, version)
+            # A run held by a live job is looked at again next time, in case that job fails.
+            if not (free := [r for r in todo if r not in held]):
+                continue
             stored = scored_runs(self.ws.tables, model, version)
-            missing = [r for r in todo if r not in held and r not in stored]
-            tried.update(todo)
-            if missing:
+            tried.update(r for r in free if r in stored)
+            if missing := [r for r in free if r not in stored]:
                 with self.ws.session() as session:
                     job = enqueue(session, model, version, missing)
                     jobs.append(job)
+                tried.update(missing)
                 log.info("queued job %s: %s v%d on %d run(s)", job.id, model, version, len(missing))
         return jobs
 

@@ -109,14 +109,20 @@ def test_a_worker_start_queues_the_missing_scores_once(api_settings, tmp_path, c
         with ws.reader() as session:
             ids = [r.run_id for r in list_runs(session)]
         assert len(ids) == 4
-        (job,) = Worker(ws).scores.sweep()
+        first, second = Worker(ws), Worker(ws)
+        (job,) = first.scores.sweep()
         assert sorted(job.params["run_ids"]) == sorted(ids) and job.state == "queued"
-        assert Worker(ws).scores.sweep() == []  # a second worker: the runs are in that job
+        assert second.scores.sweep() == []  # a second worker: the runs are in that job
+        with ws.session() as session:
+            queue.cancel(session, queue.require_job(session, job.id), "the test")
+        assert first.scores.sweep() == []  # its own job failed: not again on every look
+        (again,) = second.scores.sweep()  # held no more: queued again, once
+        assert again.id != job.id and second.scores.sweep() == []
         assert Worker(ws).run_one(SCORE_KINDS)
         assert scored_runs(ws.tables, MODEL, 1) == set(ids)
         assert Worker(ws).scores.sweep() == []  # a third: all are scored
-        assert [j.id for j in score_jobs(ws)] == [job.id]
-        assert score_jobs(ws)[0].result["scored"] == 4
+        jobs = {j.id: (j.state, (j.result or {}).get("scored")) for j in score_jobs(ws)}
+        assert jobs == {job.id: ("failed", None), again.id: ("succeeded", 4)}
     finally:
         ws.close()
 
@@ -131,8 +137,13 @@ def test_a_real_worker_scores_a_new_run_and_serves_it_from_the_cache(
     ws = Workspace(api_settings)
     try:
         run_id = upload(base, tokens["labeler"], new_log(tmp_path, 41))
+
         # Nobody asks for its predictions: the worker scores the run by itself.
-        wait_for(lambda: run_id in scored_runs(ws.tables, MODEL, 1), timeout=300)
+        def scored() -> bool:  # by a job that has finished (it writes, then records)
+            stored = run_id in scored_runs(ws.tables, MODEL, 1)
+            return stored and all(j.state == "succeeded" for j in score_jobs(ws))
+
+        wait_for(scored, timeout=300)
         cache = ("predictions", MODEL, "v1", run_id)
         written = ws.tables.table(*cache).version()
         jobs = len(score_jobs(ws))
@@ -144,7 +155,7 @@ def test_a_real_worker_scores_a_new_run_and_serves_it_from_the_cache(
         assert ws.tables.table(*cache).version() == written  # read, not scored again
         assert len(score_jobs(ws)) == jobs
         listed = api.get("/jobs", params={"kind": "score"}).json()
-        assert all(j["state"] == "succeeded" and j["progress"] == 1.0 for j in listed)
+        assert listed and all(j["state"] == "succeeded" and j["progress"] == 1.0 for j in listed)
     finally:
         ws.close()
 
@@ -158,7 +169,9 @@ def test_a_new_champion_queues_rescoring_and_the_old_versions_job_stops(
     try:
         wait_for(lambda: scored_runs(ws.tables, MODEL, 1) == set(ids), timeout=300)
         registry = registry_for(api_settings)
-        second = train_model(ws, "source", None, TrainConfig(arch="facenet", loss="ce", seed=1))
+        second = train_model(
+            ws, "source", None, TrainConfig(arch="facenet", loss="ce", epochs=1, seed=1)
+        )
         if not second["champion"]:  # the gate kept v1: promote by hand, as an admin may
             registry.promote(MODEL, 2, "by hand, for the test")
         wait_for(lambda: scored_runs(ws.tables, MODEL, 2) == set(ids), timeout=300)
