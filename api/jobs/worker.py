@@ -1,7 +1,8 @@
-"""The background worker: two threads (lanes) that run queued jobs, one at a time each: one
-runs what users asked for, the other the automatic retrains, so neither waits for the other.
-A third thread runs the periodic sweeps (``Worker.sweeps``: lapsed leases, abandoned uploads),
-whatever the lanes run.
+"""The background worker: three threads (lanes) that run queued jobs, one at a time each: one
+runs what users asked for, one the automatic retrains, one the champions' scoring of runs
+ahead of their first view (``api.jobs.scoring``), so none waits for another. A fourth thread
+runs the periodic sweeps (``Worker.sweeps``: lapsed leases, abandoned uploads), whatever the
+lanes run.
 
 Training (``train``, ``retrain``, and the champion's re-scoring for the gate) runs in a child
 process started with ``spawn``: the child gets the job's parameters and the settings, never
@@ -37,12 +38,22 @@ from ..services.workspace import Workspace
 from . import queue
 from .finish_upload import sweep_every_s, sweep_uploads
 from .lease import LOST, JobStoppedError, Lease, finish
-from .requests import BuildJob, CalibrateJob, IngestJob, RetrainJob, TrainJob, job_request
+from .requests import (
+    BuildJob,
+    CalibrateJob,
+    IngestJob,
+    RetrainJob,
+    ScoreJob,
+    TrainJob,
+    job_request,
+)
+from .scoring import SCORE_KINDS, ScoreSweep, score_runs
 from .supervisor import death, train_child
 
 log = logging.getLogger("contactlab.worker")
 PROGRESS_EVERY_S = 0.5
-BACKGROUND_KINDS = (RetrainJob.kind,)  # what the worker starts by itself
+RETRAIN_KINDS = (RetrainJob.kind,)
+BACKGROUND_KINDS = RETRAIN_KINDS + SCORE_KINDS  # what the worker starts by itself
 REQUEST_KINDS = tuple(k for k in queue.KINDS if k not in BACKGROUND_KINDS)  # what users ask for
 
 
@@ -61,13 +72,14 @@ class Worker:
         self.poll_s = poll_s
         self.name = f"worker-{uuid.uuid4().hex[:8]}"
         self._stop = threading.Event()
-        # Two lanes, so a user's request never waits behind a background retrain (which holds
-        # a lane for minutes): one runs every kind but ``retrain``, the other only retrains.
+        # Three lanes, so a user's request never waits behind a background retrain or scoring
+        # (each holds its lane for minutes), nor a new run's scoring behind a retrain.
+        lanes = (("requests", REQUEST_KINDS), ("retrain", RETRAIN_KINDS), ("scoring", SCORE_KINDS))
         self._threads = [
             threading.Thread(target=self._loop, args=(kinds,), name=f"{self.name}-{lane}")
-            for lane, kinds in (("requests", REQUEST_KINDS), ("retrain", BACKGROUND_KINDS))
+            for lane, kinds in lanes
         ]
-        # Periodic sweeps, on a thread of their own so they run while both lanes are busy:
+        # Periodic sweeps, on a thread of their own so they run while every lane is busy:
         # each is called every ``job_heartbeat_s``; a sweep that wants less often keeps time itself.
         self.sweeps: list[Callable[[], None]] = [self._expire_lapsed, self._sweep_uploads]
         self._threads.append(threading.Thread(target=self._sweep, name=f"{self.name}-sweep"))
@@ -79,7 +91,9 @@ class Worker:
             "train": self._train,
             "retrain": self._retrain,
             "calibrate": self._calibrate,
+            "score": self._score,
         }
+        self.scores = ScoreSweep(ws)  # the scoring lane's look for unscored runs
         self._last_check = float("-inf")
         self._last_upload_sweep = float("-inf")
         self._lanes = threading.local()  # per lane: the lease of the job it runs
@@ -106,6 +120,8 @@ class Worker:
             if kinds is REQUEST_KINDS:  # the retrain policy: looked after by one lane
                 self._check_retrain()
             try:
+                if kinds is SCORE_KINDS:
+                    self.scores.tick()
                 ran = self.run_one(kinds)
             except Exception:  # the database down (claim or finish failed): the lane goes on
                 log.error("%s: running a job failed:\n%s", self.name, traceback.format_exc())
@@ -244,10 +260,16 @@ class Worker:
             contact_label=job.contact_label,
             filename=job.filename,
         )
+        self.scores.wake()  # the champion scores the new runs next
         return {
             "run_ids": [o.run.run_id for o in outcomes],
             "runs": [run_summary(o.run) | {"created": o.created} for o in outcomes],
         }
+
+    def _score(self, job_id: str, job: ScoreJob) -> dict[str, Any]:
+        """Score in the lane's thread: reading windows and the forward pass release the GIL."""
+        check = lambda: self._stop_if_cancelled(job_id)  # noqa: E731
+        return score_runs(self.ws, job, self._fraction_progress(job_id), check)
 
     def _train(self, job_id: str, job: TrainJob) -> dict[str, Any]:
         return self._train_isolated(job_id, job.dataset, job.version, job.config())

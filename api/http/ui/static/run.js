@@ -10,8 +10,14 @@ import { LabelNext, labelFor, spanOf } from "./suggestions.js";
 import { clock, parseClock } from "./time.js";
 
 let current = null;  // {info, plot, editor, regions, selection, selected} while a run view is open
+const MODEL = "contact-3class";         // whose champion draws the strip
+const SCORING_POLL_MS = 1000;           // how often a run still being scored asks again
+const SCORING_DEADLINE_MS = 10 * 60e3;  // and for how long, before it stops asking
 
 export async function renderRun(view, runId) {
+  // The strip's requests need only the run's id: they start beside the run's own, so that the
+  // strip is most often there for the plot's first drawing.
+  const strip = firstPredictions(runId);
   const info = await getJson(`/runs/${path(runId)}`);
   const labelLegend = LABELS.map((l, i) => html`<span><i data-color="${l}"></i>${i + 1} ${l}</span>`);
   show(view, html`<h2>Run ${runId} <small>${info.robot}, ${info.topic}</small></h2>
@@ -31,38 +37,87 @@ export async function renderRun(view, runId) {
   const editor = new LabelEditor(info);
   const regions = new RegionList(document.getElementById("regions"), info, jumpToLabel);
   current = { info, plot, editor, regions, selection: null, selected: null, next: null };
-  // Nothing waits on the model: the signals and labels draw first, the strip when it comes.
-  championOf("contact-3class").catch(() => null)
-    .then((found) => { if (found && current?.info === info) { predictions(info, found); labelNext(info, found); } });
+  // Nothing waits on the model: the signals and labels draw when they come, the strip when it
+  // comes, and the label next list once the champion's predictions are there (it ranks them).
+  strip.then(async (first) => {
+    if (!first || current?.info !== info) return;
+    const champion = await predictions(info, first);
+    if (champion && current?.info === info) labelNext(info, champion);
+  });
   await Promise.all([editor.refresh().then(drawLabels), plot.open()]);
   wire(plot, info);
 }
 
-// Asked only of a model that exists, so that a run view without one logs no failed request.
-async function championOf(name) {
-  if (!(await getJson("/models")).includes(name)) return null;
-  return (await getJson(`/models/${path(name)}/versions`)).find((v) => v.champion) || null;
+// The champion's predictions over the whole run, asked only where the model exists, so that
+// a run view without one logs no failed request: {answer}, {error}, or null (no model).
+async function firstPredictions(runId) {
+  try {
+    if (!(await getJson("/models")).includes(MODEL)) return null;
+  } catch { return null; }
+  return getJson(predictionsOf(runId)).then((answer) => ({ answer }), (error) => ({ error }));
+}
+const predictionsOf = (runId) => `/runs/${path(runId)}/predictions?model=${path(MODEL)}`;
+
+// The strip: drawn when the champion's predictions are there. A run the worker is still
+// scoring answers 202 with its job: "scoring…" is shown and the job asked after, with a
+// deadline. The champion ({name, version}) once the strip is drawn, else null.
+async function predictions(info, first) {
+  const legend = document.getElementById("class-legend");
+  const state = (text) => { const el = document.getElementById("strip-state"); if (el) el.textContent = text; };
+  const ask = () => getJson(predictionsOf(info.run_id));
+  const deadline = Date.now() + SCORING_DEADLINE_MS;
+  try {
+    if (first.error) throw first.error;
+    let answer = first.answer;
+    const champion = { name: answer.model ?? MODEL, version: answer.version };
+    show(legend, html`<b>Strip on top: ${champion.name} v${champion.version}</b>
+      ${Object.keys(CLASS_COLORS).map((c) => html`<span><i data-color="${c}"></i>${c}</span>`)}
+      <span id="strip-state"></span>`);
+    paintSwatches(legend, CLASS_COLORS);
+    while (answer.status === "scoring") {
+      state(`scoring… ${answer.state === "running" ? `${Math.round(100 * answer.progress)} %` : "(queued)"}`);
+      showWaiting();
+      if (Date.now() > deadline) throw new Error("still scoring after 10 minutes: open the run again later");
+      await new Promise((resolve) => setTimeout(resolve, SCORING_POLL_MS));
+      if (current?.info !== info) return null;
+      const job = await getJson(`/jobs/${path(answer.job_id)}`);
+      if (job.state === "failed") throw new Error(`scoring failed: ${job.error}`);
+      answer = job.state === "succeeded" ? await ask() : { ...answer, state: job.state, progress: job.progress };
+    }
+    if (current?.info !== info) return null;
+    state("");
+    current.plot.showPredictions(answer, champion);
+    return champion;
+  } catch (err) {
+    state("no strip");
+    say(`predictions: ${err.message}`, "error");
+    return null;
+  }
 }
 
-function predictions(info, champion) {
-  const legend = document.getElementById("class-legend");
-  show(legend, html`<b>Strip on top: ${champion.name} v${champion.version}</b>
-    ${Object.keys(CLASS_COLORS).map((c) => html`<span><i data-color="${c}"></i>${c}</span>`)}`);
-  paintSwatches(legend, CLASS_COLORS);
-  const query = `model=${path(champion.name)}&start_ns=${info.t_start_ns}&end_ns=${info.t_end_ns + 1}`;
-  getJson(`/runs/${info.run_id}/predictions?${query}`)
-    .then((answer) => { if (current?.info === info) current.plot.showPredictions(answer, champion); })
-    .catch((err) => say(`predictions: ${err.message}`, "error"));
+function showWaiting() {
+  const box = document.getElementById("label-next");
+  if (box && !box.dataset.waiting) {
+    box.dataset.waiting = "1";
+    current.waiting = true;
+    show(box, html`<h3>Label next <small>once the champion has scored this run</small></h3>`);
+  }
 }
 
 function labelNext(info, champion) {
+  delete document.getElementById("label-next").dataset.waiting;
+  current.waiting = false;
   current.next = new LabelNext(document.getElementById("label-next"), info, champion, goToSuggestion);
   current.next.refresh();
 }
 
 // j: the next suggestion, selected, so that a accepts it and 1–5 label it otherwise.
 function goToSuggestion(suggestion) {
-  if (!suggestion) return say(current.next ? "nothing left to suggest" : "no champion: no suggestions", "error");
+  if (!suggestion) {
+    const why = current.next ? "nothing left to suggest"
+      : current.waiting ? "no suggestions until the champion has scored this run" : "no champion: no suggestions";
+    return say(why, "error");
+  }
   current.selection = spanOf(suggestion);
   current.selected = null;
   const pad = Math.max((suggestion.end_ns - suggestion.start_ns) / 2, 1e9);
