@@ -1,5 +1,14 @@
 """The training child process: what it runs, how it is tied to its worker, how its death
-reads in the job's error."""
+reads in the job's error, and the worker's side of it (``train_isolated``).
+
+Training (``train``, ``retrain``, and the champion's re-scoring for the gate) runs in a child
+process started with ``spawn``: the child gets the job's parameters and the settings, never
+live objects, and sends back progress and then its result through a pipe. If the child dies
+(the kernel's OOM killer, a signal, a crash) only the job fails, with the cause. The model is
+registered by the worker, after the child has returned a complete result: the registry's
+several writes (run, artifacts, version, alias) then never start for a child that did not
+finish, and a child killed at any point, by a cancel or otherwise, leaves nothing registered.
+"""
 
 from __future__ import annotations
 
@@ -10,15 +19,18 @@ import os
 import signal
 import sys
 import traceback
+from collections.abc import Callable
 from typing import TYPE_CHECKING, Any
 
 from ..services.errors import job_error, status_for
+from .lease import JobStoppedError
 
 if TYPE_CHECKING:
     from multiprocessing.connection import Connection
     from pathlib import Path
 
     from ..services.settings import Settings
+    from ..services.workspace import Workspace
 
 log = logging.getLogger("contactlab.worker")
 PR_SET_PDEATHSIG = 1  # prctl(2)
@@ -71,3 +83,62 @@ def train_child(
         conn.send(("failed", job_error(err)))
     finally:
         conn.close()
+
+
+def train_isolated(
+    ws: Workspace,
+    job_id: str,
+    dataset: str,
+    version: int,
+    config: Any,
+    *,
+    update: Callable[[float, str], None],
+    check: Callable[[], None],
+    require_lease: Callable[[], None],
+    poll_s: float,
+) -> dict[str, Any]:
+    """Fit and score in a child process, then register here; JobStoppedError if the child died
+    or the job was cancelled (the child is killed: at most one epoch's work is lost). ``update``
+    relays the child's progress, ``check`` raises once the job is cancelled, every ``poll_s``,
+    and ``require_lease`` before registering."""
+    from trainer.lifecycle import champion_for
+
+    from ..services.training import register, registry_for
+
+    config.validate()
+    champion = champion_for(registry_for(ws.settings), config.target)
+    ctx = multiprocessing.get_context("spawn")
+    receive, send = ctx.Pipe(duplex=False)
+    child = ctx.Process(
+        target=train_child,
+        args=(send, ws.settings, dataset, version, config.params(), champion),
+        name=f"contactlab-train-{job_id[:8]}",
+        daemon=True,  # ended when the worker exits; if it is killed: _die_with_parent
+    )
+    child.start()
+    send.close()  # the child holds the only writing end: EOF once it is gone
+    message: tuple[Any, ...] = ("running",)
+    try:
+        while message[0] in ("running", "progress"):
+            check()
+            if receive.poll(poll_s):
+                try:
+                    message = receive.recv()
+                except EOFError:  # the child is gone without a result
+                    break
+                if message[0] == "progress":
+                    update(message[1], message[2])
+            elif not child.is_alive() and not receive.poll():
+                break
+    finally:
+        if child.is_alive() and message[0] != "done":
+            child.kill()
+        child.join()
+        receive.close()
+    if message[0] == "failed":
+        raise JobStoppedError(message[1])
+    if message[0] != "done":
+        raise JobStoppedError(death(child.exitcode))
+    check()  # a cancel that came while the child finished
+    require_lease()  # a model is registered only by a worker that holds the job
+    return register(ws, dataset, version, message[1])

@@ -8,8 +8,8 @@ import pytest
 from api.jobs.worker import Worker
 from api.services.training import train_model
 from api.services.workspace import Workspace
-from tests.api.test_jobs import labelled_dataset
-from tests.api.test_suggestions import unlabelled_run
+from tests.api.jobs.test_jobs import labelled_dataset
+from tests.api.labels.test_suggestions import unlabelled_run
 from trainer.train import TrainConfig
 
 from .browser import login_and_open, needs_chromium, open_browser

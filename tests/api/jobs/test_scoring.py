@@ -17,7 +17,7 @@ from api.services.training import registry_for, train_model
 from api.services.workspace import Workspace
 from ingest.simulate import simulate_run, write_log
 from labeling import list_runs
-from tests.api.test_jobs import client, labelled_dataset, wait_for
+from tests.api.jobs.test_jobs import client, labelled_dataset, wait_for
 from trainer.train import TrainConfig
 
 pytest.importorskip("torch")
