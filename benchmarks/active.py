@@ -37,8 +37,8 @@ from api.services.predictions import Scored, segments_table  # noqa: E402
 from api.services.settings import Settings  # noqa: E402
 from api.services.suggestions import ranked, unlabelled_stretches  # noqa: E402
 from api.services.workspace import Workspace  # noqa: E402
-from dataset.labelling import LabelInterval, label_windows  # noqa: E402
 from dataset.schema import CLASSES_3, LABEL_TO_CLASS_3, WindowSpec  # noqa: E402
+from dataset.window_labels import LabelInterval, label_windows  # noqa: E402
 from ingest.simulate import simulate_run, write_log  # noqa: E402
 from labeling import Interval  # noqa: E402
 from trainer.data import Windows  # noqa: E402
@@ -98,7 +98,7 @@ def fit(pool: list[PoolRun], epochs: int, seed: int = 0, everything: bool = Fals
         ys.append(y[keep])
         ids += [run.run_id] * int(keep.sum())
     data = Windows(np.concatenate(xs), np.concatenate(ys).astype(np.int64), np.array(ids, object))
-    config = TrainConfig(arch="conv1d", loss="ce", epochs=epochs, seed=seed, threads=1)
+    config = TrainConfig(arch="conv1d", objective="ce", epochs=epochs, seed=seed, threads=1)
     return train(config, data, CLASSES_3).model
 
 
@@ -112,8 +112,8 @@ def accuracy(model: Any, tests: list[tuple[np.ndarray, np.ndarray]]) -> float:
 
 
 def unlabelled(run: PoolRun) -> list[Interval]:
-    now = datetime.now(UTC)
-    return [Interval("l", run.run_id, a, b, "non_contact", "sim", 0, now) for a, b in run.labelled]
+    record = {"label_id": "l", "annotator": "sim", "revision": 0, "created_at": datetime.now(UTC)}
+    return [Interval(run.run_id, a, b, "non_contact", **record) for a, b in run.labelled]
 
 
 def by_suggestions(pool: list[PoolRun], model: Any, budget: int, _rng: Any) -> None:

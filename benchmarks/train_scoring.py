@@ -27,7 +27,7 @@ from trainer.train import TrainConfig, train
 def report(ws: Workspace, source: str, target: str, epochs: int) -> None:
     version = get_manifest(ws.tables, source)["version"]
     data = load_windows(ws.tables, source, version, "train", "3class")
-    config = TrainConfig(arch="conv1d", loss="ce", epochs=epochs, seed=0)
+    config = TrainConfig(arch="conv1d", objective="ce", epochs=epochs, seed=0)
     model = train(config, data, ("non_contact", "intentional", "collision")).model
     corpus = load_corpus(ws.tables, target, None, "3class", labels_of_version(ws, target, None))
     streams = [(run, s) for run in corpus.runs for s in corpus.streams[run]]

@@ -22,11 +22,11 @@ from .errors import DatasetError
 from .schema import LABELS, N_CHANNELS, WindowSpec, describe_table
 from .storage import TableStore
 from .versions import MANIFEST_KEY, dataset_schema, get_manifest, version_batches
+from .vocabulary import SPLIT_NAMES
 
 __all__ = ["EXPORT_FORMATS", "export_version"]
 
 EXPORT_FORMATS = ("parquet", "hf")
-SPLIT_NAMES = ("train", "test")
 
 
 def export_version(

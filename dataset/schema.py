@@ -12,6 +12,8 @@ from dataclasses import asdict, dataclass
 
 import pyarrow as pa
 
+from .vocabulary import SPLIT_NAMES
+
 SAMPLE_RATE_HZ = 200
 WINDOW_SAMPLES = 28
 N_JOINTS = 7
@@ -44,6 +46,10 @@ LABEL_TO_CLASS_3 = {
     "incidental_link5": "collision",
     "incidental_link6": "collision",
 }
+# What a model is trained to tell apart, each target's class names in class-index order: the
+# paper's three classes, or the five labels.
+TARGET_CLASSES: dict[str, tuple[str, ...]] = {"3class": CLASSES_3, "5class": LABELS}
+TARGETS = tuple(TARGET_CLASSES)
 
 
 @dataclass(frozen=True)
@@ -164,7 +170,7 @@ def describe_table(what: str, spec: WindowSpec = WindowSpec(), *, labelled: bool
     if labelled:
         about |= {
             "labels": list(LABELS),
-            "splits": ["train", "test"],
+            "splits": list(SPLIT_NAMES),
             "commits": "contactlab.manifest: the dataset version (Delta version + 1) it holds",
         }
     else:

@@ -12,7 +12,7 @@ from __future__ import annotations
 import hashlib
 import json
 import re
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from datetime import UTC, datetime
 from typing import Any
@@ -24,16 +24,14 @@ from deltalake.exceptions import TableNotFoundError
 
 from .commits import atomic_write
 from .errors import DatasetError, UnknownDatasetError, did_you_mean
-from .labelling import LabelInterval as LabelInterval  # re-exported: its old home
-from .labelling import label_windows
 from .schema import LABELS, SCHEMA_VERSION, WindowSpec, describe_table, label_field, window_schema
 from .storage import TableStore, in_order, reading
+from .vocabulary import POLICIES, SPLIT_METHODS, SPLIT_NAMES
+from .window_labels import LabelInterval, label_windows
 from .windows import WindowsTable
 
 MANIFEST_KEY = "contactlab.manifest"
 ORDER = ["run_id", "segment", "t_start_ns"]  # the row order of every dataset version
-POLICIES = ("majority", "causal")
-SPLITS = ("run", "random")
 NAME_PATTERN = re.compile(r"[a-z0-9][a-z0-9._-]{0,63}")  # of the whole name: fullmatch
 
 
@@ -42,9 +40,28 @@ class BuildRequest:
     name: str
     runs: tuple[str, ...] | None = None  # None: every run in the windows table
     policy: str = "majority"
-    split: str = "run"
+    split_method: str = "run"
     test_fraction: float = 0.2
     seed: int = 0
+
+    def params(self) -> dict[str, object]:
+        """The request as jobs store it and the HTTP body spells it (``split``: the method)."""
+        return {
+            "name": self.name,
+            "runs": self.runs,
+            "policy": self.policy,
+            "split": self.split_method,
+            "test_fraction": self.test_fraction,
+            "seed": self.seed,
+        }
+
+    @classmethod
+    def from_params(cls, params: Mapping[str, Any]) -> BuildRequest:
+        """The request ``params`` stored (runs come back from JSON as a list)."""
+        fields = dict(params)
+        runs = fields.pop("runs", None)
+        method = fields.pop("split", "run")
+        return cls(**fields, runs=tuple(runs) if runs is not None else None, split_method=method)
 
     def validate(self) -> None:
         if not NAME_PATTERN.fullmatch(self.name):
@@ -55,8 +72,10 @@ class BuildRequest:
             raise DatasetError(
                 f"unknown label policy {self.policy!r}; choose {', '.join(POLICIES)}"
             )
-        if self.split not in SPLITS:
-            raise DatasetError(f"unknown split {self.split!r}; choose {', '.join(SPLITS)}")
+        if self.split_method not in SPLIT_METHODS:
+            raise DatasetError(
+                f"unknown split {self.split_method!r}; choose {', '.join(SPLIT_METHODS)}"
+            )
         if self.runs is not None and not self.runs:
             raise DatasetError("no runs named: name at least one, or leave runs out for all")
         if not 0.0 < self.test_fraction < 1.0:
@@ -70,7 +89,10 @@ def dataset_path(tables_dir: TableStore, name: str) -> str:
 def dataset_schema(spec: WindowSpec = WindowSpec(), *, fixed_size: bool = True) -> pa.Schema:
     """The windows' schema plus ``label`` (with its vocabulary) and ``split``."""
     split = pa.field(
-        "split", pa.string(), nullable=False, metadata={"contactlab.splits": '["train", "test"]'}
+        "split",
+        pa.string(),
+        nullable=False,
+        metadata={"contactlab.splits": json.dumps(list(SPLIT_NAMES))},
     )
     return window_schema(spec, fixed_size=fixed_size).append(label_field()).append(split)
 
@@ -185,7 +207,7 @@ def build_version(
         "runs": sorted(request.runs) if request.runs is not None else None,
         "policy": request.policy,
         "split": {
-            "method": request.split,
+            "method": request.split_method,
             "test_fraction": request.test_fraction,
             "seed": request.seed,
         },
@@ -231,16 +253,16 @@ def build_version(
         "window": json.loads(windows.spec.to_json()),
         "windows": data.num_rows,
         "counts": counts,
-        "splits": {s: int((splits == s).sum()) for s in ("train", "test")},
+        "splits": {s: int((splits == s).sum()) for s in SPLIT_NAMES},
         "counts_by_split": {
             s: {label: int(((splits == s) & (window_labels == label)).sum()) for label in LABELS}
-            for s in ("train", "test")
+            for s in SPLIT_NAMES
         },
         "runs_by_split": {
             s: sorted(
                 set(data.column("run_id").to_numpy(zero_copy_only=False)[splits == s].tolist())
             )
-            for s in ("train", "test")
+            for s in SPLIT_NAMES
         },
         "excluded_ambiguous": ambiguous,
         "excluded_unlabelled": unlabelled,
@@ -275,7 +297,7 @@ def _reporting(
 
 def assign_splits(run_ids: np.ndarray, request: BuildRequest) -> np.ndarray:
     """ "train"/"test" per window: whole runs (default) or, as in the paper, random windows."""
-    if request.split == "random":
+    if request.split_method == "random":
         rng = np.random.default_rng(request.seed)
         test = rng.uniform(size=len(run_ids)) < request.test_fraction
         return np.where(test, "test", "train")

@@ -19,6 +19,7 @@ from sqlalchemy import Select, func, literal, select
 from sqlalchemy.orm import Session
 
 from dataset.schema import LABELS, WindowSpec
+from dataset.window_labels import LabelInterval
 
 from .errors import InvalidLabelError, LabelConflictError, UnknownLabelError
 from .models import LabelRevision, Run
@@ -30,15 +31,12 @@ EDGE_SLACK_NS = WindowSpec().duration_ns
 CONFLICT_FIELDS = ("label_id", "start_ns", "end_ns", "label")  # of the interval in the way
 
 
-@dataclass(frozen=True)
-class Interval:
-    """A label interval as it stands at some revision."""
+@dataclass(frozen=True, kw_only=True)
+class Interval(LabelInterval):
+    """A label interval as it stands at some revision: the plain interval a dataset build
+    reads, with the store's record of it (its id, who set it, and when)."""
 
     label_id: str
-    run_id: str
-    start_ns: int
-    end_ns: int
-    label: str
     annotator: str
     revision: int
     created_at: datetime
@@ -237,12 +235,12 @@ def _append(
 
 def _interval(row: LabelRevision) -> Interval:
     return Interval(
-        row.label_id,
         row.run_id,
         row.start_ns,
         row.end_ns,
         row.label,
-        row.annotator,
-        row.revision,
-        row.created_at,
+        label_id=row.label_id,
+        annotator=row.annotator,
+        revision=row.revision,
+        created_at=row.created_at,
     )

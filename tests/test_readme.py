@@ -12,8 +12,8 @@ from api.jobs.retrain import DEFAULT_POLICY
 from api.services.errors import ERRORS
 from api.services.settings import Settings
 from api.services.uploads import BadArchiveError
-from dataset.labelling import SUBSTANTIAL
 from dataset.schema import WindowSpec
+from dataset.window_labels import SUBSTANTIAL
 from ingest.errors import UnsupportedLogError
 from ingest.pipeline import MAX_GAP_NS
 

@@ -8,13 +8,11 @@ from dataclasses import dataclass
 import numpy as np
 import pyarrow as pa
 
-from dataset.schema import CLASSES_3, LABEL_TO_CLASS_3, LABELS, N_CHANNELS, WINDOW_SAMPLES
+from dataset.schema import LABEL_TO_CLASS_3, N_CHANNELS, TARGET_CLASSES, WINDOW_SAMPLES
 from dataset.storage import TableStore
 from dataset.versions import ORDER, version_batches
 
 from .errors import TrainerError
-
-TARGETS = {"3class": CLASSES_3, "5class": LABELS}
 
 
 @dataclass
@@ -31,9 +29,9 @@ class Windows:
 
 
 def classes_for(target: str) -> tuple[str, ...]:
-    if target not in TARGETS:
-        raise TrainerError(f"unknown target {target!r}; choose {', '.join(TARGETS)}")
-    return TARGETS[target]
+    if target not in TARGET_CLASSES:
+        raise TrainerError(f"unknown target {target!r}; choose {', '.join(TARGET_CLASSES)}")
+    return TARGET_CLASSES[target]
 
 
 def load_windows(

@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from dataset.schema import LABEL_TO_CLASS_3, N_CHANNELS, WindowSpec
-from dataset.versions import LabelInterval
+from dataset.window_labels import LabelInterval
 
 NON_CONTACT = 0  # class 0 of every target is non_contact
 

@@ -17,6 +17,7 @@ from typing import TYPE_CHECKING, Any
 
 from dataset.storage import TableStore
 from dataset.versions import dataset_path, get_manifest
+from dataset.vocabulary import EVALUATION_SUBSETS
 
 from .registry import Registry
 
@@ -67,7 +68,7 @@ def fit_and_score(
     champion_predicted = None
     if champion is not None:
         champion_predicted = _predictions(champion[1], test_windows.x, classes)
-    recipe = f"{config.arch} + {config.loss}, {config.target}"
+    recipe = f"{config.arch} + {config.objective}, {config.target}"
     with tempfile.TemporaryDirectory(prefix="contactlab-train-") as tmp:
         work = Path(tmp)
         metadata = {
@@ -143,7 +144,7 @@ def register(
     from .registry import model_name
     from .train import TrainConfig
 
-    config = TrainConfig(**fitted["config"])
+    config = TrainConfig.from_params(fitted["config"])
     manifest = get_manifest(tables, dataset, version)
     scores = fitted["metrics"]
     name = model_name(config.target)
@@ -226,34 +227,34 @@ def evaluate_model(
     model_ref: str,
     dataset: str,
     version: int | None,
-    split: str = "test",
+    subset: str = "test",
 ) -> dict[str, Any]:
-    """Score a registered model on any dataset version (e.g. another robot's) as it is."""
+    """Score a registered model on any dataset version (e.g. another robot's) as it is:
+    on one of its split names, or ``all`` of it (``EVALUATION_SUBSETS``)."""
     from .data import load_windows
     from .errors import TrainerError
     from .evaluate import metrics, predict
     from .export import load
     from .registry import ModelRef
-    from .vocabulary import SPLITS
 
-    if split not in SPLITS:
-        raise TrainerError(f"unknown split {split!r}; choose {', '.join(SPLITS)}")
+    if subset not in EVALUATION_SUBSETS:
+        raise TrainerError(f"unknown split {subset!r}; choose {', '.join(EVALUATION_SUBSETS)}")
     ref = ModelRef.parse(model_ref)
     number, _ = registry.version(ref)
     module, meta = load(registry.artifact(ref.name, number))
     manifest = get_manifest(tables, dataset, version)
     windows = load_windows(
-        tables, dataset, manifest["version"], None if split == "all" else split, meta["target"]
+        tables, dataset, manifest["version"], None if subset == "all" else subset, meta["target"]
     )
     if len(windows) == 0:
-        raise TrainerError(f"{dataset}@{manifest['version']} has no {split} windows")
+        raise TrainerError(f"{dataset}@{manifest['version']} has no {subset} windows")
     probs, _ = predict(module, windows.x)
     result = {
         "model": ref.name,
         "version": number,
         "dataset": dataset,
         "dataset_version": manifest["version"],
-        "split": split,
+        "split": subset,
         "metrics": metrics(windows.y, probs.argmax(axis=1), tuple(meta["classes"])),
     }
     result["run_id"] = registry.log_evaluation(result, manifest, dataset_path(tables, dataset))

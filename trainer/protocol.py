@@ -21,7 +21,8 @@ import numpy as np
 
 from dataset.schema import LABEL_TO_CLASS_3, WindowSpec
 from dataset.storage import TableStore
-from dataset.versions import LabelInterval, get_manifest
+from dataset.versions import get_manifest
+from dataset.window_labels import LabelInterval
 from dataset.windows import WindowsTable
 
 from .baselines import BASELINES
@@ -174,7 +175,7 @@ def fit(recipe: Recipe, data: Windows, seed: int, spec: ProtocolSpec) -> Fitted:
     if spec.finetune_epochs is not None:
         extra["finetune_epochs"] = spec.finetune_epochs
     config = TrainConfig(
-        arch=kind, loss=name, target=spec.target, epochs=spec.epochs, seed=seed,
+        arch=kind, objective=name, target=spec.target, epochs=spec.epochs, seed=seed,
         inputs=spec.inputs, **extra,
     )  # fmt: skip
     model = train(config, data, classes_for(spec.target)).model

@@ -17,7 +17,8 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass, replace
 
 from dataset.storage import TableStore
-from dataset.versions import LabelInterval, version_batches
+from dataset.versions import version_batches
+from dataset.window_labels import LabelInterval
 
 from .protocol import (
     Cell,

@@ -22,16 +22,18 @@ from .vocabulary import DEFAULT_INPUTS
 
 def grid(
     archs: list[str],
-    losses: list[str],
+    objectives: list[str],
     seeds: int,
     target: str,
     epochs: int,
     inputs: str = DEFAULT_INPUTS,
 ) -> list[TrainConfig]:
     return [
-        TrainConfig(arch=arch, loss=loss, target=target, epochs=epochs, seed=seed, inputs=inputs)
+        TrainConfig(
+            arch=arch, objective=objective, target=target, epochs=epochs, seed=seed, inputs=inputs
+        )
         for arch in archs
-        for loss in losses
+        for objective in objectives
         for seed in range(seeds)
     ]
 

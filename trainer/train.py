@@ -19,7 +19,7 @@ import copy
 import random
 import sys
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Mapping
 from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field
 from typing import Any, cast
@@ -34,8 +34,8 @@ from .evaluate import knn_predict, macro_f1
 from .export import Deployable
 from .inputs import InputTransform, relative_mask, represent
 from .networks import NETWORKS, Classifier
-from .objectives import LOSSES, Objective, make_objective
-from .vocabulary import DEFAULT_INPUTS, HEADS
+from .objectives import Objective, make_objective
+from .vocabulary import ARCHITECTURES, DEFAULT_INPUTS, HEADS, OBJECTIVES
 
 Progress = Callable[[float, str], None]  # fraction done, what is happening
 
@@ -46,7 +46,7 @@ NEIGHBOURS = 5
 @dataclass(frozen=True)
 class TrainConfig:
     arch: str = "conv1d"
-    loss: str = "triplet"
+    objective: str = "triplet"  # recorded as ``loss``, the CLI's and the HTTP body's name
     target: str = "3class"
     epochs: int = 30
     seed: int = 0
@@ -67,10 +67,10 @@ class TrainConfig:
     inputs: str = DEFAULT_INPUTS  # the representation (trainer.inputs), applied inside the model
 
     def validate(self) -> None:
-        if self.arch not in NETWORKS:
-            raise TrainerError(f"unknown arch {self.arch!r}; choose {', '.join(NETWORKS)}")
-        if self.loss not in LOSSES:
-            raise TrainerError(f"unknown loss {self.loss!r}; choose {', '.join(LOSSES)}")
+        if self.arch not in ARCHITECTURES:
+            raise TrainerError(f"unknown arch {self.arch!r}; choose {', '.join(ARCHITECTURES)}")
+        if self.objective not in OBJECTIVES:
+            raise TrainerError(f"unknown loss {self.objective!r}; choose {', '.join(OBJECTIVES)}")
         if self.head not in HEADS:
             raise TrainerError(f"unknown head {self.head!r}; choose {', '.join(HEADS)}")
         if self.epochs < 1 or self.batch_size < 4:
@@ -80,7 +80,17 @@ class TrainConfig:
         relative_mask(self.inputs)  # TrainerError naming the choices if unknown
 
     def params(self) -> dict[str, Any]:
-        return asdict(self)
+        """The recipe as recorded (MLflow params, job requests, fitted results): the objective
+        under ``loss``, the name users give it."""
+        return {("loss" if k == "objective" else k): v for k, v in asdict(self).items()}
+
+    @classmethod
+    def from_params(cls, params: Mapping[str, Any]) -> TrainConfig:
+        """The config a recorded recipe (``params()``, or part of one) stands for."""
+        fields = dict(params)
+        if "loss" in fields:
+            fields["objective"] = fields.pop("loss")
+        return cls(**fields)
 
 
 @dataclass
@@ -191,7 +201,7 @@ def _train(
     embedder = NETWORKS[config.arch]().to(dev)
     classifier = Classifier(n_classes).to(dev)
     objective = make_objective(
-        config.loss, n_classes, config.seed, margin=config.margin, squared=config.squared
+        config.objective, n_classes, config.seed, margin=config.margin, squared=config.squared
     ).to(dev)
     joint = objective.joint_classifier
     keys = ("train_loss", "val_loss", "val_f1", "epoch_seconds")

@@ -7,14 +7,8 @@ from pathlib import Path
 import click
 
 from dataset.export import EXPORT_FORMATS, export_version
-from dataset.versions import (
-    POLICIES,
-    SPLITS,
-    BuildRequest,
-    get_manifest,
-    list_datasets,
-    list_versions,
-)
+from dataset.versions import BuildRequest, get_manifest, list_datasets, list_versions
+from dataset.vocabulary import POLICIES, SPLIT_METHODS
 
 from ..services.datasets import build_dataset, manifest_summary
 from ..services.workspace import Workspace
@@ -33,7 +27,7 @@ def dataset() -> None:
 @click.option(
     "--split",
     "split_method",
-    type=choice(SPLITS),
+    type=choice(SPLIT_METHODS),
     default="run",
     show_default=True,
     help="Split whole runs, or random windows as in the paper.",

@@ -75,11 +75,11 @@ def demo(ws: Workspace, output: Output, epochs: int, real_sample: Path) -> None:
             f"counts {summary['counts']}",
         )
 
-    config = TrainConfig(arch="conv1d", loss="triplet", target="3class", epochs=epochs)
+    config = TrainConfig(arch="conv1d", objective="triplet", target="3class", epochs=epochs)
     with output.fraction_bar(f"training conv1d + triplet ({config.inputs} inputs)") as progress:
         trained = train_model(ws, "demo-source", None, config, progress)
     model, version = trained["model"], trained["version"]
-    target = evaluate_model(ws, f"{model}@{version}", "demo-target", None, split="all")
+    target = evaluate_model(ws, f"{model}@{version}", "demo-target", None, subset="all")
     scored = [("source test split", trained), ("target robot, all windows", target)]
     calibrated = _calibrate_for_target(ws, output, logs, model, version)
     if calibrated is not None:
@@ -138,7 +138,7 @@ def _calibrate_for_target(
     run_id = _ingest(ws, output, logs, robot, fmt, seed, seconds, quiet, label=False)
     done = calibrate_model(ws, model, version, run_id, 0.0, 5.0)
     output.emit(done, f"calibrated {model} v{version} on run {run_id}: v{done['version']}")
-    return evaluate_model(ws, f"{model}@{done['version']}", "demo-target", None, split="all")
+    return evaluate_model(ws, f"{model}@{done['version']}", "demo-target", None, subset="all")
 
 
 def _real_sample(ws: Workspace, output: Output, folder: Path, ref: str) -> dict[str, Any] | None:
@@ -157,7 +157,7 @@ def _real_sample(ws: Workspace, output: Output, folder: Path, ref: str) -> dict[
         (outcome,) = ingest_path(ws, csv, robot="panda", contact_label=f"intentional_{link}")
         run_ids.append(outcome.run.run_id)
     build_dataset(ws, BuildRequest("demo-real", tuple(run_ids)))
-    return evaluate_model(ws, ref, "demo-real", None, split="all")
+    return evaluate_model(ws, ref, "demo-real", None, subset="all")
 
 
 def _ingest(

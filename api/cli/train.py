@@ -6,6 +6,8 @@ from typing import Any
 
 import click
 
+from dataset.schema import TARGETS
+from dataset.vocabulary import EVALUATION_SUBSETS
 from trainer.vocabulary import (
     ARCHITECTURES,
     BASELINES,
@@ -13,8 +15,6 @@ from trainer.vocabulary import (
     HEADS,
     INPUTS,
     OBJECTIVES,
-    SPLITS,
-    TARGETS,
 )
 
 from ..services.workspace import Workspace
@@ -77,7 +77,7 @@ def train(
 
     name, version = parse_dataset_ref(dataset_ref)
     config = TrainConfig(
-        arch=arch, loss=loss, target=target, epochs=epochs, seed=seed, head=head,
+        arch=arch, objective=loss, target=target, epochs=epochs, seed=seed, head=head,
         batch_size=batch_size, inputs=inputs,
     )  # fmt: skip
     with output.fraction_bar(f"training {arch} + {loss}") as progress:
@@ -95,7 +95,7 @@ def train(
 @main.command()
 @click.option("--model", "model_ref", required=True, help="NAME, NAME@VERSION or NAME@champion.")
 @DATASET
-@click.option("--split", type=choice(SPLITS), default="test", show_default=True)
+@click.option("--split", type=choice(EVALUATION_SUBSETS), default="test", show_default=True)
 @with_workspace
 def evaluate(ws: Workspace, output: Output, model_ref: str, dataset_ref: str, split: str) -> None:
     """Score a registered model on a dataset version without retraining."""

@@ -8,8 +8,9 @@ from typing import Annotated, Any, Literal
 from fastapi import Path
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field, field_validator
 
-from dataset.schema import LABELS, WINDOW_FEATURES
-from dataset.versions import NAME_PATTERN, POLICIES, SPLITS
+from dataset.schema import LABELS, TARGETS, WINDOW_FEATURES
+from dataset.versions import NAME_PATTERN
+from dataset.vocabulary import POLICIES, SPLIT_METHODS, SPLIT_NAMES
 from labeling.tokens import ROLES
 from trainer.vocabulary import (
     ARCHITECTURES,
@@ -18,7 +19,6 @@ from trainer.vocabulary import (
     HEADS,
     INPUTS,
     OBJECTIVES,
-    TARGETS,
 )
 
 from ..jobs.queue import STATES
@@ -32,7 +32,8 @@ Target = Literal[TARGETS]  # type: ignore[valid-type]
 Head = Literal[HEADS]  # type: ignore[valid-type]
 Inputs = Literal[INPUTS]  # type: ignore[valid-type]
 Policy = Literal[POLICIES]  # type: ignore[valid-type]
-Split = Literal[SPLITS]  # type: ignore[valid-type]
+SplitMethod = Literal[SPLIT_METHODS]  # type: ignore[valid-type]
+SplitName = Literal[SPLIT_NAMES]  # type: ignore[valid-type]
 Role = Literal[ROLES]  # type: ignore[valid-type]
 JobState = Literal[STATES]  # type: ignore[valid-type]
 
@@ -202,7 +203,7 @@ class Signals(BaseModel):
 class DatasetBuild(Body):
     runs: list[RunId] | None = Field(None, min_length=1, description="default: every run")
     policy: Policy = "majority"
-    split: Split = "run"
+    split: SplitMethod = "run"
     test_fraction: float = Field(0.2, gt=0.0, lt=1.0)
     seed: int = Field(0, ge=0, le=2**32 - 1)
 

@@ -31,7 +31,7 @@ def _recipe(recipe: dict[str, Any]) -> TrainConfig:
 
     if unknown := sorted(set(recipe) - set(RECIPE)):  # a typo in a policy, say
         raise TrainerError(f"unknown recipe field(s) {', '.join(unknown)}")
-    config = TrainConfig(**recipe)
+    config = TrainConfig.from_params(recipe)
     config.validate()
     return config
 
@@ -76,10 +76,10 @@ class BuildJob:
 
     def key(self) -> str:
         state = (self.windows_version, self.label_revision)
-        return f"{self.request.name}:{sorted(asdict(self.request).items())!r}:{state!r}"
+        return f"{self.request.name}:{sorted(self.request.params().items())!r}:{state!r}"
 
     def params(self) -> dict[str, Any]:
-        return asdict(self.request) | {
+        return self.request.params() | {
             "windows_version": self.windows_version,
             "label_revision": self.label_revision,
         }
@@ -88,9 +88,7 @@ class BuildJob:
     def from_params(cls, params: dict[str, Any]) -> BuildJob:
         fields = dict(params)
         state = fields.pop("windows_version", None), fields.pop("label_revision", 0)
-        runs = fields.pop("runs", None)
-        request = BuildRequest(**fields, runs=tuple(runs) if runs is not None else None)
-        return cls(request, *state)
+        return cls(BuildRequest.from_params(fields), *state)
 
 
 @dataclass(frozen=True)

@@ -48,7 +48,7 @@ def train_child(conn, settings, dataset: str, version: int, params: dict, champi
         def progress(fraction: float, what: str) -> None:
             conn.send(("progress", fraction, what))
 
-        config = TrainConfig(**params)
+        config = TrainConfig.from_params(params)
         fitted = fit_and_score(settings.table_store(), dataset, version, config, progress, champion)
         conn.send(("done", fitted))
     except Exception as err:

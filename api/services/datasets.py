@@ -5,7 +5,7 @@ from __future__ import annotations
 from collections.abc import Callable
 
 from dataset.schema import LABELS
-from dataset.versions import BuildRequest, LabelInterval, build_version
+from dataset.versions import BuildRequest, build_version
 from labeling import current_labels, latest_revision
 
 from .workspace import Workspace
@@ -17,10 +17,7 @@ def build_dataset(
     """Build the next version of a dataset from the current labels; (manifest, created)."""
     with ws.session() as session:
         revision = latest_revision(session)
-        labels = [
-            LabelInterval(i.run_id, i.start_ns, i.end_ns, i.label)
-            for i in current_labels(session, at_revision=revision)
-        ]
+        labels = current_labels(session, at_revision=revision)
     return build_version(ws.windows, ws.tables, request, labels, revision, progress)
 
 

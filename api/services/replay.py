@@ -19,7 +19,7 @@ import numpy as np
 
 from dataset.errors import BadInputError
 from dataset.schema import LABELS
-from dataset.versions import LabelInterval
+from dataset.window_labels import LabelInterval
 from ingest import NoPandaTopicError, plan_log, run_id_for
 
 from .detect import Detector, Event
@@ -161,7 +161,4 @@ def stored_labels(ws: Workspace, run_id: str) -> list[LabelInterval]:
     from labeling import current_labels
 
     with ws.reader() as session:
-        return [
-            LabelInterval(i.run_id, i.start_ns, i.end_ns, i.label)
-            for i in current_labels(session, run_id)
-        ]
+        return list(current_labels(session, run_id))

@@ -67,12 +67,12 @@ def register(ws: Workspace, dataset: str, version: int, fitted: dict[str, Any]) 
 
 
 def evaluate_model(
-    ws: Workspace, model_ref: str, dataset: str, version: int | None, split: str = "test"
+    ws: Workspace, model_ref: str, dataset: str, version: int | None, subset: str = "test"
 ) -> dict[str, Any]:
     from trainer import lifecycle
 
     registry = registry_for(ws.settings)
-    return lifecycle.evaluate_model(ws.tables, registry, model_ref, dataset, version, split)
+    return lifecycle.evaluate_model(ws.tables, registry, model_ref, dataset, version, subset)
 
 
 def run_sweep(
@@ -92,16 +92,14 @@ def run_sweep(
 
 def labels_of_version(ws: Workspace, dataset: str, version: int | None) -> dict[str, list[Any]]:
     """The label intervals a dataset version was built from, per run (events for scoring)."""
-    from dataset.versions import LabelInterval, get_manifest
+    from dataset.versions import get_manifest
     from labeling import current_labels
 
     manifest = get_manifest(ws.tables, dataset, version)
     out: dict[str, list[Any]] = {}
     with ws.session() as session:
         for i in current_labels(session, at_revision=manifest["inputs"]["label_revision"]):
-            out.setdefault(i.run_id, []).append(
-                LabelInterval(i.run_id, i.start_ns, i.end_ns, i.label)
-            )
+            out.setdefault(i.run_id, []).append(i)
     return out
 
 

@@ -31,7 +31,7 @@ def served(tmp_path_factory):
     ws = Workspace(settings)
     with ws.reader() as session:
         ids = [r.run_id for r in list_runs(session)]
-    train_model(ws, "source", None, TrainConfig(arch="facenet", loss="ce", epochs=2, seed=0))
+    train_model(ws, "source", None, TrainConfig(arch="facenet", objective="ce", epochs=2, seed=0))
     tokens = make_tokens(settings)
     with TestClient(create_app(settings, run_worker=False)) as client:
         yield ws, client, {"Authorization": f"Bearer {tokens['viewer']}"}, ids

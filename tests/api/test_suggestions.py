@@ -48,7 +48,8 @@ def segments(run_id: str, rows: list[tuple[float, float, str, float]], version: 
 def label(run_id: str, a: float, b: float) -> Interval:
     from datetime import UTC, datetime
 
-    return Interval("l", run_id, int(a * S), int(b * S), "non_contact", "me", 1, datetime.now(UTC))
+    record = {"label_id": "l", "annotator": "me", "revision": 1, "created_at": datetime.now(UTC)}
+    return Interval(run_id, int(a * S), int(b * S), "non_contact", **record)
 
 
 def spans(found: list[dict]) -> list[tuple[float, float]]:
@@ -108,7 +109,7 @@ def served(tmp_path_factory):
     settings = Settings(data_dir=root / "data")
     labelled_dataset(settings, root, "source")
     ws = Workspace(settings)
-    train_model(ws, "source", None, TrainConfig(arch="facenet", loss="ce", epochs=1, seed=0))
+    train_model(ws, "source", None, TrainConfig(arch="facenet", objective="ce", epochs=1, seed=0))
     runs = [unlabelled_run(ws, root, seed) for seed in (11, 12, 13)]
     tokens = make_tokens(settings)
     with TestClient(create_app(settings, run_worker=False)) as client:

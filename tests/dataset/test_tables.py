@@ -24,11 +24,11 @@ from dataset.storage import TableStore
 from dataset.versions import (
     MANIFEST_KEY,
     BuildRequest,
-    LabelInterval,
     build_version,
     get_manifest,
     read_version,
 )
+from dataset.window_labels import LabelInterval
 from dataset.windows import WindowsTable
 
 SPEC = WindowSpec()

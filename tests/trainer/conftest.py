@@ -20,7 +20,7 @@ def registered(tmp_path_factory):
     root = tmp_path_factory.mktemp("registered")
     ws = Workspace(Settings(data_dir=root / "data"))
     build_source_and_target(ws, root, 20.0)
-    config = TrainConfig(arch="conv1d", loss="triplet", epochs=2, seed=0, classifier_epochs=5)
+    config = TrainConfig(arch="conv1d", objective="triplet", epochs=2, seed=0, classifier_epochs=5)
     yield ws, train_model(ws, "source", None, config)
     ws.close()
 

@@ -98,7 +98,7 @@ def test_pyfunc_signature_says_n_by_784(registered):
 
 def test_evaluate_is_logged_as_a_run_with_its_dataset(registered):
     ws, trained = registered
-    result = evaluate_model(ws, "contact-3class@champion", "target", None, split="all")
+    result = evaluate_model(ws, "contact-3class@champion", "target", None, subset="all")
     registry = registry_for(ws.settings)
     run = registry.client.get_run(result["run_id"])
     experiment = registry.client.get_experiment(run.info.experiment_id)

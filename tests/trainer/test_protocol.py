@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from dataset.schema import WindowSpec
-from dataset.versions import LabelInterval
+from dataset.window_labels import LabelInterval
 from trainer.baselines import ThresholdDetector
 from trainer.data import Windows
 from trainer.errors import TrainerError

@@ -146,11 +146,11 @@ def test_unknown_head_is_refused():
         train(TrainConfig(head="partial"), windows({"a": 5, "b": 5, "c": 5}), CLASSES)
 
 
-def fingerprint(data: Windows, loss: str) -> list[str]:
+def fingerprint(data: Windows, objective: str) -> list[str]:
     """Hashes of the weights and of the test predictions of one seeded training."""
     config = TrainConfig(
         arch="facenet",  # dropout: the network's own randomness must be seeded too
-        loss=loss,
+        objective=objective,
         head="finetune",
         epochs=2,
         min_epochs=2,

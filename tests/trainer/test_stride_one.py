@@ -30,7 +30,7 @@ def run_and_model(tmp_path_factory):
     ws = Workspace(Settings(data_dir=root / "data"))
     build_source_and_target(ws, root, 12.0)
     data = load_windows(ws.tables, "source", 1, "train", "3class")
-    config = TrainConfig(arch="conv1d", loss="ce", epochs=2, seed=0, min_epochs=1)
+    config = TrainConfig(arch="conv1d", objective="ce", epochs=2, seed=0, min_epochs=1)
     model = train(config, data, CLASSES).model
     corpus = load_corpus(ws.tables, "target", 1, "3class", labels_of_version(ws, "target", 1))
     ws.close()

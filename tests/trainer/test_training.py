@@ -26,7 +26,7 @@ def trained(tmp_path_factory):
     root = tmp_path_factory.mktemp("train")
     ws = Workspace(Settings(data_dir=root / "data"))
     build_source_and_target(ws, root, 25.0)
-    config = TrainConfig(arch="conv1d", loss="triplet", epochs=3, seed=0)
+    config = TrainConfig(arch="conv1d", objective="triplet", epochs=3, seed=0)
     first = train_model(ws, "source", None, config)
     second = train_model(ws, "source", 1, config)  # same recipe and seed: the same scores
     yield ws, first, second
@@ -127,7 +127,7 @@ def test_saved_normalisation_is_the_training_splits(trained):
 
 def test_evaluate_on_another_robots_dataset(trained):
     ws, first, _ = trained
-    result = evaluate_model(ws, "contact-3class@champion", "target", None, split="all")
+    result = evaluate_model(ws, "contact-3class@champion", "target", None, subset="all")
     assert result["version"] == first["version"] and result["dataset"] == "target"
     total = np.array(result["metrics"]["confusion_matrix"]).sum()
     assert total == result["metrics"]["windows"] > 0
@@ -240,7 +240,7 @@ def test_five_class_target_registers_its_own_model(trained):
 
     ws, _, _ = trained
     result = train_model(
-        ws, "source", None, TrainConfig(arch="facenet", loss="ce", target="5class", epochs=2)
+        ws, "source", None, TrainConfig(arch="facenet", objective="ce", target="5class", epochs=2)
     )
     assert result["model"] == "contact-5class" and result["version"] == 1 and result["champion"]
     assert result["metrics"]["classes"] == list(LABELS)

@@ -7,10 +7,11 @@ import click
 from api.cli import main
 from api.http.schemas import TrainingRequest
 from api.jobs.retrain import DEFAULT_POLICY
-from trainer.data import TARGETS as TARGET_CLASSES
+from dataset.schema import TARGET_CLASSES, TARGETS
+from dataset.vocabulary import EVALUATION_SUBSETS, SPLIT_METHODS
 from trainer.networks import NETWORKS
-from trainer.objectives import LOSSES, make_objective
-from trainer.vocabulary import ARCHITECTURES, HEADS, OBJECTIVES, SPLITS, TARGETS
+from trainer.objectives import make_objective
+from trainer.vocabulary import ARCHITECTURES, HEADS, OBJECTIVES
 
 
 def choices(command: str, option: str) -> list[str]:
@@ -25,9 +26,15 @@ def enum(field: str) -> list[str]:
 
 def test_every_name_has_an_implementation_and_nothing_else_does() -> None:
     assert tuple(NETWORKS) == ARCHITECTURES
-    assert tuple(LOSSES) == OBJECTIVES
+    assert len(set(NETWORKS.values())) == len(ARCHITECTURES)  # a network of its own each
+    kinds = [type(make_objective(name, 3)).__name__ for name in OBJECTIVES]
+    assert kinds == [
+        "TripletObjective",
+        "PairwiseObjective",
+        "MagnetObjective",
+        "CrossEntropyObjective",
+    ]
     assert tuple(TARGET_CLASSES) == TARGETS
-    assert all(make_objective(name, 3) is not None for name in OBJECTIVES)
 
 
 def test_the_cli_and_the_http_schema_offer_exactly_the_vocabulary() -> None:
@@ -43,4 +50,26 @@ def test_the_simulate_command_offers_the_simulators_formats_and_robots() -> None
 
     assert choices("simulate", "fmt") == list(FORMATS)
     assert choices("simulate", "robot") == list(ROBOTS)
-    assert choices("evaluate", "split") == list(SPLITS)
+    assert choices("evaluate", "split") == list(EVALUATION_SUBSETS)
+
+
+def test_the_dataset_build_command_and_body_offer_exactly_the_split_methods() -> None:
+    from api.http.schemas import DatasetBuild
+
+    (build,) = [
+        p for p in main.commands["dataset"].commands["build"].params if p.name == "split_method"
+    ]
+    assert isinstance(build.type, click.Choice)
+    assert list(build.type.choices) == list(SPLIT_METHODS)
+    assert DatasetBuild.model_json_schema()["properties"]["split"]["enum"] == list(SPLIT_METHODS)
+
+
+def test_a_recipe_is_recorded_with_its_objective_under_loss_and_read_back_whole() -> None:
+    from trainer.train import TrainConfig
+
+    config = TrainConfig(arch="facenet", objective="magnet", target="5class", threads=1)
+    params = config.params()
+    assert "objective" not in params
+    assert (params["arch"], params["loss"], params["target"]) == ("facenet", "magnet", "5class")
+    assert TrainConfig.from_params(params) == config
+    assert TrainConfig.from_params({"loss": "ce"}).objective == "ce"  # a stored job's recipe

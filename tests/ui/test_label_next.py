@@ -24,7 +24,7 @@ def suggested(api_settings, tmp_path):
     non_contact second, one less unsure collision second, the rest sure."""
     labelled_dataset(api_settings, tmp_path, "source")
     ws = Workspace(api_settings)
-    train_model(ws, "source", None, TrainConfig(arch="facenet", loss="ce", epochs=1, seed=0))
+    train_model(ws, "source", None, TrainConfig(arch="facenet", objective="ce", epochs=1, seed=0))
     run = unlabelled_run(ws, tmp_path, 21, seconds=10.0)
     t0 = run.t_start_ns / 1e9
     rows = [

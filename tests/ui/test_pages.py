@@ -157,7 +157,7 @@ def test_models_page_shows_each_versions_recipe_and_confusion_table(
     base, tokens = live_server
     ws = Workspace(api_settings)
     build_source_and_target(ws, tmp_path, 20.0)
-    config = TrainConfig(arch="conv1d", loss="triplet", epochs=2, seed=5, classifier_epochs=5)
+    config = TrainConfig(arch="conv1d", objective="triplet", epochs=2, seed=5, classifier_epochs=5)
     train_model(ws, "source", None, config)
     ws.close()
     headers = {"Authorization": f"Bearer {tokens['viewer']}"}

@@ -1,6 +1,6 @@
 """Dataset versions: build, list, read manifests, download labelled windows."""
 
-from typing import Annotated, Literal
+from typing import Annotated
 
 from fastapi import APIRouter, Query
 from fastapi.responses import Response
@@ -21,6 +21,7 @@ from ..schemas import (
     DatasetPublic,
     JobAccepted,
     Manifest,
+    SplitName,
     errors,
 )
 
@@ -76,7 +77,7 @@ def get_dataset_windows(
     version: int,
     ws: WorkspaceDep,
     _: Viewer,
-    split: Literal["train", "test"] | None = None,
+    split: SplitName | None = None,
     format: WindowFormat = "arrow",
     offset: Annotated[int, Query(ge=0, le=INT64_MAX)] = 0,
     limit: Annotated[int | None, Query(ge=1, le=INT64_MAX, description="default: all")] = None,

@@ -45,7 +45,7 @@ def served(tmp_path_factory) -> Served:
             import_labels(session, outcome.run.run_id, sim.truth, "truth")
         logs[outcome.run.run_id], sims[outcome.run.run_id] = path, sim
     build_dataset(ws, BuildRequest("source", tuple(logs)))
-    train_model(ws, "source", None, TrainConfig(arch="facenet", loss="ce", epochs=2, seed=0))
+    train_model(ws, "source", None, TrainConfig(arch="facenet", objective="ce", epochs=2, seed=0))
     ws.close()
     return Served(settings, logs, sims)
 

@@ -6,9 +6,9 @@ import numpy as np
 import pyarrow as pa
 import pytest
 
-from dataset.labelling import SUBSTANTIAL, LabelInterval, label_windows
 from dataset.schema import LABELS, WindowSpec
 from dataset.versions import BuildRequest, assign_splits, content_digest
+from dataset.window_labels import SUBSTANTIAL, LabelInterval, label_windows
 
 SPEC = WindowSpec()
 
@@ -139,11 +139,13 @@ def test_run_split_holds_out_at_least_one_run_and_none_of_a_single_run() -> None
 
 def test_random_split_draws_each_window_with_the_test_fraction() -> None:
     runs = np.array(["a"] * 20_000)
-    splits = assign_splits(runs, BuildRequest("d", split="random", test_fraction=0.3, seed=4))
+    splits = assign_splits(
+        runs, BuildRequest("d", split_method="random", test_fraction=0.3, seed=4)
+    )
     share = float((splits == "test").mean())
     assert abs(share - 0.3) < 0.015  # ~4.6 standard errors of a binomial at n = 20,000
-    again = assign_splits(runs, BuildRequest("d", split="random", test_fraction=0.3, seed=4))
-    other = assign_splits(runs, BuildRequest("d", split="random", test_fraction=0.3, seed=5))
+    again = assign_splits(runs, BuildRequest("d", split_method="random", test_fraction=0.3, seed=4))
+    other = assign_splits(runs, BuildRequest("d", split_method="random", test_fraction=0.3, seed=5))
     assert (splits == again).all() and not (splits == other).all()
 
 
@@ -177,3 +179,18 @@ def test_content_digest_sees_every_value_and_ignores_chunking() -> None:
     ]
     digests = [content_digest(t) for t in changed]
     assert digest not in digests and len(set(digests)) == len(digests)
+
+
+def test_a_build_request_is_stored_with_its_method_under_split_and_read_back_whole() -> None:
+    request = BuildRequest("d", ("a", "b"), "causal", "random", 0.3, 4)
+    stored = {
+        "name": "d",
+        "runs": ("a", "b"),
+        "policy": "causal",
+        "split": "random",
+        "test_fraction": 0.3,
+        "seed": 4,
+    }
+    assert request.params() == stored  # the spelling of jobs queued before the rename
+    assert BuildRequest.from_params(stored | {"runs": ["a", "b"]}) == request  # JSON: a list
+    assert BuildRequest.from_params({"name": "d"}) == BuildRequest("d")
