@@ -40,7 +40,7 @@ from api.services.replay import LogSamples, replay  # noqa: E402
 from api.services.settings import Settings  # noqa: E402
 from api.services.training import labels_of_version  # noqa: E402
 from api.services.workspace import Workspace  # noqa: E402
-from trainer import protocol  # noqa: E402
+from trainer.corpus import load_corpus  # noqa: E402
 from trainer.data import load_windows  # noqa: E402
 from trainer.decision import Policy, figures  # noqa: E402
 
@@ -202,9 +202,7 @@ def over_websocket(data: Path, log: Path, counts: list[int], seconds: float) -> 
 def delays(ws: Workspace) -> dict[str, Any]:
     """The protocol's event figures on the test runs: argmax and the chosen policy."""
     model = load_model(ws, MODEL)
-    corpus = protocol.load_corpus(
-        ws.tables, "source", 1, "3class", labels_of_version(ws, "source", 1)
-    )
+    corpus = load_corpus(ws.tables, "source", 1, "3class", labels_of_version(ws, "source", 1))
     test = set(load_windows(ws.tables, "source", 1, "test", "3class").run_ids.tolist())
     scored = [
         (s, model.probabilities(s.x).argmax(axis=1), corpus.intervals[run])

@@ -148,8 +148,9 @@ def tiled_dataset(ws: Workspace, source: str, name: str, windows: int) -> dict:
     (runs of the source's size), the last fifth of the runs as the test split."""
     import pyarrow as pa
 
+    from dataset.build import content_digest
     from dataset.commits import atomic_write
-    from dataset.versions import MANIFEST_KEY, content_digest, dataset_schema, read_version
+    from dataset.versions import MANIFEST_KEY, dataset_schema, read_version
 
     base = read_version(ws.tables, source, get_manifest(ws.tables, source)["version"])
     copies = -(-windows // base.num_rows)

@@ -16,10 +16,10 @@ import torch
 from api.services.training import labels_of_version
 from api.services.workspace import Workspace
 from dataset.versions import get_manifest
+from trainer.corpus import load_corpus
 from trainer.data import load_windows
 from trainer.evaluate import classify
 from trainer.events import EventCounts, score_stream
-from trainer.protocol import load_corpus
 from trainer.stride_one import stream_classes
 from trainer.train import TrainConfig, train
 

@@ -28,9 +28,10 @@ from torch import nn
 from api.services.settings import Settings
 from api.services.workspace import Workspace
 from dataset.versions import get_manifest
+from trainer.batches import balanced_batches
 from trainer.data import Normalizer, carve_validation, classes_for, load_windows
 from trainer.networks import NETWORKS, Classifier
-from trainer.train import balanced_batches, deterministic
+from trainer.train import deterministic
 
 BF16_FLAGS = ("avx512_bf16", "amx_bf16")
 

@@ -1,34 +1,28 @@
-"""Dataset versions: windows joined with labels, split by run, committed atomically.
+"""Dataset versions: what a build is asked for, and reading the versions built.
 
-A dataset is a Delta table under ``tables/datasets/<name>``; each build overwrites it in one
-commit, so dataset version N is Delta version N - 1 and every old version stays readable by
-time travel. The manifest rides in that same commit's metadata: it names the windows table
-version and the label revision the build read, the policy, the split, the counts and a
-content digest. Building again from the same inputs returns the existing version.
+A dataset is a Delta table under ``tables/datasets/<name>``; each build (``dataset.build``)
+overwrites it in one commit, so dataset version N is Delta version N - 1 and every old version
+stays readable by time travel. The manifest rides in that same commit's metadata: it names the
+windows table version and the label revision the build read, the policy, the split method,
+the counts and a content digest.
 """
 
 from __future__ import annotations
 
-import hashlib
 import json
 import re
-from collections.abc import Callable, Iterator, Mapping, Sequence
+from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
-from datetime import UTC, datetime
 from typing import Any
 
-import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
 from deltalake.exceptions import TableNotFoundError
 
-from .commits import atomic_write
 from .errors import DatasetError, UnknownDatasetError, did_you_mean
-from .schema import LABELS, SCHEMA_VERSION, WindowSpec, describe_table, label_field, window_schema
+from .schema import WindowSpec, label_field, window_schema
 from .storage import TableStore, in_order, reading
 from .vocabulary import POLICIES, SPLIT_METHODS, SPLIT_NAMES
-from .window_labels import LabelInterval, label_windows
-from .windows import WindowsTable
 
 MANIFEST_KEY = "contactlab.manifest"
 ORDER = ["run_id", "segment", "t_start_ns"]  # the row order of every dataset version
@@ -182,142 +176,3 @@ def version_batches(
             batch_readahead=0,
             fragment_readahead=0,
         )
-
-
-def build_version(
-    windows: WindowsTable,
-    tables_dir: TableStore,
-    request: BuildRequest,
-    labels: Sequence[LabelInterval],
-    label_revision: int,
-    progress: Callable[[float, str], None] | None = None,
-) -> tuple[dict[str, Any], bool]:
-    """Build (or find) the version for these inputs; returns (manifest, created).
-
-    ``progress`` hears (fraction done, what): reading, labelling, then writing row by row.
-    """
-    report = progress or (lambda fraction, what: None)
-    request.validate()
-    windows_version = windows.version()
-    if windows_version is None:
-        raise DatasetError("no windows yet: ingest a log first")
-    inputs = {
-        "windows_table_version": windows_version,
-        "label_revision": label_revision,
-        "runs": sorted(request.runs) if request.runs is not None else None,
-        "policy": request.policy,
-        "split": {
-            "method": request.split_method,
-            "test_fraction": request.test_fraction,
-            "seed": request.seed,
-        },
-    }
-    existing = list_versions(tables_dir, request.name)
-    for manifest in existing:
-        if manifest["inputs"] == inputs:
-            return manifest, False
-
-    report(0.0, "reading windows")
-    source = windows.store.table("windows", version=windows_version).to_pyarrow_dataset()
-    run_filter = pc.field("run_id").isin(list(request.runs)) if request.runs is not None else None
-    with reading("windows"):
-        data = source.to_table(filter=run_filter)
-    present = set(pc.unique(data.column("run_id")).to_pylist())
-    if request.runs is not None and (missing := sorted(set(request.runs) - present)):
-        raise DatasetError(f"no windows for run(s) {', '.join(missing)}")
-    data = in_order(data, ORDER)
-
-    report(0.3, "labelling windows")
-    window_labels, ambiguous = label_windows(data, labels, request.policy, windows.spec)
-    keep = window_labels != ""
-    unlabelled = int((~keep).sum()) - ambiguous
-    data = data.filter(pa.array(keep))
-    window_labels = window_labels[keep]
-    if data.num_rows == 0:
-        raise DatasetError(
-            f"no window is labelled under the {request.policy} policy ({ambiguous} ambiguous, "
-            f"{unlabelled} unlabelled): label some intervals first"
-        )
-    splits = assign_splits(data.column("run_id").to_numpy(zero_copy_only=False), request)
-    data = data.append_column("label", pa.array(window_labels, pa.string()))
-    data = data.append_column("split", pa.array(splits, pa.string()))
-
-    version = (existing[-1]["version"] if existing else 0) + 1
-    counts = {label: int((window_labels == label).sum()) for label in LABELS}
-    manifest = {
-        "name": request.name,
-        "version": version,
-        "delta_version": version - 1,  # the Delta table's version that holds it
-        "schema_version": SCHEMA_VERSION,
-        "inputs": inputs,
-        "window": json.loads(windows.spec.to_json()),
-        "windows": data.num_rows,
-        "counts": counts,
-        "splits": {s: int((splits == s).sum()) for s in SPLIT_NAMES},
-        "counts_by_split": {
-            s: {label: int(((splits == s) & (window_labels == label)).sum()) for label in LABELS}
-            for s in SPLIT_NAMES
-        },
-        "runs_by_split": {
-            s: sorted(
-                set(data.column("run_id").to_numpy(zero_copy_only=False)[splits == s].tolist())
-            )
-            for s in SPLIT_NAMES
-        },
-        "excluded_ambiguous": ambiguous,
-        "excluded_unlabelled": unlabelled,
-        "digest": content_digest(data),
-        "created_at": datetime.now(UTC).isoformat(),
-    }
-    schema = dataset_schema(windows.spec, fixed_size=False)
-    atomic_write(
-        tables_dir,
-        ("datasets", request.name),
-        _reporting(data.select(schema.names).cast(schema).to_batches(), report),
-        schema,
-        mode="overwrite",
-        description=describe_table(f"dataset {request.name}", windows.spec, labelled=True),
-        metadata={MANIFEST_KEY: json.dumps(manifest, sort_keys=True)},
-        as_version=version - 1,  # dataset version N is Delta version N - 1, or nothing is
-    )
-    report(1.0, "committed")
-    return manifest, True
-
-
-def _reporting(
-    batches: list[pa.RecordBatch], report: Callable[[float, str], None]
-) -> Iterator[pa.RecordBatch]:
-    total = sum(b.num_rows for b in batches) or 1
-    done = 0
-    for batch in batches:
-        yield batch
-        done += batch.num_rows
-        report(0.4 + 0.6 * done / total, "writing")
-
-
-def assign_splits(run_ids: np.ndarray, request: BuildRequest) -> np.ndarray:
-    """ "train"/"test" per window: whole runs (default) or, as in the paper, random windows."""
-    if request.split_method == "random":
-        rng = np.random.default_rng(request.seed)
-        test = rng.uniform(size=len(run_ids)) < request.test_fraction
-        return np.where(test, "test", "train")
-    runs = sorted(
-        set(run_ids.tolist()),
-        key=lambda r: hashlib.sha256(f"{request.seed}:{r}".encode()).hexdigest(),
-    )
-    n_test = round(len(runs) * request.test_fraction) if len(runs) > 1 else 0
-    n_test = max(n_test, 1) if len(runs) > 1 else 0
-    test_runs = set(runs[:n_test])
-    return np.array(["test" if r in test_runs else "train" for r in run_ids.tolist()])
-
-
-def content_digest(data: pa.Table) -> str:
-    """sha256 over the rows in order: ids, times, labels, splits and every feature value."""
-    digest = hashlib.sha256()
-    for name in ("run_id", "label", "split"):
-        digest.update("\0".join(data.column(name).to_pylist()).encode() + b"\1")
-    for name in ("segment", "t_start_ns"):
-        digest.update(data.column(name).to_numpy().tobytes())
-    features = data.column("features").combine_chunks()
-    digest.update(features.flatten().to_numpy(zero_copy_only=False).astype("<f4").tobytes())
-    return digest.hexdigest()

@@ -1,4 +1,5 @@
-"""Scores on a test split (the paper's Tables II and III) and the plots people look at."""
+"""Scores on a test split (the paper's Tables II and III) and the plots people look at; a
+registered model scored as it is on any dataset version (``evaluate_model``)."""
 
 from __future__ import annotations
 
@@ -9,7 +10,10 @@ import numpy as np
 import torch
 
 if TYPE_CHECKING:
+    from dataset.storage import TableStore
+
     from .export import Deployable
+    from .registry import Registry
 
 BATCH = 4096
 
@@ -171,3 +175,45 @@ def classify(model: Deployable | torch.jit.ScriptModule, x: np.ndarray) -> np.nd
             batch = torch.from_numpy(np.array(x[i : i + BATCH], dtype=np.float32))
             out.append(model(batch).argmax(dim=1).numpy())
     return np.concatenate(out) if out else np.empty(0, dtype=np.int64)
+
+
+def evaluate_model(
+    tables: TableStore,
+    registry: Registry,
+    model_ref: str,
+    dataset: str,
+    version: int | None,
+    subset: str = "test",
+) -> dict[str, Any]:
+    """Score a registered model on any dataset version (e.g. another robot's) as it is:
+    on one of its split names, or ``all`` of it (``EVALUATION_SUBSETS``)."""
+    from dataset.versions import dataset_path, get_manifest
+    from dataset.vocabulary import EVALUATION_SUBSETS
+
+    from .data import load_windows
+    from .errors import TrainerError
+    from .export import load
+    from .registry import ModelRef
+
+    if subset not in EVALUATION_SUBSETS:
+        raise TrainerError(f"unknown split {subset!r}; choose {', '.join(EVALUATION_SUBSETS)}")
+    ref = ModelRef.parse(model_ref)
+    number, _ = registry.version(ref)
+    module, meta = load(registry.artifact(ref.name, number))
+    manifest = get_manifest(tables, dataset, version)
+    windows = load_windows(
+        tables, dataset, manifest["version"], None if subset == "all" else subset, meta["target"]
+    )
+    if len(windows) == 0:
+        raise TrainerError(f"{dataset}@{manifest['version']} has no {subset} windows")
+    probs, _ = predict(module, windows.x)
+    result = {
+        "model": ref.name,
+        "version": number,
+        "dataset": dataset,
+        "dataset_version": manifest["version"],
+        "split": subset,
+        "metrics": metrics(windows.y, probs.argmax(axis=1), tuple(meta["classes"])),
+    }
+    result["run_id"] = registry.log_evaluation(result, manifest, dataset_path(tables, dataset))
+    return result

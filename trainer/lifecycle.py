@@ -17,14 +17,14 @@ from typing import TYPE_CHECKING, Any
 
 from dataset.storage import TableStore
 from dataset.versions import dataset_path, get_manifest
-from dataset.vocabulary import EVALUATION_SUBSETS
 
 from .registry import Registry
 
 if TYPE_CHECKING:
     import numpy as np
 
-    from .train import TrainConfig
+    from .data import Windows
+    from .train import TrainConfig, TrainedModel
 
 
 def fit_and_score(
@@ -43,22 +43,14 @@ def fit_and_score(
     predictions on the same test windows too, for the gate.
     """
     from .calibration import quiet_level
-    from .data import classes_for, load_windows
-    from .errors import TrainerError
-    from .evaluate import metrics, plot_confusion, plot_curves, plot_embedding, predict
-    from .export import export
+    from .data import classes_for
+    from .evaluate import metrics, predict
     from .train import train
 
     config.validate()
     manifest = get_manifest(tables, dataset, version)
     classes = classes_for(config.target)
-    train_windows = load_windows(tables, dataset, version, "train", config.target)
-    test_windows = load_windows(tables, dataset, version, "test", config.target)
-    if len(test_windows) == 0:
-        raise TrainerError(
-            f"{dataset}@{version} has no test windows: build it from more runs "
-            "(or with the random split)"
-        )
+    train_windows, test_windows = _train_and_test(tables, dataset, version, config.target)
     started = time.perf_counter()
     trained = train(config, train_windows, classes, progress)
     seconds = time.perf_counter() - started
@@ -68,43 +60,76 @@ def fit_and_score(
     champion_predicted = None
     if champion is not None:
         champion_predicted = _predictions(champion[1], test_windows.x, classes)
+    metadata = {
+        "classes": list(classes),
+        "dataset": dataset,
+        "dataset_version": version,
+        "window": manifest["window"],
+        **config.params(),
+        # the level a calibration brings a new robot's quiet τ_ext to (trainer.calibration)
+        "quiet_level": quiet_level(train_windows.x, train_windows.y).tolist(),
+    }
+    artifact, plots = _files(trained, metadata, scores, embeddings, test_windows.y)
+    return {
+        "config": config.params(),
+        "metrics": scores,
+        "history": trained.history,
+        "train_seconds": seconds,
+        "artifact": artifact,
+        "plots": plots,
+        "pid": os.getpid(),
+        "test_labels": test_windows.y,
+        "test_predictions": predicted,
+        "champion_version": None if champion is None else champion[0],
+        "champion_predictions": champion_predicted,
+    }
+
+
+def _train_and_test(
+    tables: TableStore, dataset: str, version: int, target: str
+) -> tuple[Windows, Windows]:
+    """The version's train and test windows; TrainerError if there is nothing to test on."""
+    from .data import load_windows
+    from .errors import TrainerError
+
+    train_windows = load_windows(tables, dataset, version, "train", target)
+    test_windows = load_windows(tables, dataset, version, "test", target)
+    if len(test_windows) == 0:
+        raise TrainerError(
+            f"{dataset}@{version} has no test windows: build it from more runs "
+            "(or with the random split)"
+        )
+    return train_windows, test_windows
+
+
+def _files(
+    trained: TrainedModel,
+    metadata: dict[str, Any],
+    scores: dict[str, Any],
+    embeddings: np.ndarray,
+    test_y: np.ndarray,
+) -> tuple[bytes, dict[str, bytes]]:
+    """The TorchScript file (with ``metadata``) and the plots, as bytes by file name."""
+    from .evaluate import plot_confusion, plot_curves, plot_embedding
+    from .export import export
+
+    config, classes = trained.config, trained.classes
     recipe = f"{config.arch} + {config.objective}, {config.target}"
     with tempfile.TemporaryDirectory(prefix="contactlab-train-") as tmp:
         work = Path(tmp)
-        metadata = {
-            "classes": list(classes),
-            "dataset": dataset,
-            "dataset_version": version,
-            "window": manifest["window"],
-            **config.params(),
-            # the level a calibration brings a new robot's quiet τ_ext to (trainer.calibration)
-            "quiet_level": quiet_level(train_windows.x, train_windows.y).tolist(),
-        }
         artifact = export(trained.model, work / "model.pt", metadata)
         plots = [
             plot_confusion(scores, work / "confusion_matrix.png", f"{recipe}: test"),
             plot_embedding(
                 embeddings,
-                test_windows.y,
+                test_y,
                 classes,
                 work / "embedding_pca.png",
                 f"{recipe}: test embeddings (PCA)",
             ),
             plot_curves(trained.history, work / "training_curves.png", recipe),
         ]
-        return {
-            "config": config.params(),
-            "metrics": scores,
-            "history": trained.history,
-            "train_seconds": seconds,
-            "artifact": artifact.read_bytes(),
-            "plots": {p.name: p.read_bytes() for p in plots},
-            "pid": os.getpid(),
-            "test_labels": test_windows.y,
-            "test_predictions": predicted,
-            "champion_version": None if champion is None else champion[0],
-            "champion_predictions": champion_predicted,
-        }
+        return artifact.read_bytes(), {p.name: p.read_bytes() for p in plots}
 
 
 def _predictions(artifact: Path, x: np.ndarray, classes: tuple[str, ...]) -> np.ndarray:
@@ -133,14 +158,7 @@ def register(
     tables: TableStore, registry: Registry, dataset: str, version: int, fitted: dict[str, Any]
 ) -> dict[str, Any]:
     """Log a fitted model to the registry, with the champion gate's verdict on the same test
-    windows stored on the version; move ``champion`` to it if the gate says so.
-
-    ``fitted`` holds the champion's test predictions when the champion was known at fitting
-    time (the worker's child computes them, so no evaluation runs in the worker itself); if
-    the champion has changed since (another job promoted one), it is re-scored here.
-    """
-    from .data import load_windows
-    from .gate import compare
+    windows stored on the version; move ``champion`` to it if the gate says so."""
     from .registry import model_name
     from .train import TrainConfig
 
@@ -148,21 +166,7 @@ def register(
     manifest = get_manifest(tables, dataset, version)
     scores = fitted["metrics"]
     name = model_name(config.target)
-    champion = registry.champion(name)
-    if champion is None:
-        promoted, reason, comparison = True, "first version", None
-    else:
-        champion_predicted = fitted.get("champion_predictions")
-        if fitted.get("champion_version") != champion or champion_predicted is None:
-            test = load_windows(tables, dataset, version, "test", config.target)
-            champion_predicted = _predictions(
-                registry.artifact(name, champion), test.x, tuple(scores["classes"])
-            )
-        verdict = compare(
-            fitted["test_labels"], fitted["test_predictions"], champion_predicted, champion
-        )
-        promoted, reason = verdict.promote, f"{verdict.reason} on {dataset}@{version}"
-        comparison = verdict.as_dict() | {"reason": reason}
+    promoted, reason, comparison = _verdict(tables, registry, name, dataset, version, fitted)
     with tempfile.TemporaryDirectory(prefix="contactlab-register-") as tmp:
         work = Path(tmp)
         artifact = work / "model.pt"
@@ -204,6 +208,40 @@ def register(
     }
 
 
+def _verdict(
+    tables: TableStore,
+    registry: Registry,
+    name: str,
+    dataset: str,
+    version: int,
+    fitted: dict[str, Any],
+) -> tuple[bool, str, dict[str, Any] | None]:
+    """(promote, why, the comparison) of a fitted model against ``name``'s champion.
+
+    ``fitted`` holds the champion's test predictions when the champion was known at fitting
+    time (the worker's child computes them, so no evaluation runs in the worker itself); if
+    the champion has changed since (another job promoted one), it is re-scored here.
+    """
+    from .data import load_windows
+    from .gate import compare
+
+    champion = registry.champion(name)
+    if champion is None:
+        return True, "first version", None
+    champion_predicted = fitted.get("champion_predictions")
+    if fitted.get("champion_version") != champion or champion_predicted is None:
+        target = fitted["config"]["target"]
+        test = load_windows(tables, dataset, version, "test", target)
+        champion_predicted = _predictions(
+            registry.artifact(name, champion), test.x, tuple(fitted["metrics"]["classes"])
+        )
+    verdict = compare(
+        fitted["test_labels"], fitted["test_predictions"], champion_predicted, champion
+    )
+    reason = f"{verdict.reason} on {dataset}@{version}"
+    return verdict.promote, reason, verdict.as_dict() | {"reason": reason}
+
+
 def train_model(
     tables: TableStore,
     registry: Registry,
@@ -219,46 +257,6 @@ def train_model(
     champion = champion_for(registry, config.target)
     fitted = fit_and_score(tables, dataset, v, config, progress, champion)
     return register(tables, registry, dataset, v, fitted)
-
-
-def evaluate_model(
-    tables: TableStore,
-    registry: Registry,
-    model_ref: str,
-    dataset: str,
-    version: int | None,
-    subset: str = "test",
-) -> dict[str, Any]:
-    """Score a registered model on any dataset version (e.g. another robot's) as it is:
-    on one of its split names, or ``all`` of it (``EVALUATION_SUBSETS``)."""
-    from .data import load_windows
-    from .errors import TrainerError
-    from .evaluate import metrics, predict
-    from .export import load
-    from .registry import ModelRef
-
-    if subset not in EVALUATION_SUBSETS:
-        raise TrainerError(f"unknown split {subset!r}; choose {', '.join(EVALUATION_SUBSETS)}")
-    ref = ModelRef.parse(model_ref)
-    number, _ = registry.version(ref)
-    module, meta = load(registry.artifact(ref.name, number))
-    manifest = get_manifest(tables, dataset, version)
-    windows = load_windows(
-        tables, dataset, manifest["version"], None if subset == "all" else subset, meta["target"]
-    )
-    if len(windows) == 0:
-        raise TrainerError(f"{dataset}@{manifest['version']} has no {subset} windows")
-    probs, _ = predict(module, windows.x)
-    result = {
-        "model": ref.name,
-        "version": number,
-        "dataset": dataset,
-        "dataset_version": manifest["version"],
-        "split": subset,
-        "metrics": metrics(windows.y, probs.argmax(axis=1), tuple(meta["classes"])),
-    }
-    result["run_id"] = registry.log_evaluation(result, manifest, dataset_path(tables, dataset))
-    return result
 
 
 def predict_registered(

@@ -1,7 +1,8 @@
 """The evaluation protocol of ``contactlab sweep --folds K``: leave-runs-out folds × seeds.
 
 Every recipe — each network × objective, and the two baselines — is fitted on the same folds
-(``folds.assign_folds``) with the same seeds, and scored on its fold's test runs: per window
+(``folds.assign_folds``) with the same seeds, and scored on its fold's test runs of the
+``corpus``: per window
 (accuracy, contact-vs-none accuracy, confusion counts, non-contact false alarms) and, run
 causally at stride 1 over the test runs' own samples, per event (``events``). With a transfer
 dataset (another robot's), every fold model is also scored on all of it without retraining.
@@ -19,16 +20,11 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from dataset.schema import LABEL_TO_CLASS_3, WindowSpec
-from dataset.storage import TableStore
-from dataset.versions import get_manifest
-from dataset.window_labels import LabelInterval
-from dataset.windows import WindowsTable
-
 from .baselines import BASELINES
-from .data import Windows, classes_for, load_windows
+from .corpus import Corpus
+from .data import Windows, classes_for
 from .errors import TrainerError
-from .events import EventCounts, Stream, class_intervals, score_stream, streams
+from .events import EventCounts, score_stream
 from .folds import assign_folds, fold_runs
 from .vocabulary import DEFAULT_INPUTS
 
@@ -61,56 +57,6 @@ class ProtocolSpec:
     threads: int | None = None  # torch threads per training (None: the recipe's default)
     finetune_epochs: int | None = None  # DML head fine-tuning (None: the recipe's default)
     inputs: str = DEFAULT_INPUTS  # the networks' input representation (trainer.inputs)
-
-
-@dataclass
-class Corpus:
-    """A dataset version as the protocol scores it: windows, runs, stride-1 streams, events."""
-
-    name: str
-    version: int
-    windows: Windows
-    runs: list[str]
-    streams: dict[str, list[Stream]]
-    intervals: dict[str, list[tuple[int, int, int]]]
-    period_ns: int
-    classes: tuple[str, ...]
-
-
-def load_corpus(
-    tables: TableStore,
-    name: str,
-    version: int | None,
-    target: str,
-    labels: Mapping[str, list[LabelInterval]] | None,
-) -> Corpus:
-    """All labelled windows of ``name@version``; with ``labels`` (per run), also the runs'
-    stride-1 streams from the windows table version the dataset was built from."""
-    manifest = get_manifest(tables, name, version)
-    v = manifest["version"]
-    windows = load_windows(tables, name, v, None, target)
-    runs = sorted(set(windows.run_ids.tolist()))
-    spec = WindowSpec(**manifest["window"])
-    by_run: dict[str, list[Stream]] = {}
-    intervals: dict[str, list[tuple[int, int, int]]] = {}
-    classes = classes_for(target)
-    if labels is not None:
-        to_class = {
-            label: classes.index(LABEL_TO_CLASS_3[label] if target == "3class" else label)
-            for label in LABEL_TO_CLASS_3
-        }
-        table = WindowsTable(tables, spec)
-        for run in runs:
-            data = table.read_run(run, version=manifest["inputs"]["windows_table_version"])
-            by_run[run] = streams(
-                run,
-                data.column("t_start_ns").to_numpy(),
-                data.column("segment").to_numpy(),
-                data.column("features").combine_chunks().flatten().to_numpy(),
-                spec,
-            )
-            intervals[run] = class_intervals(labels.get(run, []), to_class)
-    return Corpus(name, v, windows, runs, by_run, intervals, spec.period_ns, classes_for(target))
 
 
 @dataclass

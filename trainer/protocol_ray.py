@@ -20,17 +20,8 @@ from dataset.storage import TableStore
 from dataset.versions import version_batches
 from dataset.window_labels import LabelInterval
 
-from .protocol import (
-    Cell,
-    Corpus,
-    ModelResult,
-    ProtocolSpec,
-    Recipe,
-    Reduced,
-    load_corpus,
-    plan,
-    run_cell,
-)
+from .corpus import Corpus, load_corpus
+from .protocol import Cell, ModelResult, ProtocolSpec, Recipe, Reduced, plan, run_cell
 
 
 @dataclass(frozen=True)

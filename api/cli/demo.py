@@ -108,7 +108,7 @@ def _held_out_on(robot: str, request: BuildRequest, robots: dict[str, str]) -> B
     out (with one test run in five, seed 0 holds out a randomised one)."""
     import numpy as np
 
-    from dataset.versions import assign_splits
+    from dataset.build import assign_splits
 
     ids = np.array(list(robots))
     for seed in range(64):

@@ -4,8 +4,9 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
+from dataset.build import build_version
 from dataset.schema import LABELS
-from dataset.versions import BuildRequest, build_version
+from dataset.versions import BuildRequest
 from labeling import current_labels, latest_revision
 
 from .workspace import Workspace

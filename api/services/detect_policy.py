@@ -20,7 +20,8 @@ from .workspace import Workspace
 
 def choose_policy(ws: Workspace, ref: str) -> dict[str, Any]:
     """Pick and record ``ref``'s decision policy; returns what was stored, and where."""
-    from trainer import decision, protocol
+    from trainer import decision
+    from trainer.corpus import load_corpus
     from trainer.data import load_windows
     from trainer.errors import TrainerError
 
@@ -30,7 +31,7 @@ def choose_policy(ws: Workspace, ref: str) -> dict[str, Any]:
         raise TrainerError(f"{model.name} v{model.version} names no dataset to choose on")
     dataset, version = tags["dataset"], int(tags["dataset_version"])
     target = "3class" if len(model.classes) == 3 else "5class"
-    corpus = protocol.load_corpus(
+    corpus = load_corpus(
         ws.tables, dataset, version, target, labels_of_version(ws, dataset, version)
     )
     test = load_windows(ws.tables, dataset, version, "test", target)

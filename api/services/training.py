@@ -69,10 +69,10 @@ def register(ws: Workspace, dataset: str, version: int, fitted: dict[str, Any]) 
 def evaluate_model(
     ws: Workspace, model_ref: str, dataset: str, version: int | None, subset: str = "test"
 ) -> dict[str, Any]:
-    from trainer import lifecycle
+    from trainer.evaluate import evaluate_model as evaluate
 
     registry = registry_for(ws.settings)
-    return lifecycle.evaluate_model(ws.tables, registry, model_ref, dataset, version, subset)
+    return evaluate(ws.tables, registry, model_ref, dataset, version, subset)
 
 
 def run_sweep(

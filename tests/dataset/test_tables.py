@@ -17,6 +17,7 @@ import pyarrow.parquet as pq
 import pytest
 from deltalake import DeltaTable, write_deltalake
 
+from dataset.build import build_version
 from dataset.errors import DatasetError, UnknownDatasetError
 from dataset.export import export_version
 from dataset.schema import CHANNELS, LABELS, WindowSpec
@@ -24,7 +25,6 @@ from dataset.storage import TableStore
 from dataset.versions import (
     MANIFEST_KEY,
     BuildRequest,
-    build_version,
     get_manifest,
     read_version,
 )

@@ -6,8 +6,9 @@ import numpy as np
 import pyarrow as pa
 import pytest
 
+from dataset.build import assign_splits, content_digest
 from dataset.schema import LABELS, WindowSpec
-from dataset.versions import BuildRequest, assign_splits, content_digest
+from dataset.versions import BuildRequest
 from dataset.window_labels import SUBSTANTIAL, LabelInterval, label_windows
 
 SPEC = WindowSpec()

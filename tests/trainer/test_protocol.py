@@ -11,11 +11,12 @@ import pytest
 from dataset.schema import WindowSpec
 from dataset.window_labels import LabelInterval
 from trainer.baselines import ThresholdDetector
+from trainer.corpus import Corpus
 from trainer.data import Windows
 from trainer.errors import TrainerError
 from trainer.events import Stream, class_intervals, score_stream, streams
 from trainer.folds import assign_folds, fold_runs
-from trainer.protocol import Corpus, ProtocolSpec, run_protocol
+from trainer.protocol import ProtocolSpec, run_protocol
 from trainer.stats import bootstrap, paired
 
 from .simulated import build_source_and_target

@@ -13,8 +13,9 @@ from api.services.training import labels_of_version
 from api.services.workspace import Workspace
 from tests.api.test_s3 import BUCKET, s3_server  # noqa: F401  (the moto server fixture)
 from tests.conftest import Cli
+from trainer.corpus import load_corpus
 from trainer.data import classes_for
-from trainer.protocol import ProtocolSpec, load_corpus, run_protocol
+from trainer.protocol import ProtocolSpec, run_protocol
 from trainer.protocol_ray import CorpusRef, dataset_runs, run_protocol_on_ray
 from trainer.report import table
 

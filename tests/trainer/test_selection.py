@@ -16,7 +16,7 @@ import pytest
 import torch
 from torch.utils._python_dispatch import TorchDispatchMode
 
-import trainer.train as train_module
+import trainer.batches
 from trainer.data import Windows, carve_validation
 from trainer.errors import TrainerError
 from trainer.evaluate import knn_predict, macro_f1, predict
@@ -88,7 +88,8 @@ class LargestTensor(TorchDispatchMode):
 def test_memory_does_not_grow_with_the_validation_size(monkeypatch):
     names = {"run-a": 1, "run-b": 1, "run-c": 1}
     (val_run,) = held_out(windows(names))
-    monkeypatch.setattr(train_module, "EVAL_BATCH", 32)  # so that 200 windows are many batches
+    # So that 200 windows are many batches, for embedding and the k-NN vote alike.
+    monkeypatch.setattr(trainer.batches, "EVAL_BATCH", 32)
     config = TrainConfig(epochs=1, min_epochs=1, classifier_epochs=1, threads=1)
     largest = []
     for n_val in (200, 800):

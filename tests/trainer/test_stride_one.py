@@ -9,11 +9,11 @@ import torch
 from api.services.settings import Settings
 from api.services.training import labels_of_version
 from api.services.workspace import Workspace
+from trainer.corpus import load_corpus
 from trainer.data import load_windows
 from trainer.evaluate import classify
 from trainer.events import EventCounts, score_stream
 from trainer.export import Deployable
-from trainer.protocol import load_corpus
 from trainer.stride_one import shares_convolutions, stream_classes, stream_probabilities
 from trainer.train import TrainConfig, train
 

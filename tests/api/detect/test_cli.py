@@ -12,6 +12,7 @@ from api.services.training import labels_of_version
 from ingest.simulate import simulate_run, write_log, write_truth
 from tests.conftest import Cli
 from trainer import protocol
+from trainer.corpus import load_corpus
 from trainer.events import summary
 
 from .conftest import MODEL
@@ -20,9 +21,7 @@ from .conftest import MODEL
 def protocol_figures(ws, run_id: str) -> dict:
     """The run's event figures as ``sweep --folds`` scores a test run: the model's argmax at
     stride 1 over the run's stored samples."""
-    corpus = protocol.load_corpus(
-        ws.tables, "source", 1, "3class", labels_of_version(ws, "source", 1)
-    )
+    corpus = load_corpus(ws.tables, "source", 1, "3class", labels_of_version(ws, "source", 1))
     model = load_model(ws, MODEL)
 
     def argmax(x: np.ndarray) -> np.ndarray:

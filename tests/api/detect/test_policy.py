@@ -9,7 +9,7 @@ import numpy as np
 from api.services.detect import load_model
 from api.services.detect_policy import choose_policy
 from api.services.training import labels_of_version, registry_for
-from trainer import protocol
+from trainer.corpus import load_corpus
 from trainer.data import load_windows
 from trainer.decision import POLICY_TAG, Policy, debounce, figures
 from trainer.registry import ModelRef
@@ -32,9 +32,7 @@ def test_chosen_on_the_train_runs_only_recorded_and_used(served, served_ws):
     policy = Policy(stored["kind"], stored["k"])
     assert load_model(ws, MODEL).policy == policy == Policy.parse(chosen["policy"])
     # The figures it chose on are those of the train runs, recomputed here from the protocol.
-    corpus = protocol.load_corpus(
-        ws.tables, "source", 1, "3class", labels_of_version(ws, "source", 1)
-    )
+    corpus = load_corpus(ws.tables, "source", 1, "3class", labels_of_version(ws, "source", 1))
     model = load_model(ws, MODEL)
     scored = [
         (s, model.probabilities(s.x).argmax(axis=1), corpus.intervals[run])
