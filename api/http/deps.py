@@ -1,19 +1,24 @@
-"""FastAPI dependencies: the workspace, a session, the caller's token and role checks."""
+"""FastAPI dependencies: the workspace, a session, the caller's token and role checks, the
+model registry."""
 
 from __future__ import annotations
 
-from collections.abc import AsyncIterator
+import threading
+from collections.abc import AsyncIterator, Callable
 from contextlib import AbstractContextManager, asynccontextmanager
 from functools import partial
-from typing import Annotated
+from typing import Annotated, Any
 
 import anyio
-from fastapi import Depends, HTTPException, Request
+from fastapi import Depends, Request
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from sqlalchemy.orm import Session
 
-from labeling import AuthError, Token, authenticate, has_role
+from labeling import Token, authenticate, has_role
+from trainer.registry import Registry
 
+from ..services.errors import RoleError
+from ..services.training import open_registry
 from ..services.workspace import Turns, Workspace
 
 bearer = HTTPBearer(auto_error=False, description="An API token from `contactlab token create`.")
@@ -30,11 +35,8 @@ def current_token(
     ws: WorkspaceDep,
     credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(bearer)],
 ) -> Token:
-    with ws.reader() as session:
-        try:
-            return authenticate(session, credentials.credentials if credentials else None)
-        except AuthError as err:
-            raise HTTPException(401, str(err), headers={"WWW-Authenticate": "Bearer"}) from err
+    with ws.reader() as session:  # an AuthError is a 401 (api.http.errors)
+        return authenticate(session, credentials.credentials if credentials else None)
 
 
 CurrentToken = Annotated[Token, Depends(current_token)]
@@ -91,7 +93,7 @@ def require(role: str):  # type: ignore[no-untyped-def]
 
     def check(token: CurrentToken) -> Token:
         if not has_role(token, role):
-            raise HTTPException(403, f"this needs the {role} role; the token has {token.role}")
+            raise RoleError(f"this needs the {role} role; the token has {token.role}")
         return token
 
     check.role = role  # type: ignore[attr-defined]  # read by api.http.openapi (403 or not)
@@ -101,3 +103,26 @@ def require(role: str):  # type: ignore[no-untyped-def]
 Viewer = Annotated[Token, require("viewer")]
 Labeler = Annotated[Token, require("labeler")]
 Admin = Annotated[Token, require("admin")]
+
+
+_opening = threading.Lock()
+
+
+def get_registry(request: Request) -> Callable[[], Registry]:
+    """The app's model registry, as a function that opens it on its first call and keeps it
+    on the app, opened from the workspace's settings. Called in the route, so only a request
+    that passed validation and its token check opens it (FastAPI runs dependencies even for a
+    request it then refuses). An open that fails (MLflow unreachable: a 503) keeps nothing,
+    so the next request tries again."""
+    return partial(_registry_of, request.app.state)
+
+
+def _registry_of(state: Any) -> Registry:  # the app's Starlette State
+    with _opening:  # one open per app, not one per concurrent first request
+        if getattr(state, "registry", None) is None:
+            state.registry = open_registry(state.workspace.settings)
+        registry: Registry = state.registry
+    return registry
+
+
+RegistryDep = Annotated[Callable[[], Registry], Depends(get_registry)]
