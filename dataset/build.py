@@ -11,7 +11,7 @@ import hashlib
 import json
 from collections.abc import Callable, Iterator, Sequence
 from datetime import UTC, datetime
-from typing import Any
+from typing import TypedDict
 
 import numpy as np
 import pyarrow as pa
@@ -19,6 +19,7 @@ import pyarrow.compute as pc
 
 from .commits import atomic_write
 from .errors import DatasetError
+from .manifest import BuildInputs, Manifest
 from .schema import LABELS, SCHEMA_VERSION, WindowSpec, describe_table
 from .storage import TableStore, in_order, reading
 from .versions import MANIFEST_KEY, ORDER, BuildRequest, dataset_schema, list_versions
@@ -38,7 +39,7 @@ def build_version(
     labels: Sequence[LabelInterval],
     label_revision: int,
     progress: Progress | None = None,
-) -> tuple[dict[str, Any], bool]:
+) -> tuple[Manifest, bool]:
     """Build (or find) the version for these inputs; returns (manifest, created).
 
     ``progress`` hears (fraction done, what): reading, labelling, then writing row by row.
@@ -50,16 +51,17 @@ def build_version(
         raise DatasetError("no windows yet: ingest a log first")
     inputs = build_inputs(request, windows_version, label_revision)
     existing = list_versions(tables_dir, request.name)
-    for manifest in existing:
-        if manifest["inputs"] == inputs:
-            return manifest, False
+    for built in existing:
+        if built["inputs"] == inputs:
+            return built, False
 
     report(0.0, "reading windows")
     data = _read_windows(windows, windows_version, request.runs)
     report(0.3, "labelling windows")
     data, ambiguous, unlabelled = _labelled(data, labels, request, windows.spec)
     version = (existing[-1]["version"] if existing else 0) + 1
-    manifest = {
+    counts = _counts(data)
+    manifest: Manifest = {
         "name": request.name,
         "version": version,
         "delta_version": version - 1,  # the Delta table's version that holds it
@@ -67,7 +69,10 @@ def build_version(
         "inputs": inputs,
         "window": json.loads(windows.spec.to_json()),
         "windows": data.num_rows,
-        **_counts(data),
+        "counts": counts["counts"],
+        "splits": counts["splits"],
+        "counts_by_split": counts["counts_by_split"],
+        "runs_by_split": counts["runs_by_split"],
         "excluded_ambiguous": ambiguous,
         "excluded_unlabelled": unlabelled,
         "digest": content_digest(data),
@@ -88,7 +93,7 @@ def build_version(
     return manifest, True
 
 
-def build_inputs(request: BuildRequest, windows_version: int, label_revision: int) -> Any:
+def build_inputs(request: BuildRequest, windows_version: int, label_revision: int) -> BuildInputs:
     """What a version is built from: equal inputs give the same version."""
     return {
         "windows_table_version": windows_version,
@@ -137,7 +142,14 @@ def _labelled(
     return data, ambiguous, unlabelled
 
 
-def _counts(data: pa.Table) -> dict[str, Any]:
+class _Counts(TypedDict):
+    counts: dict[str, int]
+    splits: dict[str, int]
+    counts_by_split: dict[str, dict[str, int]]
+    runs_by_split: dict[str, list[str]]
+
+
+def _counts(data: pa.Table) -> _Counts:
     """The manifest's counts: per label, per split name, per both, and each split's runs."""
     labels = data.column("label").to_numpy(zero_copy_only=False)
     splits = data.column("split").to_numpy(zero_copy_only=False)

@@ -12,21 +12,33 @@ import shutil
 import uuid
 from collections.abc import Callable, Iterator
 from pathlib import Path
-from typing import Any
+from typing import TypedDict
 
 import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
 from .errors import DatasetError
+from .manifest import Manifest
 from .schema import LABELS, N_CHANNELS, WindowSpec, describe_table
 from .storage import TableStore
 from .versions import MANIFEST_KEY, dataset_schema, get_manifest, version_batches
 from .vocabulary import SPLIT_NAMES
 
-__all__ = ["EXPORT_FORMATS", "export_version"]
+__all__ = ["EXPORT_FORMATS", "Export", "export_version"]
 
 EXPORT_FORMATS = ("parquet", "hf")
+
+
+class Export(TypedDict):
+    """What an export wrote (``contactlab dataset export --json`` prints it)."""
+
+    name: str
+    version: int
+    format: str
+    path: str
+    windows: int
+    files: list[str]
 
 
 def export_version(
@@ -36,7 +48,7 @@ def export_version(
     fmt: str,
     out: Path,
     progress: Callable[[int], None] | None = None,
-) -> dict[str, Any]:
+) -> Export:
     """Write version ``version`` (None: the latest) of ``name`` to the new folder ``out``.
 
     ``out`` must not exist or be an empty folder; it appears whole or not at all (everything
@@ -72,7 +84,7 @@ def export_version(
     }
 
 
-def snapshot_schema(manifest: dict[str, Any], spec: WindowSpec) -> pa.Schema:
+def snapshot_schema(manifest: Manifest, spec: WindowSpec) -> pa.Schema:
     """The dataset schema with fixed-size features, the manifest and the table description."""
     schema = dataset_schema(spec)
     about = describe_table(f"dataset {manifest['name']}", spec, labelled=True)
@@ -81,7 +93,7 @@ def snapshot_schema(manifest: dict[str, Any], spec: WindowSpec) -> pa.Schema:
 
 
 def _write_parquet(
-    batches: Iterator[pa.RecordBatch], manifest: dict[str, Any], spec: WindowSpec, folder: Path
+    batches: Iterator[pa.RecordBatch], manifest: Manifest, spec: WindowSpec, folder: Path
 ) -> str:
     schema = snapshot_schema(manifest, spec)
     file = f"{manifest['name']}-v{manifest['version']}.parquet"
@@ -92,7 +104,7 @@ def _write_parquet(
 
 
 def _write_hf(
-    batches: Iterator[pa.RecordBatch], manifest: dict[str, Any], spec: WindowSpec, folder: Path
+    batches: Iterator[pa.RecordBatch], manifest: Manifest, spec: WindowSpec, folder: Path
 ) -> list[str]:
     """A ``datasets.DatasetDict`` folder, one split each: ``features`` as ``Array2D`` (time,
     channel), ``label`` as ``ClassLabel`` with the five names; the manifest in its info."""

@@ -12,7 +12,7 @@ sample appears in several; the first copy is kept) and buckets them.
 
 from __future__ import annotations
 
-from typing import Any
+from typing import NotRequired, TypedDict
 
 import numpy as np
 import pyarrow as pa
@@ -22,6 +22,21 @@ from .errors import DatasetError
 from .pyramid import BUCKET_GROWTH, LEVELS, SignalPyramid
 from .schema import CHANNELS, N_CHANNELS, WindowSpec
 from .windows import WindowsTable
+
+
+class Signals(TypedDict):
+    """A run's channels over a time range, for a plot (``GET /runs/{id}/signals``)."""
+
+    run_id: str
+    start_ns: int
+    end_ns: int
+    period_ns: int
+    downsampled: bool
+    t_ns: list[int]
+    channels: dict[str, list[float]]  # by channel name, one value per time
+    level: NotRequired[int]  # the pyramid level read (``run_signals``)
+    bucket_samples: NotRequired[int]  # grid samples per point of that level
+
 
 # A level is read when its points in the range are at most this many times max_points; the
 # Rust downsampler then brings them down. Level k+1 has 16 times fewer points than level k,
@@ -38,7 +53,7 @@ def run_signals(
     *,
     span: tuple[int, int] | None = None,
     windows: WindowsTable | None = None,
-) -> dict[str, Any]:
+) -> Signals:
     """``span``: the run's first and last sample time, to size the part of the range the run
     covers. ``windows``: where to build the pyramid from if the run has none yet (a run
     ingested before the pyramid existed); a range with no points is the only sign of that."""
@@ -59,7 +74,8 @@ def run_signals(
         t, x = reduce_min_max(t, x, max_points)
         downsampled = True
     response = _response(run_id, start_ns, end_ns, spec, downsampled, t, x)
-    return response | {"level": level, "bucket_samples": BUCKET_GROWTH**level}
+    response["level"], response["bucket_samples"] = level, BUCKET_GROWTH**level
+    return response
 
 
 def _response(
@@ -70,7 +86,7 @@ def _response(
     downsampled: bool,
     t: np.ndarray,
     columns: list[np.ndarray],
-) -> dict[str, Any]:
+) -> Signals:
     return {
         "run_id": run_id,
         "start_ns": start_ns,
@@ -108,7 +124,7 @@ def reduce_min_max(
 
 def signals_from_windows(
     windows: WindowsTable, run_id: str, start_ns: int, end_ns: int, max_points: int
-) -> dict[str, Any]:
+) -> Signals:
     """The earlier path: the samples rebuilt from the windows, then bucketed."""
     if start_ns >= end_ns:
         raise DatasetError(f"start_ns {start_ns} must be before end_ns {end_ns}")

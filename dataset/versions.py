@@ -20,6 +20,7 @@ import pyarrow.compute as pc
 from deltalake.exceptions import TableNotFoundError
 
 from .errors import DatasetError, UnknownDatasetError, did_you_mean
+from .manifest import Manifest
 from .schema import WindowSpec, label_field, window_schema
 from .storage import TableStore, in_order, reading
 from .vocabulary import POLICIES, SPLIT_METHODS, SPLIT_NAMES
@@ -91,7 +92,7 @@ def dataset_schema(spec: WindowSpec = WindowSpec(), *, fixed_size: bool = True) 
     return window_schema(spec, fixed_size=fixed_size).append(label_field()).append(split)
 
 
-def list_versions(tables_dir: TableStore, name: str) -> list[dict[str, Any]]:
+def list_versions(tables_dir: TableStore, name: str) -> list[Manifest]:
     """Manifests of every version of dataset ``name``, oldest first."""
     try:
         table = tables_dir.table("datasets", name)
@@ -99,7 +100,7 @@ def list_versions(tables_dir: TableStore, name: str) -> list[dict[str, Any]]:
         return []
     with reading(f"datasets/{name}"):
         history = table.history()
-    manifests = [json.loads(h[MANIFEST_KEY]) for h in history if MANIFEST_KEY in h]
+    manifests: list[Manifest] = [json.loads(h[MANIFEST_KEY]) for h in history if MANIFEST_KEY in h]
     return sorted(manifests, key=lambda m: m["version"])
 
 
@@ -107,7 +108,7 @@ def list_datasets(tables_dir: TableStore) -> list[str]:
     return tables_dir.list_tables("datasets")
 
 
-def get_manifest(tables_dir: TableStore, name: str, version: int | None = None) -> dict[str, Any]:
+def get_manifest(tables_dir: TableStore, name: str, version: int | None = None) -> Manifest:
     versions = list_versions(tables_dir, name)
     if not versions:
         raise UnknownDatasetError(
@@ -123,7 +124,7 @@ def get_manifest(tables_dir: TableStore, name: str, version: int | None = None) 
     )
 
 
-def delta_version(manifest: dict[str, Any]) -> int:
+def delta_version(manifest: Manifest) -> int:
     """The Delta version holding a dataset version (recorded since schema 2; before, v - 1)."""
     return int(manifest.get("delta_version", manifest["version"] - 1))
 

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import tempfile
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import torch
@@ -23,6 +22,7 @@ from dataset.windows import WindowsTable
 from .calibration import calibrated_channels, choose_stretch, fit_offset
 from .errors import CalibrationError
 from .export import load, save_scripted
+from .records import CalibratedMetadata, Calibration, CalibrationResult
 from .registry import ModelRef, Registry
 from .vocabulary import CALIBRATION_STRETCH_S
 
@@ -50,7 +50,7 @@ def calibrate(
     run_id: str,
     start_s: float = CALIBRATION_STRETCH_S[0],
     end_s: float = CALIBRATION_STRETCH_S[1],
-) -> dict[str, Any]:
+) -> CalibrationResult:
     """Fit ``name`` v``version``'s input offsets on ``start_s``–``end_s`` of ``run_id`` (declared
     contact-free) and register the result: {model, version, calibrated_on, calibrated_from}."""
     number, _ = registry.version(ModelRef(name, version))
@@ -68,9 +68,11 @@ def calibrate(
     with torch.no_grad():
         module.inputs.offset.copy_(torch.from_numpy(offset))
     fitted = {CHANNELS[c]: round(float(offset[c]), 6) for c in calibrated_channels(inputs)}
-    calibration = {"run_id": run_id, "start_s": start_s, "end_s": end_s, "offsets": fitted}
-    metadata = meta | {"calibration": calibration, "calibrated_from": number}
+    calibration: Calibration = {
+        "run_id": run_id, "start_s": start_s, "end_s": end_s, "offsets": fitted,
+    }  # fmt: skip
+    metadata: CalibratedMetadata = {**meta, "calibration": calibration, "calibrated_from": number}
     with tempfile.TemporaryDirectory(prefix="contactlab-calibrate-") as tmp:
         artifact = save_scripted(module, Path(tmp) / "model.pt", metadata)
-        new = registry.log_calibrated(name, number, artifact, calibration)
+        new = registry.log_calibrated(name, number, artifact, dict(calibration))  # a plain dict
     return {"model": name, "version": new, "calibrated_on": run_id, "calibrated_from": number}

@@ -15,12 +15,12 @@ from __future__ import annotations
 import json
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 
 from .errors import TrainerError
 from .events import NON_CONTACT, EventCounts, Stream, score_stream, summary
+from .records import EventSummary
 
 POLICY_TAG = "decision_policy"  # model-version tag
 KINDS = ("argmax", "debounce")
@@ -52,7 +52,7 @@ class Policy:
     def __str__(self) -> str:
         return "argmax" if self.kind == "argmax" else f"debounce:{self.k}"
 
-    def as_dict(self) -> dict[str, Any]:
+    def as_dict(self) -> dict[str, str | int]:
         return {"kind": self.kind, "k": self.k}
 
 
@@ -93,7 +93,7 @@ Scored = tuple[Stream, np.ndarray, Sequence[tuple[int, int, int]]]  # stream, ar
 
 def figures(
     policy: Policy, scored: Iterable[Scored], period_ns: int, classes: tuple[str, ...]
-) -> dict[str, Any]:
+) -> EventSummary:
     """The protocol's event figures of ``policy`` over some streams."""
     counts = EventCounts()
     for stream, predicted, intervals in scored:
@@ -103,7 +103,7 @@ def figures(
 
 def choose(
     scored: Sequence[Scored], period_ns: int, classes: tuple[str, ...]
-) -> tuple[Policy, dict[str, Any]]:
+) -> tuple[Policy, dict[str, EventSummary]]:
     """The smallest debounce meeting the false-alarm goal on these (training) streams, else
     the one with the fewest alarms; with every candidate's figures."""
     if not scored:

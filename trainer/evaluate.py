@@ -4,10 +4,12 @@ registered model scored as it is on any dataset version (``evaluate_model``)."""
 from __future__ import annotations
 
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
+
+from .records import ClassMetrics, Evaluation, Metrics
 
 if TYPE_CHECKING:
     from dataset.storage import TableStore
@@ -67,13 +69,13 @@ def knn_predict(
     return torch.cat(out) if out else reference_y[:0]
 
 
-def metrics(y_true: np.ndarray, y_pred: np.ndarray, classes: tuple[str, ...]) -> dict[str, Any]:
+def metrics(y_true: np.ndarray, y_pred: np.ndarray, classes: tuple[str, ...]) -> Metrics:
     """Accuracy, contact-vs-no-contact accuracy, per-class precision/recall, detection
     failures (missed) and false alarms per class, and the confusion matrix (rows: true)."""
     k = len(classes)
     matrix = np.zeros((k, k), dtype=int)
     np.add.at(matrix, (y_true, y_pred), 1)
-    per_class = {}
+    per_class: dict[str, ClassMetrics] = {}
     for i, name in enumerate(classes):
         tp = int(matrix[i, i])
         support = int(matrix[i].sum())
@@ -97,7 +99,7 @@ def metrics(y_true: np.ndarray, y_pred: np.ndarray, classes: tuple[str, ...]) ->
     }
 
 
-def plot_confusion(result: dict[str, Any], path: Path, title: str) -> Path:
+def plot_confusion(result: Metrics, path: Path, title: str) -> Path:
     from matplotlib.figure import Figure  # not pyplot: no GUI state, and quicker to import
 
     matrix = np.array(result["confusion_matrix"])
@@ -186,7 +188,7 @@ def evaluate_model(
     dataset: str,
     version: int | None,
     subset: str = "test",
-) -> dict[str, Any]:
+) -> Evaluation:
     """Score a registered model on any dataset version (e.g. another robot's) as it is:
     on one of its split names, or ``all`` of it (``EVALUATION_SUBSETS``)."""
     from dataset.versions import dataset_path, get_manifest
@@ -209,7 +211,7 @@ def evaluate_model(
     if len(windows) == 0:
         raise TrainerError(f"{dataset}@{manifest['version']} has no {subset} windows")
     probs, _ = predict(module, windows.x)
-    result = {
+    result: Evaluation = {
         "model": ref.name,
         "version": number,
         "dataset": dataset,
@@ -217,5 +219,6 @@ def evaluate_model(
         "split": subset,
         "metrics": metrics(windows.y, probs.argmax(axis=1), tuple(meta["classes"])),
     }
-    result["run_id"] = registry.log_evaluation(result, manifest, dataset_path(tables, dataset))
+    path = dataset_path(tables, dataset)
+    result["run_id"] = registry.log_evaluation(dict(result), dict(manifest), path)  # plain dicts
     return result

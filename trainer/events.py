@@ -19,6 +19,8 @@ import numpy as np
 from dataset.schema import LABEL_TO_CLASS_3, N_CHANNELS, WindowSpec
 from dataset.window_labels import LabelInterval
 
+from .records import ClassEvents, EventSummary, Percentiles
+
 NON_CONTACT = 0  # class 0 of every target is non_contact
 
 
@@ -140,9 +142,9 @@ def class_intervals(
     return sorted((i.start_ns, i.end_ns, label_to_class[i.label]) for i in labels)
 
 
-def summary(counts: EventCounts, classes: tuple[str, ...]) -> dict[str, object]:
+def summary(counts: EventCounts, classes: tuple[str, ...]) -> EventSummary:
     """Failures k/N per contact class, false alarms, and delay p50/p95 (ms) per class and all."""
-    per_class: dict[str, object] = {}
+    per_class: dict[str, ClassEvents] = {}
     every: list[float] = []
     for c in sorted(counts.events):
         delays = counts.delays_ms.get(c, [])
@@ -165,7 +167,7 @@ def summary(counts: EventCounts, classes: tuple[str, ...]) -> dict[str, object]:
     }
 
 
-def _percentiles(values: list[float]) -> dict[str, float | None]:
+def _percentiles(values: list[float]) -> Percentiles:
     if not values:
         return {"p50": None, "p95": None}
     p50, p95 = np.percentile(values, [50, 95])

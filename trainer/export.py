@@ -10,14 +10,16 @@ without contactlab installed; ``.embed(x)`` gives the 64-d embeddings. The file'
 from __future__ import annotations
 
 import json
+from collections.abc import Mapping
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
 from torch import nn
 
 from .inputs import InputTransform
+from .records import ModelMetadata
 
 META = "contactlab.json"
 
@@ -53,16 +55,19 @@ class Deployable(nn.Module):
         return torch.softmax(self.classifier(self.embed(x)), dim=1)
 
 
-def export(model: Deployable, path: Path, metadata: dict[str, Any]) -> Path:
+def export(model: Deployable, path: Path, metadata: Mapping[str, object]) -> Path:
     scripted = torch.jit.script(model.cpu().eval())
     torch.jit.save(scripted, str(path), _extra_files={META: json.dumps(metadata, sort_keys=True)})
     return path
 
 
-def load(path: Path) -> tuple[torch.jit.ScriptModule, dict[str, Any]]:
+def load(path: Path) -> tuple[torch.jit.ScriptModule, ModelMetadata]:
+    """The scripted model and what its file says about itself (a file from before a field
+    existed lacks it)."""
     extra = {META: ""}
     module = torch.jit.load(str(path), map_location="cpu", _extra_files=extra)
-    return module.eval(), json.loads(extra[META] or "{}")
+    metadata: ModelMetadata = json.loads(extra[META] or "{}")
+    return module.eval(), metadata
 
 
 # ONNX beside TorchScript, for robot-side runtimes (ONNX Runtime from C++). The ONNX file is
@@ -129,7 +134,9 @@ def export_onnx(torchscript: Path, path: Path) -> Path:
     return path
 
 
-def save_scripted(module: torch.jit.ScriptModule, path: Path, metadata: dict[str, Any]) -> Path:
+def save_scripted(
+    module: torch.jit.ScriptModule, path: Path, metadata: Mapping[str, object]
+) -> Path:
     """Save an already scripted deployable (e.g. a loaded one, recalibrated) with ``metadata``."""
     torch.jit.save(module, str(path), _extra_files={META: json.dumps(metadata, sort_keys=True)})
     return path

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import tempfile
 from pathlib import Path
-from typing import Any
+from typing import TypedDict
 
 from dataset.storage import TableStore
 from dataset.versions import get_manifest
@@ -22,6 +22,11 @@ from .registry import Registry
 FOLD_EXPERIMENT = "contactlab-fold-models"
 
 
+class FoldModels(TypedDict):
+    experiment: str  # the MLflow experiment
+    runs: list[str]  # a run id per fold model
+
+
 def log_fold_models(
     registry: Registry,
     tables: TableStore,
@@ -29,7 +34,7 @@ def log_fold_models(
     version: int,
     results: list[ModelResult],
     classes: tuple[str, ...],
-) -> dict[str, Any]:
+) -> FoldModels:
     """Log every result that holds a network; returns the experiment and the run ids."""
     mlflow = registry.mlflow
     experiment_id = registry.experiment(FOLD_EXPERIMENT)

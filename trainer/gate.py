@@ -13,9 +13,11 @@ from __future__ import annotations
 import math
 from dataclasses import asdict, dataclass
 from fractions import Fraction
-from typing import Any
+from typing import cast
 
 import numpy as np
+
+from .records import ComparisonRecord
 
 ALPHA = 0.05
 NON_CONTACT = 0  # the class index of non_contact in every target
@@ -37,8 +39,8 @@ class Comparison:
     promote: bool
     reason: str
 
-    def as_dict(self) -> dict[str, Any]:
-        return asdict(self)
+    def as_dict(self) -> ComparisonRecord:
+        return cast(ComparisonRecord, asdict(self))  # a test keeps the two alike
 
 
 def mcnemar_exact(b: int, c: int) -> float:

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import copy
 from collections.abc import Callable
-from typing import TYPE_CHECKING, Any, cast
+from typing import TYPE_CHECKING, cast
 
 import torch
 from torch import nn
@@ -49,8 +49,8 @@ def _fit_keeping_best(
     patience: int,
     score: Callable[[], float],
     curve: list[float],
-    best: tuple[float, dict[str, Any] | None],
-) -> dict[str, Any] | None:
+    best: tuple[float, dict[str, torch.Tensor] | None],
+) -> dict[str, torch.Tensor] | None:
     """Train ``module`` on shuffled batches, scoring each epoch; the state of the best score
     (or the ``best`` it started from), early-stopped after ``patience`` epochs without gain."""
     best_f1, best_state = best

@@ -12,12 +12,14 @@ import os
 import tempfile
 import time
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 from dataset.storage import TableStore
 from dataset.versions import dataset_path, get_manifest
 
+from .records import ComparisonRecord, Metrics, ModelMetadata, Recipe, Registration
 from .registry import Registry
 
 if TYPE_CHECKING:
@@ -27,6 +29,24 @@ if TYPE_CHECKING:
     from .train import TrainConfig, TrainedModel
 
 
+@dataclass(frozen=True)
+class FitResult:
+    """A recipe fitted and scored on a version's test split, ready to register anywhere (it
+    crosses a process pipe or comes back from a Ray task as it is)."""
+
+    config: Recipe
+    metrics: Metrics
+    history: dict[str, list[float]]  # per epoch: losses, validation macro-F1, seconds
+    train_seconds: float
+    artifact: bytes  # the TorchScript file
+    plots: dict[str, bytes]  # PNG files by name
+    pid: int  # the process that fitted it
+    test_labels: np.ndarray
+    test_predictions: np.ndarray
+    champion_version: int | None = None  # the champion it was scored beside, if any
+    champion_predictions: np.ndarray | None = None  # that champion's, on the same windows
+
+
 def fit_and_score(
     tables: TableStore,
     dataset: str,
@@ -34,7 +54,7 @@ def fit_and_score(
     config: TrainConfig,
     progress: Callable[[float, str], None] | None = None,
     champion: tuple[int, Path] | None = None,
-) -> dict[str, Any]:
+) -> FitResult:
     """Train one recipe and score it on the test split: pure computation, no registry, so it
     can run anywhere the dataset is readable (a local process, the worker's child, a Ray task).
 
@@ -60,29 +80,20 @@ def fit_and_score(
     champion_predicted = None
     if champion is not None:
         champion_predicted = _predictions(champion[1], test_windows.x, classes)
-    metadata = {
+    metadata: ModelMetadata = {
+        **config.params(),
         "classes": list(classes),
         "dataset": dataset,
         "dataset_version": version,
         "window": manifest["window"],
-        **config.params(),
         # the level a calibration brings a new robot's quiet τ_ext to (trainer.calibration)
         "quiet_level": quiet_level(train_windows.x, train_windows.y).tolist(),
     }
     artifact, plots = _files(trained, metadata, scores, embeddings, test_windows.y)
-    return {
-        "config": config.params(),
-        "metrics": scores,
-        "history": trained.history,
-        "train_seconds": seconds,
-        "artifact": artifact,
-        "plots": plots,
-        "pid": os.getpid(),
-        "test_labels": test_windows.y,
-        "test_predictions": predicted,
-        "champion_version": None if champion is None else champion[0],
-        "champion_predictions": champion_predicted,
-    }
+    return FitResult(
+        config.params(), scores, trained.history, seconds, artifact, plots, os.getpid(),
+        test_windows.y, predicted, None if champion is None else champion[0], champion_predicted,
+    )  # fmt: skip
 
 
 def _train_and_test(
@@ -104,8 +115,8 @@ def _train_and_test(
 
 def _files(
     trained: TrainedModel,
-    metadata: dict[str, Any],
-    scores: dict[str, Any],
+    metadata: ModelMetadata,
+    scores: Metrics,
     embeddings: np.ndarray,
     test_y: np.ndarray,
 ) -> tuple[bytes, dict[str, bytes]]:
@@ -155,40 +166,41 @@ def champion_for(registry: Registry, target: str) -> tuple[int, Path] | None:
 
 
 def register(
-    tables: TableStore, registry: Registry, dataset: str, version: int, fitted: dict[str, Any]
-) -> dict[str, Any]:
+    tables: TableStore, registry: Registry, dataset: str, version: int, fitted: FitResult
+) -> Registration:
     """Log a fitted model to the registry, with the champion gate's verdict on the same test
     windows stored on the version; move ``champion`` to it if the gate says so."""
     from .registry import model_name
     from .train import TrainConfig
 
-    config = TrainConfig.from_params(fitted["config"])
+    config = TrainConfig.from_params(fitted.config)
     manifest = get_manifest(tables, dataset, version)
-    scores = fitted["metrics"]
+    scores = fitted.metrics
     name = model_name(config.target)
     promoted, reason, comparison = _verdict(tables, registry, name, dataset, version, fitted)
     with tempfile.TemporaryDirectory(prefix="contactlab-register-") as tmp:
         work = Path(tmp)
         artifact = work / "model.pt"
-        artifact.write_bytes(fitted["artifact"])
+        artifact.write_bytes(fitted.artifact)
         plots = []
-        for plot_name, data in fitted["plots"].items():
+        for plot_name, data in fitted.plots.items():
             (work / plot_name).write_bytes(data)
             plots.append(work / plot_name)
-        params = config.params() | {
+        params = {
+            **config.params(),
             "window": str(manifest["window"]),
-            "train_seconds": round(fitted["train_seconds"], 2),
+            "train_seconds": round(fitted.train_seconds, 2),
         }
-        name, model_version, _run = registry.log(
+        name, model_version, _run = registry.log(  # the registry takes plain dicts
             params=params,
-            metrics=scores,
-            manifest=manifest,
+            metrics=dict(scores),
+            manifest=dict(manifest),
             dataset_path=dataset_path(tables, dataset),
             artifact=artifact,
             plots=plots,
-            history=fitted["history"],
+            history=fitted.history,
             target=config.target,
-            comparison=comparison,
+            comparison=None if comparison is None else dict(comparison),
         )
     if promoted:
         registry.promote(name, model_version, reason)
@@ -201,10 +213,10 @@ def register(
         "champion": promoted,
         "champion_reason": reason,
         "comparison": comparison,
-        "train_seconds": round(fitted["train_seconds"], 2),
+        "train_seconds": round(fitted.train_seconds, 2),
         # The network's epochs (selection scoring included), for the throughput benchmark.
-        "epoch_seconds": [round(s, 3) for s in fitted["history"].get("epoch_seconds", [])],
-        "recipe": fitted["config"],
+        "epoch_seconds": [round(s, 3) for s in fitted.history.get("epoch_seconds", [])],
+        "recipe": fitted.config,
     }
 
 
@@ -214,8 +226,8 @@ def _verdict(
     name: str,
     dataset: str,
     version: int,
-    fitted: dict[str, Any],
-) -> tuple[bool, str, dict[str, Any] | None]:
+    fitted: FitResult,
+) -> tuple[bool, str, ComparisonRecord | None]:
     """(promote, why, the comparison) of a fitted model against ``name``'s champion.
 
     ``fitted`` holds the champion's test predictions when the champion was known at fitting
@@ -228,16 +240,13 @@ def _verdict(
     champion = registry.champion(name)
     if champion is None:
         return True, "first version", None
-    champion_predicted = fitted.get("champion_predictions")
-    if fitted.get("champion_version") != champion or champion_predicted is None:
-        target = fitted["config"]["target"]
-        test = load_windows(tables, dataset, version, "test", target)
+    champion_predicted = fitted.champion_predictions
+    if fitted.champion_version != champion or champion_predicted is None:
+        test = load_windows(tables, dataset, version, "test", fitted.config["target"])
         champion_predicted = _predictions(
-            registry.artifact(name, champion), test.x, tuple(fitted["metrics"]["classes"])
+            registry.artifact(name, champion), test.x, tuple(fitted.metrics["classes"])
         )
-    verdict = compare(
-        fitted["test_labels"], fitted["test_predictions"], champion_predicted, champion
-    )
+    verdict = compare(fitted.test_labels, fitted.test_predictions, champion_predicted, champion)
     reason = f"{verdict.reason} on {dataset}@{version}"
     return verdict.promote, reason, verdict.as_dict() | {"reason": reason}
 
@@ -249,7 +258,7 @@ def train_model(
     version: int | None,
     config: TrainConfig,
     progress: Callable[[float, str], None] | None = None,
-) -> dict[str, Any]:
+) -> Registration:
     """Train on ``dataset@version``'s train split, score its test split, register the model,
     and move ``champion`` to it if the gate finds it better on that same test split."""
     config.validate()

@@ -15,8 +15,8 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
+from dataclasses import dataclass, replace
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -26,6 +26,7 @@ from .data import Windows, classes_for
 from .errors import TrainerError
 from .events import EventCounts, score_stream
 from .folds import assign_folds, fold_runs
+from .records import LineScores, ResultLine
 from .vocabulary import DEFAULT_INPUTS
 
 if TYPE_CHECKING:
@@ -73,6 +74,15 @@ class Scores:
     events: EventCounts | None = None
     contact_only: bool = False
 
+    def line(self) -> LineScores:
+        n = max(sum(self.counts), 1)
+        return {
+            "accuracy": None if self.contact_only else sum(self.hits) / n,
+            "contact_accuracy": sum(self.contact_hits) / n,
+            "windows": sum(self.counts),
+            "false_alarms": f"{self.false_alarms}/{self.quiet}",
+        }
+
 
 def score(fitted: Fitted, corpus: Corpus, runs: list[str], events: bool) -> Scores:
     contact_only = fitted.contact_only
@@ -117,13 +127,14 @@ def fit(recipe: Recipe, data: Windows, seed: int, spec: ProtocolSpec) -> Fitted:
     from .stride_one import stream_classes
     from .train import TrainConfig, train
 
-    extra: dict[str, Any] = {} if spec.threads is None else {"threads": spec.threads}
-    if spec.finetune_epochs is not None:
-        extra["finetune_epochs"] = spec.finetune_epochs
     config = TrainConfig(
         arch=kind, objective=name, target=spec.target, epochs=spec.epochs, seed=seed,
-        inputs=spec.inputs, **extra,
+        inputs=spec.inputs,
     )  # fmt: skip
+    if spec.threads is not None:  # else the recipe's defaults
+        config = replace(config, threads=spec.threads)
+    if spec.finetune_epochs is not None:
+        config = replace(config, finetune_epochs=spec.finetune_epochs)
     model = train(config, data, classes_for(spec.target)).model
     return Fitted(lambda x: classify(model, x), lambda x: stream_classes(model, x), False, model)
 
@@ -148,23 +159,17 @@ class ModelResult:
     score_seconds: float = 0.0
     model: Deployable | None = None  # the fitted network, when asked to keep it
 
-    def line(self) -> dict[str, Any]:
+    def line(self) -> ResultLine:
         """A one-line JSON summary (the sweep prints one per fitted model)."""
-        out: dict[str, Any] = {
+        out: ResultLine = {
             "arch": self.recipe[0], "loss": self.recipe[1], "fold": self.fold,
             "seed": self.seed, "test_runs": self.test.runs,
             "train_seconds": round(self.train_seconds, 2),
             "score_seconds": round(self.score_seconds, 2),
+            "test": self.test.line(),
         }  # fmt: skip
-        for key, s in (("test", self.test), ("transfer", self.transfer)):
-            if s is not None:
-                n = max(sum(s.counts), 1)
-                out[key] = {
-                    "accuracy": None if s.contact_only else sum(s.hits) / n,
-                    "contact_accuracy": sum(s.contact_hits) / n,
-                    "windows": sum(s.counts),
-                    "false_alarms": f"{s.false_alarms}/{s.quiet}",
-                }
+        if self.transfer is not None:
+            out["transfer"] = self.transfer.line()
         return out
 
 

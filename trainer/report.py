@@ -12,6 +12,7 @@ import numpy as np
 
 from .events import EventCounts, summary
 from .protocol import ModelResult, Recipe, Scores
+from .records import Estimate, EventSummary, ReportRow, Side
 from .stats import bootstrap, paired
 
 BASELINE_LOSS = "ce"
@@ -40,21 +41,23 @@ def _tested(pairs: list[tuple[Any, Scores]]) -> tuple[list[Any], list[str]]:
     return sorted({r for r, _ in pairs}), sorted({run for _, s in pairs for run in s.runs})
 
 
-def _events(scored: list[Scores], classes: tuple[str, ...]) -> dict[str, Any] | None:
+def _events(scored: list[Scores], classes: tuple[str, ...]) -> EventSummary | None:
     counted = [s.events for s in scored if s.events is not None]
     if not counted:
         return None
     total = EventCounts()
     for c in counted:
         total.add(c)
-    return summary(total, classes) | {"models": len(counted)}
+    events = summary(total, classes)
+    events["models"] = len(counted)
+    return events
 
 
-def _side(scored: list[tuple[Any, Scores]], classes: tuple[str, ...]) -> dict[str, Any]:
+def _side(scored: list[tuple[Any, Scores]], classes: tuple[str, ...]) -> Side:
     contact_only = scored[0][1].contact_only
     replicates, runs = _tested(scored)
     contact, counts = _matrix(scored, "contact_hits", replicates, runs)
-    out: dict[str, Any] = {
+    out: Side = {
         "accuracy": None,
         "contact_accuracy": bootstrap(contact, counts).as_dict(),
         "runs": len(runs),
@@ -69,7 +72,7 @@ def _side(scored: list[tuple[Any, Scores]], classes: tuple[str, ...]) -> dict[st
     return out
 
 
-def table(results: list[ModelResult], classes: tuple[str, ...]) -> list[dict[str, Any]]:
+def table(results: list[ModelResult], classes: tuple[str, ...]) -> list[ReportRow]:
     """One row per recipe, in the order first fitted."""
     by_recipe: dict[Recipe, list[ModelResult]] = {}
     for r in results:
@@ -79,7 +82,7 @@ def table(results: list[ModelResult], classes: tuple[str, ...]) -> list[dict[str
         test = [(m.seed, m.test) for m in models]
         first_seed = min(m.seed for m in models)
         confusion = sum(np.array(m.test.confusion) for m in models if m.seed == first_seed)
-        row: dict[str, Any] = {
+        row: ReportRow = {
             "arch": recipe[0],
             "loss": recipe[1],
             "models": len(models),
@@ -96,24 +99,32 @@ def table(results: list[ModelResult], classes: tuple[str, ...]) -> list[dict[str
         baseline = by_recipe.get((recipe[0], BASELINE_LOSS))
         if recipe[0] != "baseline" and recipe[1] != BASELINE_LOSS and baseline:
             theirs = [(m.seed, m.test) for m in baseline]
-            replicates, runs = _tested(test)
-            for key, field in (("vs_ce", "hits"), ("contact_vs_ce", "contact_hits")):
-                a, counts = _matrix(test, field, replicates, runs)
-                b, _ = _matrix(theirs, field, replicates, runs)
-                row[key] = paired(a, b, counts).as_dict()
+            row["vs_ce"] = _versus(test, theirs, "hits")
+            row["contact_vs_ce"] = _versus(test, theirs, "contact_hits")
         scored = [((m.fold, m.seed), m.transfer) for m in models if m.transfer is not None]
         row["transfer"] = _side(scored, classes) if scored else None
         rows.append(row)
     return rows
 
 
-def _interval(value: dict[str, float] | None) -> str:
+def _versus(
+    ours: list[tuple[Any, Scores]], theirs: list[tuple[Any, Scores]], field: str
+) -> Estimate:
+    """The paired difference of ``field`` from ``theirs``, over the replicates and runs
+    ``ours`` scored."""
+    replicates, runs = _tested(ours)
+    a, counts = _matrix(ours, field, replicates, runs)
+    b, _ = _matrix(theirs, field, replicates, runs)
+    return paired(a, b, counts).as_dict()
+
+
+def _interval(value: Estimate | None) -> str:
     if value is None:
         return "—"
     return f"{value['mean']:.4f} [{value['low']:.4f}, {value['high']:.4f}]"
 
 
-def format_table(rows: list[dict[str, Any]]) -> str:
+def format_table(rows: list[ReportRow]) -> str:
     """The table as text: per recipe accuracy and contact accuracy with 95 % intervals, the
     paired difference from cross-entropy, non-contact false alarms and detection delay."""
     lines = [
@@ -122,9 +133,8 @@ def format_table(rows: list[dict[str, Any]]) -> str:
     ]
     for row in rows:
         test = row["test"]
-        events = test["events"] or {}
-        delay = events.get("delay_ms", {})
-        p50, p95 = delay.get("p50"), delay.get("p95")
+        delay = test["events"]["delay_ms"] if test["events"] else None
+        p50, p95 = (delay["p50"], delay["p95"]) if delay else (None, None)
         lines.append(
             f"{row['arch'] + ' + ' + row['loss']:18s} {row['models']:6d}  "
             f"{_interval(test['accuracy']):26s} {_interval(test['contact_accuracy']):26s} "
@@ -138,16 +148,16 @@ def format_table(rows: list[dict[str, Any]]) -> str:
 NAMES = {"conv1d": "Conv1DNet", "conv2d": "Conv2DNet", "facenet": "FaceNet", "baseline": "—"}
 
 
-def _ci(value: dict[str, float] | None, digits: int = 3) -> str:
+def _ci(value: Estimate | None, digits: int = 3) -> str:
     if value is None:
         return "—"
     return f"{value['mean']:.{digits}f} [{value['low']:.{digits}f}, {value['high']:.{digits}f}]"
 
 
-def _events_cells(side: dict[str, Any] | None) -> list[str]:
-    if side is None or side.get("events") is None:
+def _events_cells(side: Side | None) -> list[str]:
+    events = None if side is None else side["events"]
+    if side is None or events is None:
         return ["—"] * 5
-    events = side["events"]
     per = events["classes"]
     cells = [
         f"{per[c]['failures']}/{per[c]['events']}" if c in per else "—"
@@ -164,7 +174,7 @@ def _events_cells(side: dict[str, Any] | None) -> list[str]:
 
 
 def markdown_tables(
-    rows: list[dict[str, Any]], paper_i: dict[tuple[str, str], float], paper_iii: dict[str, Any]
+    rows: list[ReportRow], paper_i: dict[tuple[str, str], float], paper_iii: dict[str, Any]
 ) -> str:
     """Tables I–III as Markdown, the paper's figures beside ours."""
     out = [
@@ -176,12 +186,13 @@ def markdown_tables(
     ]
     for r in rows:
         paper = paper_i.get((r["arch"], r["loss"]))
-        target = r["transfer"] or {}
+        target = r["transfer"]
         out.append(
             f"| {NAMES.get(r['arch'], r['arch'])} | {r['loss']} | {r['folds']} × {r['seeds']} "
             f"| {_ci(r['test']['accuracy'])} | {'—' if paper is None else f'{paper:.4f}'} "
             f"| {_ci(r['test']['contact_accuracy'])} | {_ci(r['vs_ce'])} "
-            f"| {_ci(target.get('accuracy'))} | {_ci(target.get('contact_accuracy'))} |"
+            f"| {_ci(target and target['accuracy'])} "
+            f"| {_ci(target and target['contact_accuracy'])} |"
         )
     out += [
         "",

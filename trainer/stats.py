@@ -15,16 +15,20 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .records import Estimate
+
 DRAWS = 2000
 
 
 @dataclass(frozen=True)
-class Interval:
+class ConfidenceInterval:
+    """A mean and its 95 % interval."""
+
     mean: float
     low: float
     high: float
 
-    def as_dict(self) -> dict[str, float]:
+    def as_dict(self) -> Estimate:
         return {"mean": self.mean, "low": self.low, "high": self.high}
 
 
@@ -41,7 +45,9 @@ def _draws(replicates: int, runs: int, draws: int, seed: int) -> tuple[np.ndarra
     )
 
 
-def bootstrap(hits: np.ndarray, counts: np.ndarray, draws: int = DRAWS, seed: int = 0) -> Interval:
+def bootstrap(
+    hits: np.ndarray, counts: np.ndarray, draws: int = DRAWS, seed: int = 0
+) -> ConfidenceInterval:
     """Mean and 95 % interval of pooled accuracy: ``hits`` (replicates, runs), ``counts``
     (runs,)."""
     return paired(hits, None, counts, draws, seed)
@@ -53,7 +59,7 @@ def paired(
     counts: np.ndarray,
     draws: int = DRAWS,
     seed: int = 0,
-) -> Interval:
+) -> ConfidenceInterval:
     """Score of a minus score of b (or of a alone) on the same resampled runs and replicates."""
     n_reps, n_runs = hits_a.shape
     if hits_b is not None and hits_b.shape != hits_a.shape:
@@ -67,4 +73,4 @@ def paired(
     rep_draws, run_draws = _draws(n_reps, n_runs, draws, seed)
     values = np.array([stat(r, u) for r, u in zip(rep_draws, run_draws, strict=True)])
     low, high = np.percentile(values, [2.5, 97.5])
-    return Interval(stat(every_rep, every_run), float(low), float(high))
+    return ConfidenceInterval(stat(every_rep, every_run), float(low), float(high))

@@ -8,13 +8,13 @@ so the registry sees a single writer.
 from __future__ import annotations
 
 import statistics
-from collections.abc import Callable, Iterator
-from typing import Any
+from collections.abc import Callable, Iterator, Sequence
 
 from dataset.storage import TableStore
 from dataset.versions import get_manifest
 
-from .lifecycle import fit_and_score, register
+from .lifecycle import FitResult, fit_and_score, register
+from .records import Registration, SummaryRow, SweptModel
 from .registry import Registry
 from .train import TrainConfig
 from .vocabulary import DEFAULT_INPUTS
@@ -45,15 +45,18 @@ def run_sweep(
     dataset: str,
     version: int | None,
     configs: list[TrainConfig],
-    on_result: Callable[[dict[str, Any]], None] | None = None,
-) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
+    on_result: Callable[[SweptModel], None] | None = None,
+) -> tuple[list[SweptModel], list[SummaryRow]]:
     """Train every config; returns (registered results, summary table rows)."""
     for config in configs:
         config.validate()
     v = get_manifest(tables, dataset, version)["version"]
     results = []
     for fitted in _fitted(ray_address, tables, dataset, v, configs):
-        result = register(tables, registry, dataset, v, fitted) | {"worker_pid": fitted["pid"]}
+        result: SweptModel = {
+            **register(tables, registry, dataset, v, fitted),
+            "worker_pid": fitted.pid,
+        }
         results.append(result)
         if on_result:
             on_result(result)
@@ -62,7 +65,7 @@ def run_sweep(
 
 def _fitted(
     address: str | None, tables: TableStore, dataset: str, version: int, configs: list[TrainConfig]
-) -> Iterator[dict[str, Any]]:
+) -> Iterator[FitResult]:
     if not address:
         for config in configs:
             yield fit_and_score(tables, dataset, version, config)
@@ -77,12 +80,12 @@ def _fitted(
         yield ray.get(done[0])
 
 
-def summarise(results: list[dict[str, Any]]) -> list[dict[str, Any]]:
+def summarise(results: Sequence[Registration]) -> list[SummaryRow]:
     """Mean ± std of test accuracy per (arch, loss), like the paper's Table I."""
-    cells: dict[tuple[str, str], list[dict[str, Any]]] = {}
+    cells: dict[tuple[str, str], list[Registration]] = {}
     for r in results:
         cells.setdefault((r["recipe"]["arch"], r["recipe"]["loss"]), []).append(r)
-    table = []
+    table: list[SummaryRow] = []
     for (arch, loss), rows in sorted(cells.items()):
         acc = [r["metrics"]["accuracy"] for r in rows]
         contact = [r["metrics"]["contact_accuracy"] for r in rows]

@@ -23,7 +23,7 @@ import time
 from collections.abc import Callable, Iterator, Mapping
 from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import torch
@@ -39,6 +39,7 @@ from .heads import finetune, train_classifier
 from .inputs import InputTransform, relative_mask, represent
 from .networks import NETWORKS, Classifier
 from .objectives import Objective, make_objective
+from .records import Recipe
 from .vocabulary import ARCHITECTURES, DEFAULT_INPUTS, HEADS, OBJECTIVES
 
 Progress = Callable[[float, str], None]  # fraction done, what is happening
@@ -82,10 +83,12 @@ class TrainConfig:
             raise TrainerError("threads must be at least 1")
         relative_mask(self.inputs)  # TrainerError naming the choices if unknown
 
-    def params(self) -> dict[str, Any]:
+    def params(self) -> Recipe:
         """The recipe as recorded (MLflow params, job requests, fitted results): the objective
-        under ``loss``, the name users give it."""
-        return {("loss" if k == "objective" else k): v for k, v in asdict(self).items()}
+        under ``loss``, the name users give it. (A test keeps ``Recipe`` to these fields.)"""
+        return cast(
+            Recipe, {("loss" if k == "objective" else k): v for k, v in asdict(self).items()}
+        )
 
     @classmethod
     def from_params(cls, params: Mapping[str, Any]) -> TrainConfig:

@@ -14,6 +14,7 @@ from .settings import Settings
 from .workspace import Workspace
 
 if TYPE_CHECKING:  # torch and MLflow load on first use: `contactlab runs` needs neither
+    from trainer.lifecycle import FitResult
     from trainer.registry import Registry
     from trainer.train import TrainConfig
 
@@ -70,7 +71,7 @@ def train_model(
     return lifecycle.train_model(ws.tables, registry, dataset, version, config, progress)
 
 
-def register(ws: Workspace, dataset: str, version: int, fitted: dict[str, Any]) -> dict[str, Any]:
+def register(ws: Workspace, dataset: str, version: int, fitted: FitResult) -> dict[str, Any]:
     from trainer import lifecycle
 
     return lifecycle.register(ws.tables, registry_for(ws.settings), dataset, version, fitted)

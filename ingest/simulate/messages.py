@@ -58,7 +58,7 @@ def default_message(store: Typestore, msgtype: str, sizes: dict[str, int] | None
     sizes = sizes or {}
 
     def build(typename: str, prefix: str) -> object:
-        values: dict[str, Any] = {}
+        values: dict[str, Any] = {}  # keyword arguments of the message type
         # Field descriptors are (kind, detail) tuples; comparing the kind narrows the detail.
         for name, desc in store.fielddefs[typename][1]:
             path = prefix + name

@@ -96,3 +96,16 @@ def test_identical_predictions_keep_the_champion():
 def test_mismatched_windows_are_refused():
     with pytest.raises(ValueError, match="same, non-empty windows"):
         compare(np.zeros(3), np.zeros(3), np.zeros(2), champion_version=1)
+
+
+def test_the_stored_comparison_has_the_record_s_keys_and_values() -> None:
+    from dataclasses import asdict, fields
+
+    from trainer.gate import Comparison
+    from trainer.records import ComparisonRecord
+
+    assert ComparisonRecord.__required_keys__ == {f.name for f in fields(Comparison)}
+    y = np.array([0, 1, 2, 1])
+    verdict = compare(y, y, np.array([0, 0, 2, 1]), champion_version=3)
+    assert verdict.as_dict() == asdict(verdict)
+    assert verdict.as_dict()["champion_version"] == 3 and verdict.as_dict()["windows"] == 4

@@ -107,3 +107,10 @@ def test_a_recipe_is_recorded_with_its_objective_under_loss_and_read_back_whole(
     assert (params["arch"], params["loss"], params["target"]) == ("facenet", "magnet", "5class")
     assert TrainConfig.from_params(params) == config
     assert TrainConfig.from_params({"loss": "ce"}).objective == "ce"  # a stored job's recipe
+
+
+def test_the_recipe_record_names_every_field_of_the_config() -> None:
+    from trainer.records import Recipe
+    from trainer.train import TrainConfig
+
+    assert set(TrainConfig(threads=1).params()) == Recipe.__required_keys__
