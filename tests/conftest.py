@@ -23,7 +23,7 @@ SUFFIX = {"rosbag1": ".bag", "mcap": ".mcap", "rosbag2": ""}
 REAL_SAMPLE = Path(__file__).resolve().parents[2] / "shared" / "real-sample"
 REAL_FILES = {"link5_c2_5.csv": "incidental_link5", "link6_b2_4.csv": "incidental_link6"}
 
-# Automatic retraining stays off unless a test turns it on (tests/api/test_retrain.py does):
+# Automatic retraining stays off unless a test turns it on (tests/api/jobs/test_retrain.py does):
 # a retrain firing in the background of an unrelated test would change what it sees.
 os.environ.setdefault("CONTACTLAB_RETRAIN_ENABLED", "false")
 
@@ -281,10 +281,20 @@ def serving(app) -> Iterator[int]:
 @pytest.fixture
 def live_server(api_settings: Settings):
     """contactlab's app under a real uvicorn server on 127.0.0.1, in a thread."""
+    yield from _serve(api_settings, run_worker=True)
+
+
+@pytest.fixture
+def live_server_without_worker(api_settings: Settings):
+    """As ``live_server``, with no background worker: queued jobs wait until a test runs one."""
+    yield from _serve(api_settings, run_worker=False)
+
+
+def _serve(api_settings: Settings, run_worker: bool):  # type: ignore[no-untyped-def]
     from api.http.app import create_app
 
     tokens = make_tokens(api_settings)
-    with serving(create_app(api_settings)) as port:
+    with serving(create_app(api_settings, run_worker=run_worker)) as port:
         yield f"http://127.0.0.1:{port}", tokens
 
 

@@ -7,8 +7,8 @@ follow from how it is built, so they are added here rather than repeated on ever
 read), 413 where there is a request body (the body limit), and FastAPI's 422 only where a
 parameter or the body can fail validation (an unconstrained text in the path cannot), with
 the one error body (``detail``: a line of text, or FastAPI's list of invalid fields).
-``tests/api/test_openapi.py`` reaches every documented error of every operation, and the
-Schemathesis run (``tests/api/test_fuzz.py``) fails on any status the spec leaves out.
+``tests/api/http/test_openapi.py`` reaches every documented error of every operation, and the
+Schemathesis run (``tests/api/http/test_fuzz.py``) fails on any status the spec leaves out.
 """
 
 from __future__ import annotations
@@ -41,14 +41,14 @@ def install(app: FastAPI) -> None:
         # Routes of included routers are reached through their contexts (the path prefixed).
         for route in routing.iter_route_contexts(app.routes):
             if isinstance(route.original_route, APIRoute) and route.include_in_schema:
-                for method in route.methods:
+                for method in route.methods or ():  # an APIRoute always has its methods
                     _document_errors(route, spec["paths"][route.path_format][method.lower()])
         schemas = spec.setdefault("components", {}).setdefault("schemas", {})
         for name, schema in _error_schemas().items():
             schemas.setdefault(name, schema)
         return spec
 
-    app.openapi = openapi  # type: ignore[method-assign]
+    app.openapi = openapi  # type: ignore[method-assign]  # FastAPI's way to extend the spec
 
 
 def _document_errors(route: Any, operation: dict[str, Any]) -> None:  # an APIRoute's context

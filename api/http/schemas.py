@@ -25,17 +25,17 @@ from ..jobs.queue import STATES
 
 # Literals made from the vocabularies, so the schema offers exactly what the code accepts.
 # (mypy cannot see through a tuple variable in Literal; pydantic and the OpenAPI spec do.)
-LabelName = Literal[LABELS]  # type: ignore[valid-type]
-Architecture = Literal[ARCHITECTURES]  # type: ignore[valid-type]
-Objective = Literal[OBJECTIVES]  # type: ignore[valid-type]
-Target = Literal[TARGETS]  # type: ignore[valid-type]
-Head = Literal[HEADS]  # type: ignore[valid-type]
-Inputs = Literal[INPUTS]  # type: ignore[valid-type]
-Policy = Literal[POLICIES]  # type: ignore[valid-type]
-SplitMethod = Literal[SPLIT_METHODS]  # type: ignore[valid-type]
-SplitName = Literal[SPLIT_NAMES]  # type: ignore[valid-type]
-Role = Literal[ROLES]  # type: ignore[valid-type]
-JobState = Literal[STATES]  # type: ignore[valid-type]
+LabelName = Literal[LABELS]  # type: ignore[valid-type]  # a tuple; pydantic reads it
+Architecture = Literal[ARCHITECTURES]  # type: ignore[valid-type]  # a tuple; pydantic reads it
+Objective = Literal[OBJECTIVES]  # type: ignore[valid-type]  # a tuple; pydantic reads it
+Target = Literal[TARGETS]  # type: ignore[valid-type]  # a tuple; pydantic reads it
+Head = Literal[HEADS]  # type: ignore[valid-type]  # a tuple; pydantic reads it
+Inputs = Literal[INPUTS]  # type: ignore[valid-type]  # a tuple; pydantic reads it
+Policy = Literal[POLICIES]  # type: ignore[valid-type]  # a tuple; pydantic reads it
+SplitMethod = Literal[SPLIT_METHODS]  # type: ignore[valid-type]  # a tuple; pydantic reads it
+SplitName = Literal[SPLIT_NAMES]  # type: ignore[valid-type]  # a tuple; pydantic reads it
+Role = Literal[ROLES]  # type: ignore[valid-type]  # a tuple; pydantic reads it
+JobState = Literal[STATES]  # type: ignore[valid-type]  # a tuple; pydantic reads it
 
 INT64_MIN, INT64_MAX = -(2**63), 2**63 - 1
 # Nanosecond times are stored as 64-bit integers (Arrow, SQLite, PostgreSQL BIGINT).
@@ -318,6 +318,19 @@ class RunPredictions(BaseModel):
     version: int
     classes: list[str]
     segments: list[PredictionSegment]
+
+
+class PredictionsPending(BaseModel):
+    """A run the champion has not scored yet: the worker's job that scores it. Follow the job
+    (``GET /jobs/{job_id}``) or ask again; once it succeeds the answer is 200 with segments."""
+
+    model: str
+    version: int
+    run_id: str
+    status: Literal["scoring"] = "scoring"
+    job_id: str
+    state: JobState
+    progress: float
 
 
 class RetrainPolicyPublic(BaseModel):

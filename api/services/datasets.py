@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
+from typing import Any
 
 from dataset.build import build_version
+from dataset.manifest import Manifest
 from dataset.schema import LABELS
 from dataset.versions import BuildRequest
 from labeling import current_labels, latest_revision
@@ -14,7 +16,7 @@ from .workspace import Workspace
 
 def build_dataset(
     ws: Workspace, request: BuildRequest, progress: Callable[[float, str], None] | None = None
-) -> tuple[dict, bool]:
+) -> tuple[Manifest, bool]:
     """Build the next version of a dataset from the current labels; (manifest, created)."""
     with ws.session() as session:
         revision = latest_revision(session)
@@ -22,7 +24,7 @@ def build_dataset(
     return build_version(ws.windows, ws.tables, request, labels, revision, progress)
 
 
-def manifest_summary(manifest: dict) -> dict:
+def manifest_summary(manifest: Mapping[str, Any]) -> dict[str, Any]:
     """The fields INTERFACE.md promises for ``dataset build``."""
     keys = ("name", "version", "windows", "splits", "excluded_ambiguous", "digest")
     counts = {label: manifest["counts"][label] for label in LABELS}  # vocabulary order

@@ -52,7 +52,7 @@ def choose_policy(ws: Workspace, ref: str) -> dict[str, Any]:
         "chosen_on": {"dataset": dataset, "version": version, "split": "train"},
         "runs": len(train_runs),
         "goal_alarms_per_minute": decision.MAX_ALARMS_PER_MINUTE,
-        "candidates": {name: _compact(f) for name, f in figures.items()},
+        "candidates": {name: _compact(dict(f)) for name, f in figures.items()},
     }
     registry_for(ws.settings).client.set_model_version_tag(
         model.name, str(model.version), decision.POLICY_TAG, json.dumps(record)

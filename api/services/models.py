@@ -116,4 +116,4 @@ def calibrate_model(
         require_run(session, run_id)
     registry = registry_for(ws.settings)
     number, _ = registry.version(ModelRef(name, version, None if version else "champion"))
-    return calibrate(ws.tables, registry, name, number, run_id, start_s, end_s)
+    return dict(calibrate(ws.tables, registry, name, number, run_id, start_s, end_s))

@@ -13,7 +13,7 @@ import time
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -24,6 +24,9 @@ from ingest import NoPandaTopicError, plan_log, run_id_for
 
 from .detect import Detector, Event
 from .workspace import Workspace
+
+if TYPE_CHECKING:
+    from trainer.records import EventSummary
 
 Samples = Iterable[tuple[np.ndarray, np.ndarray]]  # (stamps (n,), channels (n, 28))
 
@@ -129,7 +132,7 @@ def _ms(value: float | None) -> float | None:
     return None if value is None else round(float(value), 4)
 
 
-def scores(detector: Detector, run_id: str, intervals: Iterable[LabelInterval]) -> dict[str, Any]:
+def scores(detector: Detector, run_id: str, intervals: Iterable[LabelInterval]) -> EventSummary:
     """The protocol's event figures (failures, false alarms, delay per class) of the replay."""
     from trainer.events import EventCounts, class_intervals, label_classes, score_stream
     from trainer.events import summary as event_summary

@@ -68,13 +68,14 @@ def train_model(
     from trainer import lifecycle
 
     registry = registry_for(ws.settings)
-    return lifecycle.train_model(ws.tables, registry, dataset, version, config, progress)
+    return dict(lifecycle.train_model(ws.tables, registry, dataset, version, config, progress))
 
 
 def register(ws: Workspace, dataset: str, version: int, fitted: FitResult) -> dict[str, Any]:
     from trainer import lifecycle
 
-    return lifecycle.register(ws.tables, registry_for(ws.settings), dataset, version, fitted)
+    registry = registry_for(ws.settings)
+    return dict(lifecycle.register(ws.tables, registry, dataset, version, fitted))
 
 
 def evaluate_model(
@@ -83,7 +84,7 @@ def evaluate_model(
     from trainer.evaluate import evaluate_model as evaluate
 
     registry = registry_for(ws.settings)
-    return evaluate(ws.tables, registry, model_ref, dataset, version, subset)
+    return dict(evaluate(ws.tables, registry, model_ref, dataset, version, subset))
 
 
 def run_sweep(
@@ -93,12 +94,15 @@ def run_sweep(
     configs: list[TrainConfig],
     on_result: Callable[[dict[str, Any]], None] | None = None,
 ) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
-    """The grid, locally or on the Ray cluster the settings name."""
+    """The grid, locally or on the Ray cluster the settings name (its records as the plain
+    dicts the CLI prints)."""
     from trainer import sweep
 
     registry = registry_for(ws.settings)
     address = ws.settings.ray_address
-    return sweep.run_sweep(ws.tables, registry, address, dataset, version, configs, on_result)
+    hear = None if on_result is None else lambda r: on_result(dict(r))
+    results, table = sweep.run_sweep(ws.tables, registry, address, dataset, version, configs, hear)
+    return [dict(r) for r in results], [dict(r) for r in table]
 
 
 def labels_of_version(ws: Workspace, dataset: str, version: int | None) -> dict[str, list[Any]]:

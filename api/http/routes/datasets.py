@@ -6,6 +6,7 @@ from fastapi import APIRouter, Query
 from fastapi.responses import Response
 
 from dataset.errors import DatasetError
+from dataset.manifest import Manifest as StoredManifest
 from dataset.versions import BuildRequest, get_manifest, list_versions, read_version
 from dataset.versions import list_datasets as stored_datasets
 from labeling import latest_revision, missing_runs
@@ -51,19 +52,23 @@ def create_dataset_version(
 def list_datasets(ws: WorkspaceDep, _: Viewer) -> list[DatasetPublic]:
     tables = ws.tables
     return [
-        DatasetPublic(name=n, latest=Manifest(**get_manifest(tables, n)))
+        DatasetPublic(name=n, latest=Manifest.model_validate(get_manifest(tables, n)))
         for n in stored_datasets(tables)
     ]
 
 
 @router.get("/{name}/versions", response_model=list[Manifest], responses=errors(404))
-def list_dataset_versions(name: DatasetPathName, ws: WorkspaceDep, _: Viewer) -> list[dict]:
+def list_dataset_versions(
+    name: DatasetPathName, ws: WorkspaceDep, _: Viewer
+) -> list[StoredManifest]:
     get_manifest(ws.tables, name)  # 404 for an unknown dataset
     return list_versions(ws.tables, name)
 
 
 @router.get("/{name}/versions/{version}", response_model=Manifest, responses=errors(404))
-def get_dataset_version(name: DatasetPathName, version: int, ws: WorkspaceDep, _: Viewer) -> dict:
+def get_dataset_version(
+    name: DatasetPathName, version: int, ws: WorkspaceDep, _: Viewer
+) -> StoredManifest:
     return get_manifest(ws.tables, name, version)
 
 
