@@ -1,15 +1,21 @@
-"""Scores on a test split (the paper's Tables II and III) and the plots people look at."""
+"""Scores on a test split (the paper's Tables II and III) and the plots people look at; a
+registered model scored as it is on any dataset version (``evaluate_model``)."""
 
 from __future__ import annotations
 
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
 
+from .records import ClassMetrics, Evaluation, Metrics
+
 if TYPE_CHECKING:
+    from dataset.storage import TableStore
+
     from .export import Deployable
+    from .registry import Registry
 
 BATCH = 4096
 
@@ -63,13 +69,13 @@ def knn_predict(
     return torch.cat(out) if out else reference_y[:0]
 
 
-def metrics(y_true: np.ndarray, y_pred: np.ndarray, classes: tuple[str, ...]) -> dict[str, Any]:
+def metrics(y_true: np.ndarray, y_pred: np.ndarray, classes: tuple[str, ...]) -> Metrics:
     """Accuracy, contact-vs-no-contact accuracy, per-class precision/recall, detection
     failures (missed) and false alarms per class, and the confusion matrix (rows: true)."""
     k = len(classes)
     matrix = np.zeros((k, k), dtype=int)
     np.add.at(matrix, (y_true, y_pred), 1)
-    per_class = {}
+    per_class: dict[str, ClassMetrics] = {}
     for i, name in enumerate(classes):
         tp = int(matrix[i, i])
         support = int(matrix[i].sum())
@@ -93,7 +99,7 @@ def metrics(y_true: np.ndarray, y_pred: np.ndarray, classes: tuple[str, ...]) ->
     }
 
 
-def plot_confusion(result: dict[str, Any], path: Path, title: str) -> Path:
+def plot_confusion(result: Metrics, path: Path, title: str) -> Path:
     from matplotlib.figure import Figure  # not pyplot: no GUI state, and quicker to import
 
     matrix = np.array(result["confusion_matrix"])
@@ -173,3 +179,46 @@ def classify(model: Deployable | torch.jit.ScriptModule, x: np.ndarray) -> np.nd
             batch = torch.from_numpy(np.array(x[i : i + BATCH], dtype=np.float32))
             out.append(model(batch).argmax(dim=1).numpy())
     return np.concatenate(out) if out else np.empty(0, dtype=np.int64)
+
+
+def evaluate_model(
+    tables: TableStore,
+    registry: Registry,
+    model_ref: str,
+    dataset: str,
+    version: int | None,
+    subset: str = "test",
+) -> Evaluation:
+    """Score a registered model on any dataset version (e.g. another robot's) as it is:
+    on one of its split names, or ``all`` of it (``EVALUATION_SUBSETS``)."""
+    from dataset.versions import dataset_path, get_manifest
+    from dataset.vocabulary import EVALUATION_SUBSETS
+
+    from .data import load_windows
+    from .errors import TrainerError
+    from .export import load
+    from .registry import ModelRef
+
+    if subset not in EVALUATION_SUBSETS:
+        raise TrainerError(f"unknown split {subset!r}; choose {', '.join(EVALUATION_SUBSETS)}")
+    ref = ModelRef.parse(model_ref)
+    number, _ = registry.version(ref)
+    module, meta = load(registry.artifact(ref.name, number))
+    manifest = get_manifest(tables, dataset, version)
+    windows = load_windows(
+        tables, dataset, manifest["version"], None if subset == "all" else subset, meta["target"]
+    )
+    if len(windows) == 0:
+        raise TrainerError(f"{dataset}@{manifest['version']} has no {subset} windows")
+    probs, _ = predict(module, windows.x)
+    result: Evaluation = {
+        "model": ref.name,
+        "version": number,
+        "dataset": dataset,
+        "dataset_version": manifest["version"],
+        "split": subset,
+        "metrics": metrics(windows.y, probs.argmax(axis=1), tuple(meta["classes"])),
+    }
+    path = dataset_path(tables, dataset)
+    result["run_id"] = registry.log_evaluation(dict(result), dict(manifest), path)  # plain dicts
+    return result

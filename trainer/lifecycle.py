@@ -12,18 +12,39 @@ import os
 import tempfile
 import time
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 from dataset.storage import TableStore
 from dataset.versions import dataset_path, get_manifest
 
+from .records import ComparisonRecord, Metrics, ModelMetadata, Recipe, Registration
 from .registry import Registry
 
 if TYPE_CHECKING:
     import numpy as np
 
-    from .train import TrainConfig
+    from .data import Windows
+    from .train import TrainConfig, TrainedModel
+
+
+@dataclass(frozen=True)
+class FitResult:
+    """A recipe fitted and scored on a version's test split, ready to register anywhere (it
+    crosses a process pipe or comes back from a Ray task as it is)."""
+
+    config: Recipe
+    metrics: Metrics
+    history: dict[str, list[float]]  # per epoch: losses, validation macro-F1, seconds
+    train_seconds: float
+    artifact: bytes  # the TorchScript file
+    plots: dict[str, bytes]  # PNG files by name
+    pid: int  # the process that fitted it
+    test_labels: np.ndarray
+    test_predictions: np.ndarray
+    champion_version: int | None = None  # the champion it was scored beside, if any
+    champion_predictions: np.ndarray | None = None  # that champion's, on the same windows
 
 
 def fit_and_score(
@@ -33,7 +54,7 @@ def fit_and_score(
     config: TrainConfig,
     progress: Callable[[float, str], None] | None = None,
     champion: tuple[int, Path] | None = None,
-) -> dict[str, Any]:
+) -> FitResult:
     """Train one recipe and score it on the test split: pure computation, no registry, so it
     can run anywhere the dataset is readable (a local process, the worker's child, a Ray task).
 
@@ -42,22 +63,14 @@ def fit_and_score(
     predictions on the same test windows too, for the gate.
     """
     from .calibration import quiet_level
-    from .data import classes_for, load_windows
-    from .errors import TrainerError
-    from .evaluate import metrics, plot_confusion, plot_curves, plot_embedding, predict
-    from .export import export
+    from .data import classes_for
+    from .evaluate import metrics, predict
     from .train import train
 
     config.validate()
     manifest = get_manifest(tables, dataset, version)
     classes = classes_for(config.target)
-    train_windows = load_windows(tables, dataset, version, "train", config.target)
-    test_windows = load_windows(tables, dataset, version, "test", config.target)
-    if len(test_windows) == 0:
-        raise TrainerError(
-            f"{dataset}@{version} has no test windows: build it from more runs "
-            "(or with the random split)"
-        )
+    train_windows, test_windows = _train_and_test(tables, dataset, version, config.target)
     started = time.perf_counter()
     trained = train(config, train_windows, classes, progress)
     seconds = time.perf_counter() - started
@@ -67,43 +80,67 @@ def fit_and_score(
     champion_predicted = None
     if champion is not None:
         champion_predicted = _predictions(champion[1], test_windows.x, classes)
-    recipe = f"{config.arch} + {config.loss}, {config.target}"
+    metadata: ModelMetadata = {
+        **config.params(),
+        "classes": list(classes),
+        "dataset": dataset,
+        "dataset_version": version,
+        "window": manifest["window"],
+        # the level a calibration brings a new robot's quiet τ_ext to (trainer.calibration)
+        "quiet_level": quiet_level(train_windows.x, train_windows.y).tolist(),
+    }
+    artifact, plots = _files(trained, metadata, scores, embeddings, test_windows.y)
+    return FitResult(
+        config.params(), scores, trained.history, seconds, artifact, plots, os.getpid(),
+        test_windows.y, predicted, None if champion is None else champion[0], champion_predicted,
+    )  # fmt: skip
+
+
+def _train_and_test(
+    tables: TableStore, dataset: str, version: int, target: str
+) -> tuple[Windows, Windows]:
+    """The version's train and test windows; TrainerError if there is nothing to test on."""
+    from .data import load_windows
+    from .errors import TrainerError
+
+    train_windows = load_windows(tables, dataset, version, "train", target)
+    test_windows = load_windows(tables, dataset, version, "test", target)
+    if len(test_windows) == 0:
+        raise TrainerError(
+            f"{dataset}@{version} has no test windows: build it from more runs "
+            "(or with the random split)"
+        )
+    return train_windows, test_windows
+
+
+def _files(
+    trained: TrainedModel,
+    metadata: ModelMetadata,
+    scores: Metrics,
+    embeddings: np.ndarray,
+    test_y: np.ndarray,
+) -> tuple[bytes, dict[str, bytes]]:
+    """The TorchScript file (with ``metadata``) and the plots, as bytes by file name."""
+    from .evaluate import plot_confusion, plot_curves, plot_embedding
+    from .export import export
+
+    config, classes = trained.config, trained.classes
+    recipe = f"{config.arch} + {config.objective}, {config.target}"
     with tempfile.TemporaryDirectory(prefix="contactlab-train-") as tmp:
         work = Path(tmp)
-        metadata = {
-            "classes": list(classes),
-            "dataset": dataset,
-            "dataset_version": version,
-            "window": manifest["window"],
-            **config.params(),
-            # the level a calibration brings a new robot's quiet τ_ext to (trainer.calibration)
-            "quiet_level": quiet_level(train_windows.x, train_windows.y).tolist(),
-        }
         artifact = export(trained.model, work / "model.pt", metadata)
         plots = [
             plot_confusion(scores, work / "confusion_matrix.png", f"{recipe}: test"),
             plot_embedding(
                 embeddings,
-                test_windows.y,
+                test_y,
                 classes,
                 work / "embedding_pca.png",
                 f"{recipe}: test embeddings (PCA)",
             ),
             plot_curves(trained.history, work / "training_curves.png", recipe),
         ]
-        return {
-            "config": config.params(),
-            "metrics": scores,
-            "history": trained.history,
-            "train_seconds": seconds,
-            "artifact": artifact.read_bytes(),
-            "plots": {p.name: p.read_bytes() for p in plots},
-            "pid": os.getpid(),
-            "test_labels": test_windows.y,
-            "test_predictions": predicted,
-            "champion_version": None if champion is None else champion[0],
-            "champion_predictions": champion_predicted,
-        }
+        return artifact.read_bytes(), {p.name: p.read_bytes() for p in plots}
 
 
 def _predictions(artifact: Path, x: np.ndarray, classes: tuple[str, ...]) -> np.ndarray:
@@ -129,61 +166,41 @@ def champion_for(registry: Registry, target: str) -> tuple[int, Path] | None:
 
 
 def register(
-    tables: TableStore, registry: Registry, dataset: str, version: int, fitted: dict[str, Any]
-) -> dict[str, Any]:
+    tables: TableStore, registry: Registry, dataset: str, version: int, fitted: FitResult
+) -> Registration:
     """Log a fitted model to the registry, with the champion gate's verdict on the same test
-    windows stored on the version; move ``champion`` to it if the gate says so.
-
-    ``fitted`` holds the champion's test predictions when the champion was known at fitting
-    time (the worker's child computes them, so no evaluation runs in the worker itself); if
-    the champion has changed since (another job promoted one), it is re-scored here.
-    """
-    from .data import load_windows
-    from .gate import compare
+    windows stored on the version; move ``champion`` to it if the gate says so."""
     from .registry import model_name
     from .train import TrainConfig
 
-    config = TrainConfig(**fitted["config"])
+    config = TrainConfig.from_params(fitted.config)
     manifest = get_manifest(tables, dataset, version)
-    scores = fitted["metrics"]
+    scores = fitted.metrics
     name = model_name(config.target)
-    champion = registry.champion(name)
-    if champion is None:
-        promoted, reason, comparison = True, "first version", None
-    else:
-        champion_predicted = fitted.get("champion_predictions")
-        if fitted.get("champion_version") != champion or champion_predicted is None:
-            test = load_windows(tables, dataset, version, "test", config.target)
-            champion_predicted = _predictions(
-                registry.artifact(name, champion), test.x, tuple(scores["classes"])
-            )
-        verdict = compare(
-            fitted["test_labels"], fitted["test_predictions"], champion_predicted, champion
-        )
-        promoted, reason = verdict.promote, f"{verdict.reason} on {dataset}@{version}"
-        comparison = verdict.as_dict() | {"reason": reason}
+    promoted, reason, comparison = _verdict(tables, registry, name, dataset, version, fitted)
     with tempfile.TemporaryDirectory(prefix="contactlab-register-") as tmp:
         work = Path(tmp)
         artifact = work / "model.pt"
-        artifact.write_bytes(fitted["artifact"])
+        artifact.write_bytes(fitted.artifact)
         plots = []
-        for plot_name, data in fitted["plots"].items():
+        for plot_name, data in fitted.plots.items():
             (work / plot_name).write_bytes(data)
             plots.append(work / plot_name)
-        params = config.params() | {
+        params = {
+            **config.params(),
             "window": str(manifest["window"]),
-            "train_seconds": round(fitted["train_seconds"], 2),
+            "train_seconds": round(fitted.train_seconds, 2),
         }
-        name, model_version, _run = registry.log(
+        name, model_version, _run = registry.log(  # the registry takes plain dicts
             params=params,
-            metrics=scores,
-            manifest=manifest,
+            metrics=dict(scores),
+            manifest=dict(manifest),
             dataset_path=dataset_path(tables, dataset),
             artifact=artifact,
             plots=plots,
-            history=fitted["history"],
+            history=fitted.history,
             target=config.target,
-            comparison=comparison,
+            comparison=None if comparison is None else dict(comparison),
         )
     if promoted:
         registry.promote(name, model_version, reason)
@@ -196,11 +213,42 @@ def register(
         "champion": promoted,
         "champion_reason": reason,
         "comparison": comparison,
-        "train_seconds": round(fitted["train_seconds"], 2),
+        "train_seconds": round(fitted.train_seconds, 2),
         # The network's epochs (selection scoring included), for the throughput benchmark.
-        "epoch_seconds": [round(s, 3) for s in fitted["history"].get("epoch_seconds", [])],
-        "recipe": fitted["config"],
+        "epoch_seconds": [round(s, 3) for s in fitted.history.get("epoch_seconds", [])],
+        "recipe": fitted.config,
     }
+
+
+def _verdict(
+    tables: TableStore,
+    registry: Registry,
+    name: str,
+    dataset: str,
+    version: int,
+    fitted: FitResult,
+) -> tuple[bool, str, ComparisonRecord | None]:
+    """(promote, why, the comparison) of a fitted model against ``name``'s champion.
+
+    ``fitted`` holds the champion's test predictions when the champion was known at fitting
+    time (the worker's child computes them, so no evaluation runs in the worker itself); if
+    the champion has changed since (another job promoted one), it is re-scored here.
+    """
+    from .data import load_windows
+    from .gate import compare
+
+    champion = registry.champion(name)
+    if champion is None:
+        return True, "first version", None
+    champion_predicted = fitted.champion_predictions
+    if fitted.champion_version != champion or champion_predicted is None:
+        test = load_windows(tables, dataset, version, "test", fitted.config["target"])
+        champion_predicted = _predictions(
+            registry.artifact(name, champion), test.x, tuple(fitted.metrics["classes"])
+        )
+    verdict = compare(fitted.test_labels, fitted.test_predictions, champion_predicted, champion)
+    reason = f"{verdict.reason} on {dataset}@{version}"
+    return verdict.promote, reason, verdict.as_dict() | {"reason": reason}
 
 
 def train_model(
@@ -210,7 +258,7 @@ def train_model(
     version: int | None,
     config: TrainConfig,
     progress: Callable[[float, str], None] | None = None,
-) -> dict[str, Any]:
+) -> Registration:
     """Train on ``dataset@version``'s train split, score its test split, register the model,
     and move ``champion`` to it if the gate finds it better on that same test split."""
     config.validate()
@@ -218,46 +266,6 @@ def train_model(
     champion = champion_for(registry, config.target)
     fitted = fit_and_score(tables, dataset, v, config, progress, champion)
     return register(tables, registry, dataset, v, fitted)
-
-
-def evaluate_model(
-    tables: TableStore,
-    registry: Registry,
-    model_ref: str,
-    dataset: str,
-    version: int | None,
-    split: str = "test",
-) -> dict[str, Any]:
-    """Score a registered model on any dataset version (e.g. another robot's) as it is."""
-    from .data import load_windows
-    from .errors import TrainerError
-    from .evaluate import metrics, predict
-    from .export import load
-    from .registry import ModelRef
-    from .vocabulary import SPLITS
-
-    if split not in SPLITS:
-        raise TrainerError(f"unknown split {split!r}; choose {', '.join(SPLITS)}")
-    ref = ModelRef.parse(model_ref)
-    number, _ = registry.version(ref)
-    module, meta = load(registry.artifact(ref.name, number))
-    manifest = get_manifest(tables, dataset, version)
-    windows = load_windows(
-        tables, dataset, manifest["version"], None if split == "all" else split, meta["target"]
-    )
-    if len(windows) == 0:
-        raise TrainerError(f"{dataset}@{manifest['version']} has no {split} windows")
-    probs, _ = predict(module, windows.x)
-    result = {
-        "model": ref.name,
-        "version": number,
-        "dataset": dataset,
-        "dataset_version": manifest["version"],
-        "split": split,
-        "metrics": metrics(windows.y, probs.argmax(axis=1), tuple(meta["classes"])),
-    }
-    result["run_id"] = registry.log_evaluation(result, manifest, dataset_path(tables, dataset))
-    return result
 
 
 def predict_registered(

@@ -1,7 +1,8 @@
 """The evaluation protocol of ``contactlab sweep --folds K``: leave-runs-out folds × seeds.
 
 Every recipe — each network × objective, and the two baselines — is fitted on the same folds
-(``folds.assign_folds``) with the same seeds, and scored on its fold's test runs: per window
+(``folds.assign_folds``) with the same seeds, and scored on its fold's test runs of the
+``corpus``: per window
 (accuracy, contact-vs-none accuracy, confusion counts, non-contact false alarms) and, run
 causally at stride 1 over the test runs' own samples, per event (``events``). With a transfer
 dataset (another robot's), every fold model is also scored on all of it without retraining.
@@ -14,21 +15,18 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
+from dataclasses import dataclass, replace
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-from dataset.schema import LABEL_TO_CLASS_3, WindowSpec
-from dataset.storage import TableStore
-from dataset.versions import LabelInterval, get_manifest
-from dataset.windows import WindowsTable
-
 from .baselines import BASELINES
-from .data import Windows, classes_for, load_windows
+from .corpus import Corpus
+from .data import Windows, classes_for
 from .errors import TrainerError
-from .events import EventCounts, Stream, class_intervals, score_stream, streams
+from .events import EventCounts, score_stream
 from .folds import assign_folds, fold_runs
+from .records import LineScores, ResultLine
 from .vocabulary import DEFAULT_INPUTS
 
 if TYPE_CHECKING:
@@ -63,56 +61,6 @@ class ProtocolSpec:
 
 
 @dataclass
-class Corpus:
-    """A dataset version as the protocol scores it: windows, runs, stride-1 streams, events."""
-
-    name: str
-    version: int
-    windows: Windows
-    runs: list[str]
-    streams: dict[str, list[Stream]]
-    intervals: dict[str, list[tuple[int, int, int]]]
-    period_ns: int
-    classes: tuple[str, ...]
-
-
-def load_corpus(
-    tables: TableStore,
-    name: str,
-    version: int | None,
-    target: str,
-    labels: Mapping[str, list[LabelInterval]] | None,
-) -> Corpus:
-    """All labelled windows of ``name@version``; with ``labels`` (per run), also the runs'
-    stride-1 streams from the windows table version the dataset was built from."""
-    manifest = get_manifest(tables, name, version)
-    v = manifest["version"]
-    windows = load_windows(tables, name, v, None, target)
-    runs = sorted(set(windows.run_ids.tolist()))
-    spec = WindowSpec(**manifest["window"])
-    by_run: dict[str, list[Stream]] = {}
-    intervals: dict[str, list[tuple[int, int, int]]] = {}
-    classes = classes_for(target)
-    if labels is not None:
-        to_class = {
-            label: classes.index(LABEL_TO_CLASS_3[label] if target == "3class" else label)
-            for label in LABEL_TO_CLASS_3
-        }
-        table = WindowsTable(tables, spec)
-        for run in runs:
-            data = table.read_run(run, version=manifest["inputs"]["windows_table_version"])
-            by_run[run] = streams(
-                run,
-                data.column("t_start_ns").to_numpy(),
-                data.column("segment").to_numpy(),
-                data.column("features").combine_chunks().flatten().to_numpy(),
-                spec,
-            )
-            intervals[run] = class_intervals(labels.get(run, []), to_class)
-    return Corpus(name, v, windows, runs, by_run, intervals, spec.period_ns, classes_for(target))
-
-
-@dataclass
 class Scores:
     """One model on some runs of a corpus."""
 
@@ -125,6 +73,15 @@ class Scores:
     false_alarms: int  # of those, called contact
     events: EventCounts | None = None
     contact_only: bool = False
+
+    def line(self) -> LineScores:
+        n = max(sum(self.counts), 1)
+        return {
+            "accuracy": None if self.contact_only else sum(self.hits) / n,
+            "contact_accuracy": sum(self.contact_hits) / n,
+            "windows": sum(self.counts),
+            "false_alarms": f"{self.false_alarms}/{self.quiet}",
+        }
 
 
 def score(fitted: Fitted, corpus: Corpus, runs: list[str], events: bool) -> Scores:
@@ -170,13 +127,14 @@ def fit(recipe: Recipe, data: Windows, seed: int, spec: ProtocolSpec) -> Fitted:
     from .stride_one import stream_classes
     from .train import TrainConfig, train
 
-    extra: dict[str, Any] = {} if spec.threads is None else {"threads": spec.threads}
-    if spec.finetune_epochs is not None:
-        extra["finetune_epochs"] = spec.finetune_epochs
     config = TrainConfig(
-        arch=kind, loss=name, target=spec.target, epochs=spec.epochs, seed=seed,
-        inputs=spec.inputs, **extra,
+        arch=kind, objective=name, target=spec.target, epochs=spec.epochs, seed=seed,
+        inputs=spec.inputs,
     )  # fmt: skip
+    if spec.threads is not None:  # else the recipe's defaults
+        config = replace(config, threads=spec.threads)
+    if spec.finetune_epochs is not None:
+        config = replace(config, finetune_epochs=spec.finetune_epochs)
     model = train(config, data, classes_for(spec.target)).model
     return Fitted(lambda x: classify(model, x), lambda x: stream_classes(model, x), False, model)
 
@@ -201,23 +159,17 @@ class ModelResult:
     score_seconds: float = 0.0
     model: Deployable | None = None  # the fitted network, when asked to keep it
 
-    def line(self) -> dict[str, Any]:
+    def line(self) -> ResultLine:
         """A one-line JSON summary (the sweep prints one per fitted model)."""
-        out: dict[str, Any] = {
+        out: ResultLine = {
             "arch": self.recipe[0], "loss": self.recipe[1], "fold": self.fold,
             "seed": self.seed, "test_runs": self.test.runs,
             "train_seconds": round(self.train_seconds, 2),
             "score_seconds": round(self.score_seconds, 2),
+            "test": self.test.line(),
         }  # fmt: skip
-        for key, s in (("test", self.test), ("transfer", self.transfer)):
-            if s is not None:
-                n = max(sum(s.counts), 1)
-                out[key] = {
-                    "accuracy": None if s.contact_only else sum(s.hits) / n,
-                    "contact_accuracy": sum(s.contact_hits) / n,
-                    "windows": sum(s.counts),
-                    "false_alarms": f"{s.false_alarms}/{s.quiet}",
-                }
+        if self.transfer is not None:
+            out["transfer"] = self.transfer.line()
         return out
 
 

@@ -17,19 +17,11 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass, replace
 
 from dataset.storage import TableStore
-from dataset.versions import LabelInterval, version_batches
+from dataset.versions import version_batches
+from dataset.window_labels import LabelInterval
 
-from .protocol import (
-    Cell,
-    Corpus,
-    ModelResult,
-    ProtocolSpec,
-    Recipe,
-    Reduced,
-    load_corpus,
-    plan,
-    run_cell,
-)
+from .corpus import Corpus, load_corpus
+from .protocol import Cell, ModelResult, ProtocolSpec, Recipe, Reduced, plan, run_cell
 
 
 @dataclass(frozen=True)

@@ -10,7 +10,7 @@ from __future__ import annotations
 import functools
 import json
 import sys
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Mapping
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
@@ -74,7 +74,7 @@ class Output:
     def __init__(self, as_json: bool) -> None:
         self.as_json = as_json
 
-    def emit(self, obj: dict[str, Any], text: str) -> None:
+    def emit(self, obj: Mapping[str, Any], text: str) -> None:
         click.echo(json.dumps(obj, default=str) if self.as_json else text)
 
     @property

@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from typing import Any
 
+from dataset.build import build_version
+from dataset.manifest import Manifest
 from dataset.schema import LABELS
-from dataset.versions import BuildRequest, LabelInterval, build_version
+from dataset.versions import BuildRequest
 from labeling import current_labels, latest_revision
 
 from .workspace import Workspace
@@ -14,18 +16,15 @@ from .workspace import Workspace
 
 def build_dataset(
     ws: Workspace, request: BuildRequest, progress: Callable[[float, str], None] | None = None
-) -> tuple[dict[str, Any], bool]:
+) -> tuple[Manifest, bool]:
     """Build the next version of a dataset from the current labels; (manifest, created)."""
     with ws.session() as session:
         revision = latest_revision(session)
-        labels = [
-            LabelInterval(i.run_id, i.start_ns, i.end_ns, i.label)
-            for i in current_labels(session, at_revision=revision)
-        ]
+        labels = current_labels(session, at_revision=revision)
     return build_version(ws.windows, ws.tables, request, labels, revision, progress)
 
 
-def manifest_summary(manifest: dict[str, Any]) -> dict[str, Any]:
+def manifest_summary(manifest: Mapping[str, Any]) -> dict[str, Any]:
     """The fields INTERFACE.md promises for ``dataset build``."""
     keys = ("name", "version", "windows", "splits", "excluded_ambiguous", "digest")
     counts = {label: manifest["counts"][label] for label in LABELS}  # vocabulary order

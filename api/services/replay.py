@@ -13,17 +13,20 @@ import time
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from dataset.errors import BadInputError
 from dataset.schema import LABELS
-from dataset.versions import LabelInterval
+from dataset.window_labels import LabelInterval
 from ingest import NoPandaTopicError, plan_log, run_id_for
 
 from .detect import Detector, Event
 from .workspace import Workspace
+
+if TYPE_CHECKING:
+    from trainer.records import EventSummary
 
 Samples = Iterable[tuple[np.ndarray, np.ndarray]]  # (stamps (n,), channels (n, 28))
 
@@ -129,7 +132,7 @@ def _ms(value: float | None) -> float | None:
     return None if value is None else round(float(value), 4)
 
 
-def scores(detector: Detector, run_id: str, intervals: Iterable[LabelInterval]) -> dict[str, Any]:
+def scores(detector: Detector, run_id: str, intervals: Iterable[LabelInterval]) -> EventSummary:
     """The protocol's event figures (failures, false alarms, delay per class) of the replay."""
     from trainer.events import EventCounts, class_intervals, label_classes, score_stream
     from trainer.events import summary as event_summary
@@ -161,7 +164,4 @@ def stored_labels(ws: Workspace, run_id: str) -> list[LabelInterval]:
     from labeling import current_labels
 
     with ws.reader() as session:
-        return [
-            LabelInterval(i.run_id, i.start_ns, i.end_ns, i.label)
-            for i in current_labels(session, run_id)
-        ]
+        return list(current_labels(session, run_id))

@@ -14,6 +14,7 @@ from .settings import Settings
 from .workspace import Workspace
 
 if TYPE_CHECKING:  # torch and MLflow load on first use: `contactlab runs` needs neither
+    from trainer.lifecycle import FitResult
     from trainer.registry import Registry
     from trainer.train import TrainConfig
 
@@ -67,22 +68,23 @@ def train_model(
     from trainer import lifecycle
 
     registry = registry_for(ws.settings)
-    return lifecycle.train_model(ws.tables, registry, dataset, version, config, progress)
+    return dict(lifecycle.train_model(ws.tables, registry, dataset, version, config, progress))
 
 
-def register(ws: Workspace, dataset: str, version: int, fitted: dict[str, Any]) -> dict[str, Any]:
-    from trainer import lifecycle
-
-    return lifecycle.register(ws.tables, registry_for(ws.settings), dataset, version, fitted)
-
-
-def evaluate_model(
-    ws: Workspace, model_ref: str, dataset: str, version: int | None, split: str = "test"
-) -> dict[str, Any]:
+def register(ws: Workspace, dataset: str, version: int, fitted: FitResult) -> dict[str, Any]:
     from trainer import lifecycle
 
     registry = registry_for(ws.settings)
-    return lifecycle.evaluate_model(ws.tables, registry, model_ref, dataset, version, split)
+    return dict(lifecycle.register(ws.tables, registry, dataset, version, fitted))
+
+
+def evaluate_model(
+    ws: Workspace, model_ref: str, dataset: str, version: int | None, subset: str = "test"
+) -> dict[str, Any]:
+    from trainer.evaluate import evaluate_model as evaluate
+
+    registry = registry_for(ws.settings)
+    return dict(evaluate(ws.tables, registry, model_ref, dataset, version, subset))
 
 
 def run_sweep(
@@ -92,26 +94,27 @@ def run_sweep(
     configs: list[TrainConfig],
     on_result: Callable[[dict[str, Any]], None] | None = None,
 ) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
-    """The grid, locally or on the Ray cluster the settings name."""
+    """The grid, locally or on the Ray cluster the settings name (its records as the plain
+    dicts the CLI prints)."""
     from trainer import sweep
 
     registry = registry_for(ws.settings)
     address = ws.settings.ray_address
-    return sweep.run_sweep(ws.tables, registry, address, dataset, version, configs, on_result)
+    hear = None if on_result is None else lambda r: on_result(dict(r))
+    results, table = sweep.run_sweep(ws.tables, registry, address, dataset, version, configs, hear)
+    return [dict(r) for r in results], [dict(r) for r in table]
 
 
 def labels_of_version(ws: Workspace, dataset: str, version: int | None) -> dict[str, list[Any]]:
     """The label intervals a dataset version was built from, per run (events for scoring)."""
-    from dataset.versions import LabelInterval, get_manifest
+    from dataset.versions import get_manifest
     from labeling import current_labels
 
     manifest = get_manifest(ws.tables, dataset, version)
     out: dict[str, list[Any]] = {}
     with ws.session() as session:
         for i in current_labels(session, at_revision=manifest["inputs"]["label_revision"]):
-            out.setdefault(i.run_id, []).append(
-                LabelInterval(i.run_id, i.start_ns, i.end_ns, i.label)
-            )
+            out.setdefault(i.run_id, []).append(i)
     return out
 
 

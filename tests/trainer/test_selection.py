@@ -16,7 +16,7 @@ import pytest
 import torch
 from torch.utils._python_dispatch import TorchDispatchMode
 
-import trainer.train as train_module
+import trainer.batches
 from trainer.data import Windows, carve_validation
 from trainer.errors import TrainerError
 from trainer.evaluate import knn_predict, macro_f1, predict
@@ -98,7 +98,8 @@ class LargestTensor(TorchDispatchMode):
 def test_memory_does_not_grow_with_the_validation_size(monkeypatch):
     names = {"run-a": 1, "run-b": 1, "run-c": 1}
     (val_run,) = held_out(windows(names))
-    monkeypatch.setattr(train_module, "EVAL_BATCH", 32)  # so that 200 windows are many batches
+    # So that 200 windows are many batches, for embedding and the k-NN vote alike.
+    monkeypatch.setattr(trainer.batches, "EVAL_BATCH", 32)
     config = TrainConfig(epochs=1, min_epochs=1, classifier_epochs=1, threads=1)
     largest = []
     for n_val in (200, 800):
@@ -156,11 +157,11 @@ def test_unknown_head_is_refused():
         train(TrainConfig(head="partial"), windows({"a": 5, "b": 5, "c": 5}), CLASSES)
 
 
-def fingerprint(data: Windows, loss: str) -> list[str]:
+def fingerprint(data: Windows, objective: str) -> list[str]:
     """Hashes of the weights and of the test predictions of one seeded training."""
     config = TrainConfig(
         arch="facenet",  # dropout: the network's own randomness must be seeded too
-        loss=loss,
+        objective=objective,
         head="finetune",
         epochs=2,
         min_epochs=2,

@@ -24,7 +24,7 @@ def unscored(api_settings, tmp_path):
     """A champion, and a run it has not scored."""
     labelled_dataset(api_settings, tmp_path, "source")
     ws = Workspace(api_settings)
-    train_model(ws, "source", None, TrainConfig(arch="facenet", loss="ce", epochs=1, seed=0))
+    train_model(ws, "source", None, TrainConfig(arch="facenet", objective="ce", epochs=1, seed=0))
     run = unlabelled_run(ws, tmp_path, 31, seconds=10.0)
     ws.close()
     return run

@@ -1,11 +1,12 @@
 """Dataset versions: build, list, read manifests, download labelled windows."""
 
-from typing import Annotated, Any, Literal
+from typing import Annotated
 
 from fastapi import APIRouter, Query
 from fastapi.responses import Response
 
 from dataset.errors import DatasetError
+from dataset.manifest import Manifest as StoredManifest
 from dataset.versions import BuildRequest, get_manifest, list_versions, read_version
 from dataset.versions import list_datasets as stored_datasets
 from labeling import latest_revision, missing_runs
@@ -21,6 +22,7 @@ from ..schemas import (
     DatasetPublic,
     JobAccepted,
     Manifest,
+    SplitName,
     errors,
 )
 
@@ -50,7 +52,7 @@ def create_dataset_version(
 def list_datasets(ws: WorkspaceDep, _: Viewer) -> list[DatasetPublic]:
     tables = ws.tables
     return [
-        DatasetPublic(name=n, latest=Manifest(**get_manifest(tables, n)))
+        DatasetPublic(name=n, latest=Manifest.model_validate(get_manifest(tables, n)))
         for n in stored_datasets(tables)
     ]
 
@@ -58,7 +60,7 @@ def list_datasets(ws: WorkspaceDep, _: Viewer) -> list[DatasetPublic]:
 @router.get("/{name}/versions", response_model=list[Manifest], responses=errors(404))
 def list_dataset_versions(
     name: DatasetPathName, ws: WorkspaceDep, _: Viewer
-) -> list[dict[str, Any]]:
+) -> list[StoredManifest]:
     get_manifest(ws.tables, name)  # 404 for an unknown dataset
     return list_versions(ws.tables, name)
 
@@ -66,7 +68,7 @@ def list_dataset_versions(
 @router.get("/{name}/versions/{version}", response_model=Manifest, responses=errors(404))
 def get_dataset_version(
     name: DatasetPathName, version: int, ws: WorkspaceDep, _: Viewer
-) -> dict[str, Any]:
+) -> StoredManifest:
     return get_manifest(ws.tables, name, version)
 
 
@@ -80,7 +82,7 @@ def get_dataset_windows(
     version: int,
     ws: WorkspaceDep,
     _: Viewer,
-    split: Literal["train", "test"] | None = None,
+    split: SplitName | None = None,
     format: WindowFormat = "arrow",
     offset: Annotated[int, Query(ge=0, le=INT64_MAX)] = 0,
     limit: Annotated[int | None, Query(ge=1, le=INT64_MAX, description="default: all")] = None,

@@ -128,7 +128,7 @@ def get_signals(
     end = found.t_end_ns + 1 if end_ns is None else end_ns
     pyramid = SignalPyramid(ws.tables, ws.windows.spec)
     span = (found.t_start_ns, found.t_end_ns)
-    return run_signals(pyramid, run_id, start, end, max_points, span=span, windows=ws.windows)
+    return dict(run_signals(pyramid, run_id, start, end, max_points, span=span, windows=ws.windows))
 
 
 LABEL_PUBLIC = {"$ref": "#/components/schemas/LabelPublic"}

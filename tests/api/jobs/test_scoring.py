@@ -22,7 +22,7 @@ from trainer.train import TrainConfig
 
 pytest.importorskip("torch")
 MODEL = "contact-3class"
-RECIPE = TrainConfig(arch="facenet", loss="ce", epochs=1, seed=0)
+RECIPE = TrainConfig(arch="facenet", objective="ce", epochs=1, seed=0)
 
 
 def champion(settings: Settings, tmp_path: Path) -> list[str]:
@@ -170,7 +170,7 @@ def test_a_new_champion_queues_rescoring_and_the_old_versions_job_stops(
         wait_for(lambda: scored_runs(ws.tables, MODEL, 1) == set(ids), timeout=300)
         registry = registry_for(api_settings)
         second = train_model(
-            ws, "source", None, TrainConfig(arch="facenet", loss="ce", epochs=1, seed=1)
+            ws, "source", None, TrainConfig(arch="facenet", objective="ce", epochs=1, seed=1)
         )
         if not second["champion"]:  # the gate kept v1: promote by hand, as an admin may
             registry.promote(MODEL, 2, "by hand, for the test")
