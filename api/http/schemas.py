@@ -54,6 +54,10 @@ Timestamp = Annotated[datetime, AfterValidator(_utc)]
 NAME = r"^[A-Za-z0-9][A-Za-z0-9._-]{0,127}$"
 DATASET_NAME = f"^{NAME_PATTERN.pattern}$"
 PathName = Annotated[str, Path(pattern=NAME)]
+# MLflow keeps a model version in a 32-bit INTEGER column (PostgreSQL; SQLite's is 64-bit):
+# a larger number can name no version, so it is a 422 here, not an overflow inside the registry.
+MODEL_VERSION_MAX = 2**31 - 1
+ModelVersionPath = Annotated[int, Path(ge=1, le=MODEL_VERSION_MAX)]
 DatasetPathName = Annotated[str, Path(pattern=DATASET_NAME)]
 RunId = Annotated[str, Field(pattern=NAME)]  # a run named in a body
 # Windows per training batch: at least 4, as `contactlab train --batch-size`; at most 65,536
@@ -295,7 +299,9 @@ class CalibrationRequest(Body):
 
 class PredictRequest(Body):
     windows: list[list[float]] = Field(min_length=1, max_length=PREDICT_MAX_WINDOWS)
-    version: int | None = Field(None, description="default: the champion")
+    version: int | None = Field(
+        None, ge=1, le=MODEL_VERSION_MAX, description="default: the champion"
+    )
 
 
 class Prediction(BaseModel):

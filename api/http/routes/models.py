@@ -24,8 +24,10 @@ from ..payloads import ARROW_TYPE, predict_windows, window_array
 from ..schemas import (
     INT64_MAX,
     INT64_MIN,
+    MODEL_VERSION_MAX,
     CalibrationRequest,
     JobAccepted,
+    ModelVersionPath,
     ModelVersionPublic,
     PathName,
     Prediction,
@@ -84,7 +86,7 @@ def get_champion(name: PathName, _: Viewer, registry: RegistryDep) -> dict[str, 
 )
 def get_artifact(
     name: PathName,
-    version: int,
+    version: ModelVersionPath,
     _: Viewer,
     registry: RegistryDep,
     format: Literal["torchscript", "onnx"] = "torchscript",
@@ -116,7 +118,8 @@ async def predict(
     _: Viewer,
     registry: RegistryDep,
     version: Annotated[
-        int | None, Query(description="with an Arrow body; default: champion")
+        int | None,
+        Query(ge=1, le=MODEL_VERSION_MAX, description="with an Arrow body; default: champion"),
     ] = None,
 ) -> Prediction:
     """Windows (row-major 28 × 28 = 784 values each, up to 4,096) in, class probabilities out:
@@ -138,7 +141,7 @@ async def predict(
     | {200: {"content": {"image/png": {}}, "description": "A plot of the version (PNG)"}},
 )
 def get_plot(
-    name: PathName, version: int, plot: PathName, _: Viewer, registry: RegistryDep
+    name: PathName, version: ModelVersionPath, plot: PathName, _: Viewer, registry: RegistryDep
 ) -> FileResponse:
     path = models.plot_file(registry(), name, version, plot)
     return FileResponse(path, media_type="image/png")
@@ -196,7 +199,7 @@ def list_run_predictions(
 )
 def create_calibration(
     name: PathName,
-    version: int,
+    version: ModelVersionPath,
     body: CalibrationRequest,
     session: SessionDep,
     _: Admin,

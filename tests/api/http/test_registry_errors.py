@@ -44,3 +44,23 @@ def test_the_cli_fails_with_the_reason(unreachable, data_dir, monkeypatch):
     result = Cli(data_dir)("models", "list")
     assert result.exit_code == 1  # not the caller's input: exit 1, as a database that is down
     assert result.stderr.strip() == f"contactlab: failed: RegistryUnavailableError: {reason}"
+
+
+def test_a_model_version_past_what_the_registry_stores_is_a_422_not_a_503(data_dir):
+    # MLflow's version column is a 32-bit integer; a larger number once reached SQLite, overflowed
+    # ("Python int too large to convert to SQLite INTEGER") and was reported as a registry outage.
+    settings = Settings(data_dir=data_dir)
+    viewer = {"Authorization": f"Bearer {make_tokens(settings)['viewer']}"}
+    too_big = 2**31
+    with TestClient(create_app(settings, run_worker=False)) as client:
+        for method, path, body in (
+            ("GET", f"/models/m/versions/{too_big}/artifact", None),
+            ("GET", f"/models/m/versions/{too_big}/plots/confusion", None),
+            ("POST", "/models/m/predict", {"windows": [[0.0] * 784], "version": too_big}),
+            ("POST", f"/models/m/predict?version={too_big}", {"windows": [[0.0] * 784]}),
+        ):
+            response = client.request(method, f"/api/v1{path}", headers=viewer, json=body)
+            assert response.status_code == 422, (path, response.text)
+        # The largest storable number is a well-formed request: no such version, a 404.
+        largest = client.get(f"/api/v1/models/m/versions/{too_big - 1}/artifact", headers=viewer)
+        assert largest.status_code == 404, largest.text
