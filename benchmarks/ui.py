@@ -163,7 +163,7 @@ def predictions_before(ws: Workspace, run: Run, lo: int, hi: int) -> bytes:
     """The route before issue 13: every window in the range through the champion."""
     from trainer.evaluate import predict
     from trainer.export import load
-    from trainer.registry import ModelRef
+    from trainer.model_ref import ModelRef
 
     registry = registry_for(ws.settings)
     number, _ = registry.version(ModelRef("contact-3class", None, "champion"))

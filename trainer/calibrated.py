@@ -22,8 +22,9 @@ from dataset.windows import WindowsTable
 from .calibration import calibrated_channels, choose_stretch, fit_offset
 from .errors import CalibrationError
 from .export import load, save_scripted
+from .model_ref import ModelRef
 from .records import CalibratedMetadata, Calibration, CalibrationResult
-from .registry import ModelRef, Registry
+from .registry import Registry
 from .vocabulary import CALIBRATION_STRETCH_S
 
 
@@ -74,5 +75,5 @@ def calibrate(
     metadata: CalibratedMetadata = {**meta, "calibration": calibration, "calibrated_from": number}
     with tempfile.TemporaryDirectory(prefix="contactlab-calibrate-") as tmp:
         artifact = save_scripted(module, Path(tmp) / "model.pt", metadata)
-        new = registry.log_calibrated(name, number, artifact, dict(calibration))  # a plain dict
+        new = registry.log_calibrated(name, number, artifact, calibration)
     return {"model": name, "version": new, "calibrated_on": run_id, "calibrated_from": number}

@@ -197,7 +197,7 @@ def evaluate_model(
     from .data import load_windows
     from .errors import TrainerError
     from .export import load
-    from .registry import ModelRef
+    from .model_ref import ModelRef
 
     if subset not in EVALUATION_SUBSETS:
         raise TrainerError(f"unknown split {subset!r}; choose {', '.join(EVALUATION_SUBSETS)}")
@@ -220,5 +220,5 @@ def evaluate_model(
         "metrics": metrics(windows.y, probs.argmax(axis=1), tuple(meta["classes"])),
     }
     path = dataset_path(tables, dataset)
-    result["run_id"] = registry.log_evaluation(dict(result), dict(manifest), path)  # plain dicts
+    result["run_id"] = registry.log_evaluation(result, manifest, path)
     return result

@@ -19,7 +19,7 @@ from typing import TYPE_CHECKING
 from dataset.storage import TableStore
 from dataset.versions import dataset_path, get_manifest
 
-from .records import ComparisonRecord, Metrics, ModelMetadata, Recipe, Registration
+from .records import ComparisonRecord, Metrics, ModelMetadata, Recipe, Registration, RunParams
 from .registry import Registry
 
 if TYPE_CHECKING:
@@ -158,7 +158,7 @@ def _predictions(artifact: Path, x: np.ndarray, classes: tuple[str, ...]) -> np.
 
 def champion_for(registry: Registry, target: str) -> tuple[int, Path] | None:
     """The current champion of ``target``'s model: (version, local TorchScript file)."""
-    from .registry import model_name
+    from .model_ref import model_name
 
     name = model_name(target)
     version = registry.champion(name)
@@ -170,7 +170,7 @@ def register(
 ) -> Registration:
     """Log a fitted model to the registry, with the champion gate's verdict on the same test
     windows stored on the version; move ``champion`` to it if the gate says so."""
-    from .registry import model_name
+    from .model_ref import model_name
     from .train import TrainConfig
 
     config = TrainConfig.from_params(fitted.config)
@@ -186,21 +186,21 @@ def register(
         for plot_name, data in fitted.plots.items():
             (work / plot_name).write_bytes(data)
             plots.append(work / plot_name)
-        params = {
+        params: RunParams = {
             **config.params(),
             "window": str(manifest["window"]),
             "train_seconds": round(fitted.train_seconds, 2),
         }
-        name, model_version, _run = registry.log(  # the registry takes plain dicts
+        name, model_version, _run = registry.log(
             params=params,
-            metrics=dict(scores),
-            manifest=dict(manifest),
+            metrics=scores,
+            manifest=manifest,
             dataset_path=dataset_path(tables, dataset),
             artifact=artifact,
             plots=plots,
             history=fitted.history,
             target=config.target,
-            comparison=None if comparison is None else dict(comparison),
+            comparison=comparison,
         )
     if promoted:
         registry.promote(name, model_version, reason)
@@ -275,7 +275,7 @@ def predict_registered(
     ``x`` of shape (n, 28, 28): (version number, class names, probabilities)."""
     from .evaluate import predict
     from .export import load
-    from .registry import ModelRef
+    from .model_ref import ModelRef
 
     number, _ = registry.version(ModelRef(name, version, None if version else "champion"))
     module, meta = load(registry.artifact(name, number))

@@ -27,9 +27,11 @@ __all__ = [
     "Registration",
     "ReportRow",
     "ResultLine",
+    "RunParams",
     "Side",
     "SummaryRow",
     "SweptModel",
+    "VersionRecord",
 ]
 
 
@@ -53,6 +55,13 @@ class Recipe(TypedDict):
     squared: bool
     threads: int
     inputs: str
+
+
+class RunParams(Recipe):
+    """A training run's MLflow parameters: the recipe, the window and the training's time."""
+
+    window: str  # the WindowSpec's fields, as text
+    train_seconds: float
 
 
 class ModelMetadata(Recipe):
@@ -134,6 +143,19 @@ class Registration(TypedDict):
     train_seconds: float
     epoch_seconds: list[float]
     recipe: Recipe
+
+
+class VersionRecord(TypedDict):
+    """A registered version as the registry lists it (``Registry.versions``)."""
+
+    name: str
+    version: int
+    run_id: str | None
+    champion: bool
+    tags: dict[str, str]
+    recipe: dict[str, str]  # the run's parameters, as MLflow holds them: text
+    metrics: Metrics
+    comparison: ComparisonRecord | None  # the champion gate's verdict, if it ran
 
 
 class SweptModel(Registration):

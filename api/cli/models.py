@@ -73,7 +73,7 @@ def calibrate(
 ) -> None:
     """Fit a model's input offsets to a new robot from a contact-free stretch of one of its
     runs (default: its first 5 s) and register the result as a new version (not promoted)."""
-    from trainer.registry import ModelRef
+    from trainer.model_ref import ModelRef
 
     from ..services.models import calibrate_model
 

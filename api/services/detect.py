@@ -62,7 +62,7 @@ class Model:
 def load_model(ws: Workspace, ref: str, policy: Policy | None = None) -> Model:
     """``NAME@V`` or ``NAME@champion``, with its recorded policy unless ``policy`` is given."""
     from trainer.export import load
-    from trainer.registry import ModelRef
+    from trainer.model_ref import ModelRef
 
     registry = registry_for(ws.settings)
     parsed = ModelRef.parse(ref)

@@ -10,7 +10,7 @@ never an empty list.
 from __future__ import annotations
 
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, TypedDict
 
 from sqlalchemy.orm import Session
 
@@ -24,16 +24,27 @@ from .workspace import Workspace
 if TYPE_CHECKING:  # torch and MLflow load on first use
     import numpy as np
 
+    from trainer.records import VersionRecord
     from trainer.registry import Registry
 
 PLOTS = ("confusion_matrix.png", "embedding_pca.png", "training_curves.png")
+
+
+class Predicted(TypedDict):
+    """Windows scored by a version (``predict``): a probability per class, and the top one."""
+
+    model: str
+    version: int
+    classes: list[str]
+    probabilities: list[list[float]]
+    predicted: list[str]
 
 
 def model_names(registry: Registry) -> list[str]:
     return registry.names()
 
 
-def model_versions(registry: Registry, name: str) -> list[dict[str, Any]]:
+def model_versions(registry: Registry, name: str) -> list[VersionRecord]:
     """Every version of ``name``, oldest first, with metrics, lineage and the champion mark."""
     rows = registry.versions(name)
     if not rows:
@@ -41,7 +52,7 @@ def model_versions(registry: Registry, name: str) -> list[dict[str, Any]]:
     return rows
 
 
-def champion_version(registry: Registry, name: str) -> dict[str, Any]:
+def champion_version(registry: Registry, name: str) -> VersionRecord:
     for row in model_versions(registry, name):
         if row["champion"]:
             return row
@@ -59,14 +70,12 @@ def plot_file(registry: Registry, name: str, version: int, plot: str) -> Path:
     return registry.plot(name, version, plot)
 
 
-def predict(
-    registry: Registry, name: str, version: int | None, windows: np.ndarray
-) -> dict[str, Any]:
+def predict(registry: Registry, name: str, version: int | None, windows: np.ndarray) -> Predicted:
     """Class probabilities of (n, 784) raw windows by v``version`` of ``name`` (None: the
     champion), through its own artifact: {model, version, classes, probabilities, predicted}."""
     from trainer.evaluate import predict as run_model
     from trainer.export import load
-    from trainer.registry import ModelRef
+    from trainer.model_ref import ModelRef
 
     number, _ = registry.version(ModelRef(name, version, None if version else "champion"))
     module, meta = load(registry.artifact(name, number))
@@ -93,7 +102,7 @@ def check_calibration(
     """Refuse a calibration now, before it is queued: an unknown version or run, or a
     stretch too short (what only fitting can tell fails the job instead)."""
     from trainer.calibration import check_span
-    from trainer.registry import ModelRef
+    from trainer.model_ref import ModelRef
 
     registry.version(ModelRef(name, version))
     require_run(session, run_id)
@@ -102,7 +111,7 @@ def check_calibration(
 
 def calibrate_model(
     ws: Workspace, name: str, version: int | None, run_id: str, start_s: float, end_s: float
-) -> dict[str, Any]:
+) -> dict[str, Any]:  # a job's result, as api/jobs stores it: trainer.records.CalibrationResult
     """A new version of ``name`` (v``version``; None: the champion) calibrated on ``run_id``'s
     contact-free ``start_s``–``end_s``: {model, version, calibrated_on, calibrated_from}.
 
@@ -110,7 +119,7 @@ def calibrate_model(
     ids), then ``trainer.calibrated`` fits and registers on this data dir's tables and registry.
     """
     from trainer.calibrated import calibrate
-    from trainer.registry import ModelRef
+    from trainer.model_ref import ModelRef
 
     with ws.reader() as session:
         require_run(session, run_id)

@@ -84,7 +84,7 @@ def ready_predictions(
 
 def champion_version(ws: Workspace, model: str) -> int:
     """The version number of ``model``'s champion; UnknownModelError if it has none."""
-    from trainer.registry import ModelRef
+    from trainer.model_ref import ModelRef
 
     return registry_for(ws.settings).version(ModelRef(model, None, "champion"))[0]
 

@@ -13,6 +13,7 @@ from starlette.concurrency import run_in_threadpool
 
 from dataset.versions import get_manifest
 from labeling import require_run
+from trainer.records import VersionRecord
 
 from ...jobs import queue
 from ...jobs.requests import RECIPE, CalibrateJob, TrainJob
@@ -61,12 +62,12 @@ def list_models(_: Viewer, registry: RegistryDep) -> list[str]:
 @router.get(
     "/models/{name}/versions", response_model=list[ModelVersionPublic], responses=errors(404)
 )
-def list_model_versions(name: PathName, _: Viewer, registry: RegistryDep) -> list[dict[str, Any]]:
+def list_model_versions(name: PathName, _: Viewer, registry: RegistryDep) -> list[VersionRecord]:
     return models.model_versions(registry(), name)
 
 
 @router.get("/models/{name}/champion", response_model=ModelVersionPublic, responses=errors(404))
-def get_champion(name: PathName, _: Viewer, registry: RegistryDep) -> dict[str, Any]:
+def get_champion(name: PathName, _: Viewer, registry: RegistryDep) -> VersionRecord:
     return models.champion_version(registry(), name)
 
 
@@ -125,7 +126,7 @@ async def predict(
     data = await request.body()  # bounded by BodyLimit: PREDICT_BODY_LIMIT_BYTES
     body = predict_windows(data, kind, version)
 
-    def scored() -> dict[str, Any]:  # in a thread: the array and the model are CPU work
+    def scored() -> models.Predicted:  # in a thread: the array and the model are CPU work
         return models.predict(registry(), name, body.version, window_array(body.windows))
 
     return Prediction(**await run_in_threadpool(scored))

@@ -12,7 +12,7 @@ from api.services.training import labels_of_version, registry_for
 from trainer.corpus import load_corpus
 from trainer.data import load_windows
 from trainer.decision import POLICY_TAG, Policy, debounce, figures
-from trainer.registry import ModelRef
+from trainer.model_ref import ModelRef
 
 from .conftest import MODEL
 
