@@ -10,7 +10,7 @@ import pytest
 from api.http.payloads import STREAM_ROWS
 from api.jobs.retrain import DEFAULT_POLICY
 from api.services.errors import ERRORS
-from api.services.log_store import BadArchiveError
+from api.services.log_archives import BadArchiveError
 from api.services.settings import Settings
 from dataset.schema import WindowSpec
 from dataset.window_labels import SUBSTANTIAL

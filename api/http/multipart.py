@@ -20,8 +20,8 @@ from starlette.requests import Request
 from dataset.schema import CONTACT_LABELS
 
 from ..services.errors import UploadTooLargeError
+from ..services.log_archives import CHUNK
 from ..services.log_store import (
-    CHUNK,
     BadUploadError,
     Received,
     new_staging,

@@ -30,7 +30,8 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 from .errors import UnknownUploadError, UploadOffsetError, UploadTooLargeError
-from .log_store import CHUNK, BadUploadError, Received, new_staging
+from .log_archives import CHUNK
+from .log_store import BadUploadError, Received, new_staging
 
 TUS_PREFIX = ".tus-"
 METADATA_LIMITS = {"filename": 255, "robot": 64, "topic": 256, "contact_label": 64}

@@ -36,7 +36,8 @@ from ...services.errors import (
     UploadContentTypeError,
     UploadOffsetError,
 )
-from ...services.log_store import CHUNK, BadUploadError
+from ...services.log_archives import CHUNK
+from ...services.log_store import BadUploadError
 from ...services.workspace import Workspace
 from ..deps import Labeler, WorkspaceDep
 from ..multipart import check_contact_label
