@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 from dataclasses import replace
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 import click
 
@@ -18,6 +18,7 @@ from .main import Output, main, with_workspace
 
 if TYPE_CHECKING:
     from dataset.versions import BuildRequest
+    from trainer.records import Evaluation, Metrics, Registration
 
 # (dataset, [(robot, log format, simulation seeds, seconds)]): the training set holds three
 # source-robot runs and three short runs of randomised arms (Table IV's best training
@@ -80,7 +81,10 @@ def demo(ws: Workspace, output: Output, epochs: int, real_sample: Path) -> None:
         trained = train_model(ws, "demo-source", None, config, progress)
     model, version = trained["model"], trained["version"]
     target = evaluate_model(ws, f"{model}@{version}", "demo-target", None, subset="all")
-    scored = [("source test split", trained), ("target robot, all windows", target)]
+    scored: list[tuple[str, Registration | Evaluation]] = [
+        ("source test split", trained),
+        ("target robot, all windows", target),
+    ]
     calibrated = _calibrate_for_target(ws, output, logs, model, version)
     if calibrated is not None:
         scored.append((f"target robot after calibration (v{calibrated['version']})", calibrated))
@@ -121,7 +125,7 @@ def _held_out_on(robot: str, request: BuildRequest, robots: dict[str, str]) -> B
 
 def _calibrate_for_target(
     ws: Workspace, output: Output, logs: Path, model: str, version: int
-) -> dict[str, Any] | None:
+) -> Evaluation | None:
     """Calibrate the new version on the target's still first 5 s (no target label used) and
     score the calibrated version on the target; None where its inputs keep nothing to fit."""
     from trainer.calibration import calibrated_channels
@@ -141,7 +145,7 @@ def _calibrate_for_target(
     return evaluate_model(ws, f"{model}@{done['version']}", "demo-target", None, subset="all")
 
 
-def _real_sample(ws: Workspace, output: Output, folder: Path, ref: str) -> dict[str, Any] | None:
+def _real_sample(ws: Workspace, output: Output, folder: Path, ref: str) -> Evaluation | None:
     """The model on the real sample's windows, or None (said so) where the folder is absent."""
     from dataset.versions import BuildRequest
 
@@ -198,7 +202,7 @@ def _ingest(
     return row.run_id
 
 
-def confusion_text(metrics: dict[str, Any]) -> str:
+def confusion_text(metrics: Metrics) -> str:
     """A confusion matrix as aligned text: rows true, columns predicted."""
     classes = metrics["classes"]
     lines = ["    true \\ predicted " + " ".join(f"{c[:11]:>11s}" for c in classes)]

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import click
 
@@ -20,6 +20,10 @@ from trainer.vocabulary import (
 from ..services.workspace import Workspace
 from .main import Output, choice, main, with_workspace
 from .main import dataset_ref as parse_dataset_ref
+
+if TYPE_CHECKING:  # torch loads on first use
+    from trainer.records import SummaryRow, SweptModel
+    from trainer.train import TrainConfig
 
 DATASET = click.option("--dataset", "dataset_ref", required=True, help="NAME or NAME@VERSION.")
 TARGET = click.option("--target", type=choice(TARGETS), default="3class", show_default=True)
@@ -197,12 +201,23 @@ def sweep(
         return
     from trainer.sweep import grid
 
+    configs = grid(arch_names, loss_names, seeds, target, epochs, inputs)
+    table = _grid(ws, output, name, version, configs)
+    if output.as_json:
+        output.emit({"table": table}, "")
+    else:
+        _print_summary(table)
+
+
+def _grid(
+    ws: Workspace, output: Output, name: str, version: int | None, configs: list[TrainConfig]
+) -> list[SummaryRow]:
+    """Train every config (a line per model as it lands); the summary rows."""
     from ..services.training import run_sweep
 
-    configs = grid(arch_names, loss_names, seeds, target, epochs, inputs)
     bar = output.bar(len(configs), "model", "sweep")
 
-    def show(result: dict[str, Any]) -> None:
+    def show(result: SweptModel) -> None:
         bar.update(1)
         r = result["recipe"]
         output.emit(
@@ -215,9 +230,10 @@ def sweep(
         _, table = run_sweep(ws, name, version, configs, show)
     finally:
         bar.close()
-    if output.as_json:
-        output.emit({"table": table}, "")
-        return
+    return table
+
+
+def _print_summary(table: list[SummaryRow]) -> None:
     click.echo(f"{'':18s} {'accuracy (mean ± std)':>24s} {'contact':>8s} {'train s':>8s}")
     for row in table:
         click.echo(

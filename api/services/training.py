@@ -6,7 +6,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from functools import cache
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, NotRequired, TypedDict
 
 from labeling import make_engine, startup_lock
 
@@ -14,11 +14,31 @@ from .settings import Settings
 from .workspace import Workspace
 
 if TYPE_CHECKING:  # torch and MLflow load on first use: `contactlab runs` needs neither
+    from trainer.fold_models import FoldModels
     from trainer.lifecycle import FitResult
+    from trainer.protocol import ModelResult, ProtocolSpec
+    from trainer.records import Evaluation, Registration, ReportRow, SummaryRow, SweptModel
     from trainer.registry import Registry
     from trainer.train import TrainConfig
 
 Progress = Callable[[float, str], None]
+
+
+class TransferDataset(TypedDict):
+    dataset: str
+    version: int
+
+
+class ProtocolSummary(TypedDict):
+    """``sweep --folds``'s closing record: what was scored, on which folds, and the table."""
+
+    dataset: str
+    dataset_version: int
+    transfer: TransferDataset | None
+    folds: dict[str, int]  # the fold of each source run
+    seeds: int
+    table: list[ReportRow]
+    fold_models: NotRequired[FoldModels]  # with ``register``
 
 
 def registry_for(settings: Settings) -> Registry:
@@ -63,15 +83,17 @@ def train_model(
     version: int | None,
     config: TrainConfig,
     progress: Progress | None = None,
-) -> dict[str, Any]:
+) -> Registration:
     """Train, score, register, and promote if the champion gate says so."""
     from trainer import lifecycle
 
     registry = registry_for(ws.settings)
-    return dict(lifecycle.train_model(ws.tables, registry, dataset, version, config, progress))
+    return lifecycle.train_model(ws.tables, registry, dataset, version, config, progress)
 
 
-def register(ws: Workspace, dataset: str, version: int, fitted: FitResult) -> dict[str, Any]:
+def register(
+    ws: Workspace, dataset: str, version: int, fitted: FitResult
+) -> dict[str, Any]:  # a job's result, as api/jobs stores it: trainer.records.Registration
     from trainer import lifecycle
 
     registry = registry_for(ws.settings)
@@ -80,11 +102,11 @@ def register(ws: Workspace, dataset: str, version: int, fitted: FitResult) -> di
 
 def evaluate_model(
     ws: Workspace, model_ref: str, dataset: str, version: int | None, subset: str = "test"
-) -> dict[str, Any]:
+) -> Evaluation:
     from trainer.evaluate import evaluate_model as evaluate
 
     registry = registry_for(ws.settings)
-    return dict(evaluate(ws.tables, registry, model_ref, dataset, version, subset))
+    return evaluate(ws.tables, registry, model_ref, dataset, version, subset)
 
 
 def run_sweep(
@@ -92,17 +114,14 @@ def run_sweep(
     dataset: str,
     version: int | None,
     configs: list[TrainConfig],
-    on_result: Callable[[dict[str, Any]], None] | None = None,
-) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
-    """The grid, locally or on the Ray cluster the settings name (its records as the plain
-    dicts the CLI prints)."""
+    on_result: Callable[[SweptModel], None] | None = None,
+) -> tuple[list[SweptModel], list[SummaryRow]]:
+    """The grid, locally or on the Ray cluster the settings name."""
     from trainer import sweep
 
     registry = registry_for(ws.settings)
     address = ws.settings.ray_address
-    hear = None if on_result is None else lambda r: on_result(dict(r))
-    results, table = sweep.run_sweep(ws.tables, registry, address, dataset, version, configs, hear)
-    return [dict(r) for r in results], [dict(r) for r in table]
+    return sweep.run_sweep(ws.tables, registry, address, dataset, version, configs, on_result)
 
 
 def labels_of_version(ws: Workspace, dataset: str, version: int | None) -> dict[str, list[Any]]:
@@ -123,12 +142,12 @@ def run_protocol(
     dataset: str,
     version: int | None,
     recipes: list[tuple[str, str]],
-    spec: Any,
+    spec: ProtocolSpec,
     transfer: tuple[str, int | None] | None = None,
-    on_result: Callable[[Any], None] | None = None,
+    on_result: Callable[[ModelResult], None] | None = None,
     reduced: dict[tuple[str, str], Any] | None = None,
     register: bool = False,
-) -> dict[str, Any]:
+) -> ProtocolSummary:
     """``sweep --folds``: every recipe on the same leave-runs-out folds and seeds, scored per
     window and per event, optionally on a transfer dataset too; the folds, models and table.
     On the Ray cluster the settings name, each (recipe, fold, seed) is a task. ``register``
@@ -156,7 +175,7 @@ def run_protocol(
             source.load(spec.target), recipes, spec, other_corpus, on_result, reduced,
             keep_models=register,
         )  # fmt: skip
-    summary = {
+    summary: ProtocolSummary = {
         "dataset": source.name,
         "dataset_version": source.version,
         "transfer": None if other is None else {"dataset": other.name, "version": other.version},
