@@ -16,7 +16,7 @@ import json
 import re
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, TypedDict
 
 import numpy as np
 import pyarrow as pa
@@ -62,9 +62,23 @@ class Scored:
     confidence: np.ndarray
 
 
-def run_predictions(
-    ws: Workspace, run: Run, model: str, start_ns: int, end_ns: int
-) -> dict[str, Any]:
+class Segment(TypedDict):
+    """A stretch of consecutive windows the champion gave one class."""
+
+    t_start_ns: int
+    t_end_ns: int
+    predicted: str
+    confidence: float  # mean top probability over the segment's windows
+
+
+class RunSegments(TypedDict):
+    model: str
+    version: int
+    classes: list[str]
+    segments: list[Segment]
+
+
+def run_predictions(ws: Workspace, run: Run, model: str, start_ns: int, end_ns: int) -> RunSegments:
     """The champion of ``model`` on ``run``, as segments clipped to [start_ns, end_ns)."""
     version, segments = champion_segments(ws, run, model)
     return clipped(segments, model, version, start_ns, end_ns)
@@ -72,7 +86,7 @@ def run_predictions(
 
 def ready_predictions(
     ws: Workspace, run: Run, model: str, start_ns: int, end_ns: int
-) -> tuple[int, dict[str, Any] | None]:
+) -> tuple[int, RunSegments | None]:
     """The champion's version, and its segments clipped to [start_ns, end_ns) if it has scored
     the run; None if not yet (nothing is scored here: that is the worker's job)."""
     version = champion_version(ws, model)
@@ -222,7 +236,7 @@ def segments_table(
 
 def clipped(
     segments: pa.Table, model: str, version: int, start_ns: int, end_ns: int
-) -> dict[str, Any]:
+) -> RunSegments:
     starts = segments.column("t_start_ns").to_numpy()
     ends = segments.column("t_end_ns").to_numpy()
     keep = (ends > start_ns) & (starts < end_ns)
