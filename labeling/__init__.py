@@ -20,7 +20,7 @@ from .labels import (
     latest_revision,
     update_label,
 )
-from .models import Base, Job, LabelRevision, Run, Token
+from .models import Base, LabelRevision, Run, Token
 from .runs import add_run, get_run, list_runs, lock_run, missing_runs, require_run
 from .tokens import (
     ROLES,
@@ -40,7 +40,6 @@ __all__ = [
     "Base",
     "Interval",
     "InvalidLabelError",
-    "Job",
     "LabelConflictError",
     "LabelRevision",
     "LabelingError",

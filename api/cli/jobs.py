@@ -6,9 +6,8 @@ from typing import Any
 
 import click
 
-from labeling import Job
-
 from ..jobs import queue
+from ..jobs.models import Job
 from ..services.workspace import Workspace
 from .main import Output, choice, main, with_workspace
 

@@ -18,9 +18,8 @@ from sqlalchemy.dialects.postgresql import insert as pg_insert
 from sqlalchemy.dialects.sqlite import insert as sqlite_insert
 from sqlalchemy.orm import Session
 
-from labeling import Job
-
 from ..services.errors import NotCancellableError, UnknownJobError
+from .models import Job
 from .requests import REQUESTS, JobRequest
 
 KINDS = tuple(REQUESTS)

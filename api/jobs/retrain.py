@@ -23,12 +23,12 @@ from sqlalchemy.orm import Session
 
 from dataset.schema import WindowSpec
 from dataset.versions import get_manifest
-from labeling import Interval, Job, current_labels, latest_revision
-from labeling.models import RetrainEvent, RetrainPolicy
+from labeling import Interval, current_labels, latest_revision
 from trainer.vocabulary import DEFAULT_INPUTS
 
 from ..services.workspace import Workspace
 from . import queue
+from .models import Job, RetrainEvent, RetrainPolicy
 from .requests import RetrainJob
 
 DEFAULT_POLICY: dict[str, Any] = {

@@ -25,12 +25,13 @@ from typing import Any
 from sqlalchemy import func, select
 from sqlalchemy.orm import Session
 
-from labeling import Job, Run, get_run
+from labeling import Run, get_run
 
 from ..services.predictions import score_once, scored_runs
 from ..services.training import registry_for
 from ..services.workspace import Workspace
 from . import queue
+from .models import Job
 from .requests import ScoreJob
 
 log = logging.getLogger("contactlab.worker")

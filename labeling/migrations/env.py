@@ -1,4 +1,9 @@
-"""Alembic environment: runs on the connection handed over by ``labeling.db.migrate``."""
+"""Alembic environment: runs on the connection handed over by ``labeling.db.migrate``.
+
+The one history covers every table declared on ``Base``: the label store's, and the job tables
+``api.jobs.models`` declares on it. Upgrading runs the migration scripts alone; the metadata is
+for comparing models with the schema, where the caller has imported the job models too.
+"""
 
 from alembic import context
 

@@ -16,6 +16,8 @@ from labeling.db import MIGRATIONS, SCHEMA_REVISION, current_revision
 
 
 def test_migrations_create_exactly_the_models_schema(tmp_path):
+    import api.jobs.models  # noqa: F401  # declares the job tables on the same Base
+
     engine = make_engine(f"sqlite:///{tmp_path / 'db.sqlite'}")
     migrate(engine)
     with engine.connect() as conn:
@@ -103,7 +105,8 @@ def test_jobs_from_before_leases_are_failed_once_and_duplicates_keep_the_newest(
     """0006: a job left running has no lease, so the first look fails it with the reason; of
     live jobs sharing a key (which the unique index now forbids) the newest stays."""
     from api.jobs import queue
-    from labeling import Job, session_factory
+    from api.jobs.models import Job
+    from labeling import session_factory
 
     engine = make_engine(database_url or f"sqlite:///{tmp_path / 'db.sqlite'}")
     upgrade(engine, "0005")

@@ -2,9 +2,8 @@
 
 from fastapi import APIRouter, Query
 
-from labeling import Job
-
 from ...jobs import queue
+from ...jobs.models import Job
 from ..deps import Admin, ReaderDep, SessionDep, Viewer
 from ..schemas import JobPublic, JobState, PathName, errors
 

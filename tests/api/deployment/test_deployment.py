@@ -17,10 +17,10 @@ import uuid
 import httpx
 import pytest
 
+from api.jobs.models import Job
 from api.services.settings import Settings
 from api.services.workspace import Workspace
 from ingest.simulate import simulate_run, write_log
-from labeling import Job
 from tests.api.deployment.test_mlflow_server import database, drop, mlflow_server, wait_up
 from tests.api.jobs.test_jobs import wait_for
 from tests.api.storage.test_s3 import BUCKET, s3_server  # noqa: F401  (the moto server fixture)

@@ -71,8 +71,8 @@ def test_separate_workers_share_the_jobs_and_never_run_one_twice(api_settings, t
         for proc in procs:
             proc.wait(timeout=30)
 
+    from api.jobs.models import Job
     from api.services.workspace import Workspace
-    from labeling import Job
 
     ws = Workspace(api_settings)
     with ws.reader() as session:

@@ -23,12 +23,12 @@ import sqlalchemy as sa
 
 from api.jobs import queue
 from api.jobs.lease import Lease
+from api.jobs.models import Job
 from api.jobs.requests import TrainJob
 from api.jobs.worker import Worker
 from api.services.settings import Settings
 from api.services.training import registry_for
 from api.services.workspace import Workspace
-from labeling import Job
 from tests.api.jobs.test_jobs import labelled_dataset, training_process, wait_for
 
 UNCONFIRMED = "stopped: the database did not confirm this worker's lease on the job ("

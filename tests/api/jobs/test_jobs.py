@@ -12,13 +12,14 @@ import psutil
 import pytest
 
 from api.jobs import queue
+from api.jobs.models import Job
 from api.services.datasets import build_dataset
 from api.services.ingest import ingest_path
 from api.services.settings import Settings
 from api.services.workspace import Workspace
 from dataset.versions import BuildRequest
 from ingest.simulate import simulate_run, write_log
-from labeling import Job, import_labels
+from labeling import import_labels
 
 pytest.importorskip("torch")
 

@@ -21,12 +21,13 @@ import pytest
 import sqlalchemy as sa
 
 from api.jobs import queue
+from api.jobs.models import Job
 from api.jobs.requests import TrainJob
 from api.jobs.worker import Worker, start_up
 from api.services.settings import Settings
 from api.services.training import registry_for
 from api.services.workspace import Workspace
-from labeling import Job, make_engine
+from labeling import make_engine
 from labeling.db import SCHEMA_REVISION, current_revision
 from tests.api.jobs.test_jobs import labelled_dataset, training_process, wait_for
 

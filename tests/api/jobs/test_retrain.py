@@ -12,13 +12,13 @@ import pytest
 from sqlalchemy import event
 
 from api.jobs import queue
+from api.jobs.models import RetrainEvent
 from api.jobs.requests import RetrainJob
 from api.jobs.retrain import evaluate_trigger, history
 from api.services.ingest import ingest_path
 from api.services.workspace import Workspace
 from ingest.simulate import simulate_run, write_log
 from labeling import import_labels
-from labeling.models import RetrainEvent
 
 
 def wait_for(check, what: str, timeout: float = 180.0):
@@ -164,8 +164,8 @@ def test_the_policy_s_batch_size_is_the_retrain_s(api_settings, tmp_path: Path):
     from fastapi.testclient import TestClient
 
     from api.http.app import create_app
+    from api.jobs.models import Job
     from api.jobs.requests import job_request
-    from labeling import Job
     from tests.conftest import make_tokens
 
     ws = Workspace(api_settings)
