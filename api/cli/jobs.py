@@ -7,7 +7,7 @@ from typing import Any
 import click
 
 from ..jobs import queue
-from ..jobs.models import Job
+from ..jobs.models import Job, JobKind, JobState
 from ..services.workspace import Workspace
 from .main import Output, choice, main, with_workspace
 
@@ -36,8 +36,8 @@ def _job_line(job: Job) -> str:
 
 
 @jobs_group.command("list")
-@click.option("--state", type=choice(queue.STATES))
-@click.option("--kind", type=choice(queue.KINDS), default=None)
+@click.option("--state", type=choice(tuple(s.value for s in JobState)))
+@click.option("--kind", type=choice(tuple(k.value for k in JobKind)), default=None)
 @with_workspace
 def jobs_list(ws: Workspace, output: Output, state: str | None, kind: str | None) -> None:
     """List jobs, newest first."""

@@ -21,7 +21,9 @@ from trainer.vocabulary import (
     OBJECTIVES,
 )
 
-from ..jobs.queue import STATES
+from ..jobs.models import JobState
+
+JOB_STATES = tuple(s.value for s in JobState)  # the stored strings, for the Literal below
 
 # Literals made from the vocabularies, so the schema offers exactly what the code accepts.
 # (mypy cannot see through a tuple variable in Literal; pydantic and the OpenAPI spec do.)
@@ -35,7 +37,7 @@ Policy = Literal[POLICIES]  # type: ignore[valid-type]  # a tuple; pydantic read
 SplitMethod = Literal[SPLIT_METHODS]  # type: ignore[valid-type]  # a tuple; pydantic reads it
 SplitName = Literal[SPLIT_NAMES]  # type: ignore[valid-type]  # a tuple; pydantic reads it
 Role = Literal[ROLES]  # type: ignore[valid-type]  # a tuple; pydantic reads it
-JobState = Literal[STATES]  # type: ignore[valid-type]  # a tuple; pydantic reads it
+JobStateName = Literal[JOB_STATES]  # type: ignore[valid-type]  # a tuple; pydantic reads it
 
 INT64_MIN, INT64_MAX = -(2**63), 2**63 - 1
 # Nanosecond times are stored as 64-bit integers (Arrow, SQLite, PostgreSQL BIGINT).
@@ -138,7 +140,7 @@ class JobPublic(BaseModel):
 
     id: str
     kind: str
-    state: JobState
+    state: JobStateName
     progress: float
     error: str | None
     result: dict[str, Any] | None
@@ -329,7 +331,7 @@ class PredictionsPending(BaseModel):
     run_id: str
     status: Literal["scoring"] = "scoring"
     job_id: str
-    state: JobState
+    state: JobStateName
     progress: float
 
 

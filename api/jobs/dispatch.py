@@ -24,7 +24,15 @@ from ..services.models import calibrate_model
 from ..services.workspace import Workspace
 from . import queue
 from .lease import LOST, JobStoppedError, Lease
-from .requests import BuildJob, CalibrateJob, IngestJob, RetrainJob, ScoreJob, TrainJob
+from .requests import (
+    BuildJob,
+    CalibrateJob,
+    IngestJob,
+    JobKind,
+    RetrainJob,
+    ScoreJob,
+    TrainJob,
+)
 from .scoring import ScoreSweep, score_runs
 from .supervisor import train_isolated
 
@@ -42,13 +50,13 @@ class Dispatch:
         self.scores = scores  # woken by an ingest: the champion scores the new runs next
         self.stop = stop  # set when the worker stops: a running job ends now, not at exit
         self.poll_s = poll_s
-        self.handlers: dict[str, Handler] = {
-            "ingest": self._ingest,
-            "dataset_build": self._dataset_build,
-            "train": self._train,
-            "retrain": self._retrain,
-            "calibrate": self._calibrate,
-            "score": self._score,
+        self.handlers: dict[JobKind, Handler] = {
+            JobKind.INGEST: self._ingest,
+            JobKind.DATASET_BUILD: self._dataset_build,
+            JobKind.TRAIN: self._train,
+            JobKind.RETRAIN: self._retrain,
+            JobKind.CALIBRATE: self._calibrate,
+            JobKind.SCORE: self._score,
         }
         self._lanes = threading.local()  # per lane: the lease of the job it runs
 

@@ -2,19 +2,68 @@
 
 They share the label store's ``Base``, so one Alembic history (``labeling/migrations``) owns the
 whole schema; these classes must match it (``tests/labeling/test_store.py`` compares the two).
+A job's kind and state are read back as ``JobKind`` and ``JobState``: the stored strings are
+the enums' values, and a row holding one that is not known is refused with what it holds.
 """
 
 from __future__ import annotations
 
+import enum
 from datetime import datetime
-from typing import Any
+from typing import Any, TypeVar
 
 from sqlalchemy import JSON, DateTime, Float, Index, Integer, String, text
 from sqlalchemy.orm import Mapped, mapped_column
+from sqlalchemy.types import TypeDecorator
 
 from labeling.models import Base, UtcDateTime, utcnow
 
-__all__ = ["Job", "RetrainEvent", "RetrainPolicy"]
+from .requests import JobKind
+
+__all__ = ["Job", "JobKind", "JobState", "RetrainEvent", "RetrainPolicy", "UnknownValueError"]
+
+
+class JobState(enum.StrEnum):
+    """Where a job is. A cancelled job is failed, with "cancelled by ..." as its error."""
+
+    QUEUED = "queued"
+    RUNNING = "running"
+    SUCCEEDED = "succeeded"
+    FAILED = "failed"
+
+
+LIVE_STATES = (JobState.QUEUED, JobState.RUNNING)  # a worker has it, or will
+E = TypeVar("E", bound=enum.StrEnum)
+
+
+class UnknownValueError(ValueError):
+    """A kind or state this code does not know, stored or about to be."""
+
+
+class EnumText(TypeDecorator[E]):
+    """A str enum stored as its value in a plain string column (the schema stays VARCHAR)."""
+
+    impl = String
+    cache_ok = True
+
+    def __init__(self, enum_type: type[E], length: int) -> None:
+        super().__init__(length)
+        self.enum_type = enum_type
+
+    def _known(self, value: str) -> E:
+        try:
+            return self.enum_type(value)
+        except ValueError:
+            known = ", ".join(self.enum_type)
+            raise UnknownValueError(
+                f"unknown {self.enum_type.__name__} {value!r} (known: {known})"
+            ) from None
+
+    def process_bind_param(self, value: E | str | None, dialect: object) -> str | None:
+        return None if value is None else self._known(value).value
+
+    def process_result_value(self, value: str | None, dialect: object) -> E | None:
+        return None if value is None else self._known(value)
 
 
 class Job(Base):
@@ -29,16 +78,16 @@ class Job(Base):
             "kind",
             "key",
             unique=True,
-            sqlite_where=text("state != 'failed'"),
-            postgresql_where=text("state != 'failed'"),
+            sqlite_where=text(f"state != '{JobState.FAILED}'"),
+            postgresql_where=text(f"state != '{JobState.FAILED}'"),
         ),
     )
 
     id: Mapped[str] = mapped_column(String(32), primary_key=True)
-    kind: Mapped[str] = mapped_column(String(32))
+    kind: Mapped[JobKind] = mapped_column(EnumText(JobKind, 32))
     # Same kind and key: the same work; a retried request gets the existing job.
     key: Mapped[str] = mapped_column(String(256), index=True)
-    state: Mapped[str] = mapped_column(String(16), index=True)  # queued running succeeded failed
+    state: Mapped[JobState] = mapped_column(EnumText(JobState, 16), index=True)
     progress: Mapped[float] = mapped_column(Float, default=0.0)
     # The request (``requests.JobRequest.params``) and the handler's result: JSON of their own.
     params: Mapped[dict[str, Any]] = mapped_column(JSON)

@@ -19,20 +19,19 @@ from sqlalchemy.dialects.sqlite import insert as sqlite_insert
 from sqlalchemy.orm import Session
 
 from ..services.errors import NotCancellableError, UnknownJobError
-from .models import Job
-from .requests import REQUESTS, JobRequest
+from .models import Job, JobState
+from .requests import JobKind, JobRequest
 
-KINDS = tuple(REQUESTS)
-LIVE = text("state != 'failed'")  # the predicate of the unique index uq_jobs_live_key
+# The predicate of the unique index uq_jobs_live_key.
+LIVE = text(f"state != '{JobState.FAILED}'")
 INTERRUPTED = "interrupted: the server stopped while the job ran"
-STATES = ("queued", "running", "succeeded", "failed")
 # Kinds whose running work the worker can stop: a training's child process, a scoring between
 # chunks of windows (it writes nothing until a run is scored). The others (ingest, dataset
 # build) can only be cancelled while queued.
-STOPPABLE = ("train", "retrain", "score")
+STOPPABLE = (JobKind.TRAIN, JobKind.RETRAIN, JobKind.SCORE)
 
 
-def submit(session: Session, kind: str, key: str, params: dict[str, Any]) -> Job:
+def submit(session: Session, kind: JobKind, key: str, params: dict[str, Any]) -> Job:
     """The job for this work: an existing queued, running or succeeded one, else a new one.
 
     Identical submits racing each other get one job: a unique index on (kind, key) over the
@@ -43,13 +42,12 @@ def submit(session: Session, kind: str, key: str, params: dict[str, Any]) -> Job
     existing = _live(session, kind, key)
     if existing is not None:
         return existing
-    row: dict[str, Any] = {"id": uuid.uuid4().hex, "kind": kind, "key": key, "state": "queued"}
-    row |= {"progress": 0.0, "params": params, "created_at": _now(session)}
-    row["updated_at"] = row["created_at"]
+    now = _now(session)
     insert = pg_insert if session.get_bind().dialect.name == "postgresql" else sqlite_insert
     session.execute(
         insert(Job)
-        .values(**row)
+        .values(id=uuid.uuid4().hex, kind=kind, key=key, state=JobState.QUEUED, progress=0.0)
+        .values(params=params, created_at=now, updated_at=now)
         .on_conflict_do_nothing(index_elements=["kind", "key"], index_where=LIVE)
     )
     job = _live(session, kind, key)
@@ -57,10 +55,10 @@ def submit(session: Session, kind: str, key: str, params: dict[str, Any]) -> Job
     return job
 
 
-def _live(session: Session, kind: str, key: str) -> Job | None:
+def _live(session: Session, kind: JobKind, key: str) -> Job | None:
     return session.scalar(
         select(Job)
-        .where(Job.kind == kind, Job.key == key, Job.state != "failed")
+        .where(Job.kind == kind, Job.key == key, Job.state != JobState.FAILED)
         .execution_options(populate_existing=True)
     )
 
@@ -85,18 +83,18 @@ class Claim:
     """A job claimed by one worker: what to run, and the token its every write names."""
 
     job_id: str
-    kind: str
+    kind: JobKind
     params: dict[str, Any]
     token: str
 
 
 def claim_next(
-    session: Session, worker: str, lease_s: float, kinds: Collection[str] | None = None
+    session: Session, worker: str, lease_s: float, kinds: Collection[JobKind] | None = None
 ) -> Claim | None:
     """Move the oldest queued job (of ``kinds``, default any) to running for ``worker``, leased
     for ``lease_s``; None if there is none. The conditional UPDATE is the claim: of two
     workers racing, one matches."""
-    queued = select(Job.id).where(Job.state == "queued")
+    queued = select(Job.id).where(Job.state == JobState.QUEUED)
     if kinds is not None:
         queued = queued.where(Job.kind.in_(list(kinds)))
     candidate = session.scalar(queued.order_by(Job.created_at).limit(1))
@@ -106,9 +104,9 @@ def claim_next(
     claimed = _changed(
         session,
         update(Job)
-        .where(Job.id == candidate, Job.state == "queued")
+        .where(Job.id == candidate, Job.state == JobState.QUEUED)
         .values(
-            state="running",
+            state=JobState.RUNNING,
             worker=worker,
             claim_token=token,
             lease_expires_at=now + timedelta(seconds=lease_s),
@@ -130,7 +128,7 @@ def _changed(session: Session, statement: Executable) -> int:
 
 def _held(job_id: str, token: str) -> Any:
     """The rows a claim may still write: its job, running, under its token."""
-    return (Job.id == job_id) & (Job.state == "running") & (Job.claim_token == token)
+    return (Job.id == job_id) & (Job.state == JobState.RUNNING) & (Job.claim_token == token)
 
 
 def renew(session: Session, job_id: str, token: str, lease_s: float) -> bool:
@@ -167,7 +165,7 @@ def finish(
         update(Job)
         .where(_held(job_id, token))
         .values(
-            state="failed" if error else "succeeded",
+            state=JobState.FAILED if error else JobState.SUCCEEDED,
             progress=1.0 if error is None else Job.progress,
             result=result,
             error=error[:2000] if error else None,
@@ -189,7 +187,7 @@ def expire_lapsed(session: Session, now: datetime | None = None) -> list[str]:
     now = now or _now(session)
     lapsed = session.execute(
         select(Job.id, Job.worker, Job.claim_token, Job.lease_expires_at).where(
-            Job.state == "running",
+            Job.state == JobState.RUNNING,
             or_(Job.lease_expires_at.is_(None), Job.lease_expires_at < now),
         )
     ).all()
@@ -209,9 +207,9 @@ def expire_lapsed(session: Session, now: datetime | None = None) -> list[str]:
         done = _changed(
             session,
             update(Job)
-            .where(Job.id == job_id, Job.state == "running", token_matches, same_claim)
+            .where(Job.id == job_id, Job.state == JobState.RUNNING, token_matches, same_claim)
             .values(
-                state="failed",
+                state=JobState.FAILED,
                 error=func.coalesce(Job.error, reason),
                 lease_expires_at=None,
                 updated_at=now,
@@ -232,7 +230,10 @@ def require_job(session: Session, job_id: str) -> Job:
 def list_jobs(
     session: Session, state: str | None = None, kind: str | None = None, limit: int = 100
 ) -> list[Job]:
-    """The newest jobs first, optionally of one state and kind."""
+    """The newest jobs first, optionally of one state and kind. A kind this code does not
+    know has no jobs (the HTTP filter is free text; the column refuses what it does not know)."""
+    if kind and kind not in {k.value for k in JobKind}:
+        return []
     query = select(Job).order_by(Job.created_at.desc()).limit(limit)
     if state:
         query = query.where(Job.state == state)
@@ -253,12 +254,12 @@ def cancel(session: Session, job: Job, by: str) -> Job:
     queued = _changed(
         session,
         update(Job)
-        .where(Job.id == job.id, Job.state == "queued")
-        .values(state="failed", error=reason, updated_at=now),
+        .where(Job.id == job.id, Job.state == JobState.QUEUED)
+        .values(state=JobState.FAILED, error=reason, updated_at=now),
     )
     if queued != 1:  # not (or no longer) queued
         session.refresh(job)
-        if job.state != "running":
+        if job.state != JobState.RUNNING:
             raise NotCancellableError(f"job {job.id} has already {job.state}")
         if job.kind not in STOPPABLE:
             raise NotCancellableError(
@@ -267,7 +268,7 @@ def cancel(session: Session, job: Job, by: str) -> Job:
             )
         session.execute(
             update(Job)
-            .where(Job.id == job.id, Job.state == "running", Job.error.is_(None))
+            .where(Job.id == job.id, Job.state == JobState.RUNNING, Job.error.is_(None))
             .values(error=reason, updated_at=now)
         )
     session.flush()
@@ -277,4 +278,4 @@ def cancel(session: Session, job: Job, by: str) -> Job:
 
 def cancel_requested(session: Session, job_id: str) -> str | None:
     """The cancel reason recorded on a running job, if someone cancelled it."""
-    return session.scalar(select(Job.error).where(Job.id == job_id, Job.state == "running"))
+    return session.scalar(select(Job.error).where(Job.id == job_id, Job.state == JobState.RUNNING))

@@ -7,6 +7,7 @@ first one made instead of queueing it twice.
 
 from __future__ import annotations
 
+import enum
 import hashlib
 from dataclasses import asdict, dataclass, field
 from typing import TYPE_CHECKING, Any, ClassVar
@@ -15,6 +16,19 @@ from dataset.versions import BuildRequest
 
 if TYPE_CHECKING:  # torch loads in the worker's training process, not at import
     from trainer.train import TrainConfig
+
+
+class JobKind(enum.StrEnum):
+    """What a job does; each kind has one request type below (``REQUESTS``) and one handler
+    (``api.jobs.dispatch``). The values are what the jobs table and the API hold."""
+
+    INGEST = "ingest"
+    DATASET_BUILD = "dataset_build"
+    TRAIN = "train"
+    RETRAIN = "retrain"
+    CALIBRATE = "calibrate"
+    SCORE = "score"
+
 
 # The recipe fields a training request may set; the rest of TrainConfig keeps its defaults.
 RECIPE = ("arch", "loss", "target", "epochs", "seed", "head", "batch_size", "inputs")
@@ -41,7 +55,7 @@ def _recipe(recipe: dict[str, Any]) -> TrainConfig:
 class IngestJob:
     """An uploaded log, already stored and checked, to be ingested."""
 
-    kind: ClassVar[str] = "ingest"
+    kind: ClassVar[JobKind] = JobKind.INGEST
     path: str
     digest: str
     robot: str = "panda"
@@ -69,7 +83,7 @@ class BuildJob:
     it runs; the state at submit time only keys the job, so asking again before anything
     changed finds the same job."""
 
-    kind: ClassVar[str] = "dataset_build"
+    kind: ClassVar[JobKind] = JobKind.DATASET_BUILD
     request: BuildRequest
     # What the build reads: the same request on the same state is the same version.
     windows_version: int | None = None
@@ -96,7 +110,7 @@ class BuildJob:
 class TrainJob:
     """One recipe trained on one dataset version, scored, registered, maybe promoted."""
 
-    kind: ClassVar[str] = "train"
+    kind: ClassVar[JobKind] = JobKind.TRAIN
     dataset: str
     version: int
     recipe: dict[str, Any] = field(default_factory=dict)
@@ -119,7 +133,7 @@ class TrainJob:
 class RetrainJob:
     """The retrain policy's job: build the next version of its dataset, then train on it."""
 
-    kind: ClassVar[str] = "retrain"
+    kind: ClassVar[JobKind] = JobKind.RETRAIN
     dataset: str
     label_revision: int
     recipe: dict[str, Any] = field(default_factory=dict)
@@ -146,7 +160,7 @@ class RetrainJob:
 class CalibrateJob:
     """A registered version calibrated for a new robot on a contact-free stretch of its run."""
 
-    kind: ClassVar[str] = "calibrate"
+    kind: ClassVar[JobKind] = JobKind.CALIBRATE
     model: str
     version: int
     run_id: str
@@ -172,7 +186,7 @@ class ScoreJob:
     runs that succeeded (``attempt``): two workers that find the same runs unscored make one
     job, and runs whose cached predictions were since removed can be scored again."""
 
-    kind: ClassVar[str] = "score"
+    kind: ClassVar[JobKind] = JobKind.SCORE
     model: str
     version: int
     run_ids: tuple[str, ...]
@@ -198,11 +212,13 @@ class ScoreJob:
 
 
 JobRequest = IngestJob | BuildJob | TrainJob | RetrainJob | CalibrateJob | ScoreJob
-REQUESTS: dict[str, type[JobRequest]] = {
+REQUESTS: dict[JobKind, type[JobRequest]] = {
     cls.kind: cls for cls in (IngestJob, BuildJob, TrainJob, RetrainJob, CalibrateJob, ScoreJob)
 }
+if missing := set(JobKind) - set(REQUESTS):  # a new kind names its request type here
+    raise RuntimeError(f"job kinds without a request type: {', '.join(sorted(missing))}")
 
 
-def job_request(kind: str, params: dict[str, Any]) -> JobRequest:
+def job_request(kind: JobKind, params: dict[str, Any]) -> JobRequest:
     """A stored job's request, typed again."""
     return REQUESTS[kind].from_params(params)

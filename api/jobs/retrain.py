@@ -28,7 +28,7 @@ from trainer.vocabulary import DEFAULT_INPUTS
 
 from ..services.workspace import Workspace
 from . import queue
-from .models import Job, RetrainEvent, RetrainPolicy
+from .models import LIVE_STATES, Job, JobState, RetrainEvent, RetrainPolicy
 from .requests import RetrainJob
 
 DEFAULT_POLICY: dict[str, Any] = {
@@ -85,7 +85,7 @@ def _baseline_revision(ws: Workspace, session: Session, target: str) -> int:
     last = session.scalar(select(RetrainEvent).order_by(RetrainEvent.id.desc()).limit(1))
     if last is not None:
         job = session.get(Job, last.job_id)
-        if job is not None and job.state == "succeeded":
+        if job is not None and job.state == JobState.SUCCEEDED:
             revisions.append(last.label_revision)
     from trainer.registry import ModelRef, model_name
 
@@ -123,7 +123,7 @@ def _backoffs(events: list[tuple[RetrainEvent, Job | None]]) -> dict[int, dict[s
     out: dict[int, dict[str, Any]] = {}
     streak: dict[int, int] = {}
     for event, job in events:
-        if job is None or job.state != "failed":
+        if job is None or job.state != JobState.FAILED:
             streak[event.label_revision] = 0
             continue
         n = streak[event.label_revision] = streak.get(event.label_revision, 0) + 1
@@ -142,7 +142,7 @@ def _backoffs(events: list[tuple[RetrainEvent, Job | None]]) -> dict[int, dict[s
 def _retrain_pending(session: Session) -> bool:
     return (
         session.scalar(
-            select(Job.id).where(Job.kind == "retrain", Job.state.in_(("queued", "running")))
+            select(Job.id).where(Job.kind == RetrainJob.kind, Job.state.in_(LIVE_STATES))
         )
         is not None
     )

@@ -24,13 +24,13 @@ from . import queue
 from .dispatch import Dispatch
 from .finish_upload import sweep_every_s, sweep_uploads
 from .lease import JobStoppedError, Lease, finish
-from .requests import RetrainJob, job_request
+from .requests import JobKind, RetrainJob, job_request
 from .scoring import SCORE_KINDS, ScoreSweep
 
 log = logging.getLogger("contactlab.worker")
 RETRAIN_KINDS = (RetrainJob.kind,)
 BACKGROUND_KINDS = RETRAIN_KINDS + SCORE_KINDS  # what the worker starts by itself
-REQUEST_KINDS = tuple(k for k in queue.KINDS if k not in BACKGROUND_KINDS)  # what users ask for
+REQUEST_KINDS = tuple(k for k in JobKind if k not in BACKGROUND_KINDS)  # what users ask for
 
 
 class Scheduler:
@@ -70,7 +70,7 @@ class Scheduler:
         for thread in self._threads:
             thread.join(timeout=30)
 
-    def _loop(self, kinds: tuple[str, ...]) -> None:
+    def _loop(self, kinds: tuple[JobKind, ...]) -> None:
         while not self._stop.is_set():
             if kinds is REQUEST_KINDS:  # the retrain policy: looked after by one lane
                 self._check_retrain()
@@ -124,7 +124,7 @@ class Scheduler:
         self._last_upload_sweep = time.monotonic()
         sweep_uploads(self.ws)
 
-    def run_one(self, kinds: tuple[str, ...] | None = None) -> bool:
+    def run_one(self, kinds: tuple[JobKind, ...] | None = None) -> bool:
         """Run the next queued job (of ``kinds``, default any), if any, under a lease renewed
         while it runs; True if one ran. Its outcome is recorded only if the claim still holds."""
         with self.ws.session() as session:

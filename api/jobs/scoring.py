@@ -31,16 +31,17 @@ from ..services.predictions import score_once, scored_runs
 from ..services.training import registry_for
 from ..services.workspace import Workspace
 from . import queue
-from .models import Job
+from .models import LIVE_STATES, Job, JobState
 from .requests import ScoreJob
 
 log = logging.getLogger("contactlab.worker")
 CHECK_EVERY_S = 5.0  # how often the scoring lane looks for unscored runs
 SCORE_KINDS = (ScoreJob.kind,)  # what the worker's scoring lane runs
-LIVE = ("queued", "running")
 
 
-def _score_jobs(session: Session, model: str, version: int, states: Sequence[str]) -> list[Job]:
+def _score_jobs(
+    session: Session, model: str, version: int, states: Sequence[JobState]
+) -> list[Job]:
     prefix = f"score:{model}@{version}:"
     return list(
         session.scalars(
@@ -56,7 +57,7 @@ def _score_jobs(session: Session, model: str, version: int, states: Sequence[str
 def pending(session: Session, model: str, version: int) -> dict[str, Job]:
     """The runs a queued or running score job of this version holds, with the job."""
     held: dict[str, Job] = {}
-    for job in _score_jobs(session, model, version, LIVE):
+    for job in _score_jobs(session, model, version, LIVE_STATES):
         for run_id in job.params["run_ids"]:
             held.setdefault(run_id, job)
     return held
@@ -72,7 +73,7 @@ def enqueue(session: Session, model: str, version: int, run_ids: Iterable[str]) 
         .select_from(Job)
         .where(
             Job.kind == ScoreJob.kind,
-            Job.state == "succeeded",
+            Job.state == JobState.SUCCEEDED,
             Job.key.startswith(prefix, autoescape=True),
         )
     )

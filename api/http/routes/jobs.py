@@ -5,7 +5,7 @@ from fastapi import APIRouter, Query
 from ...jobs import queue
 from ...jobs.models import Job
 from ..deps import Admin, ReaderDep, SessionDep, Viewer
-from ..schemas import JobPublic, JobState, PathName, errors
+from ..schemas import JobPublic, JobStateName, PathName, errors
 
 router = APIRouter(prefix="/jobs", tags=["jobs"])
 
@@ -14,7 +14,7 @@ router = APIRouter(prefix="/jobs", tags=["jobs"])
 def list_jobs(
     session: ReaderDep,
     _: Viewer,
-    state: JobState | None = None,
+    state: JobStateName | None = None,
     kind: str | None = Query(None, max_length=32),
     limit: int = Query(100, ge=1, le=1000),
 ) -> list[Job]:
