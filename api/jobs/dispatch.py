@@ -13,7 +13,7 @@ import time
 from collections.abc import Callable
 from contextlib import nullcontext
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any, TypedDict
 
 from dataset.versions import BuildRequest
 from ingest import RunIngest
@@ -33,11 +33,19 @@ from .requests import (
     ScoreJob,
     TrainJob,
 )
-from .scoring import ScoreSweep, score_runs
+from .scoring import ScoreResult, ScoreSweep, score_runs
 from .supervisor import train_isolated
 
+if TYPE_CHECKING:
+    from trainer.train import TrainConfig
+
 PROGRESS_EVERY_S = 0.5
-Handler = Callable[[str, Any], dict[str, Any]]  # (job id, its request) -> its result
+Handler = Callable[[str, Any], queue.JobResult]  # (job id, its request) -> its result
+
+
+class IngestResult(TypedDict):
+    run_ids: list[str]
+    runs: list[dict[str, object]]  # each run's summary, and whether this ingest created it
 
 
 class Dispatch:
@@ -127,7 +135,7 @@ class Dispatch:
 
         return update
 
-    def _ingest(self, job_id: str, job: IngestJob) -> dict[str, Any]:
+    def _ingest(self, job_id: str, job: IngestJob) -> IngestResult:
         if job.log_uri and job.log_entry and not Path(job.log_entry).exists():
             from dataset.storage import fetch_from_store
 
@@ -147,30 +155,30 @@ class Dispatch:
             "runs": [run_summary(o.run) | {"created": o.created} for o in outcomes],
         }
 
-    def _score(self, job_id: str, job: ScoreJob) -> dict[str, Any]:
+    def _score(self, job_id: str, job: ScoreJob) -> ScoreResult:
         """Score in the lane's thread: reading windows and the forward pass release the GIL."""
         check = lambda: self._stop_if_cancelled(job_id)  # noqa: E731
         return score_runs(self.ws, job, self._fraction_progress(job_id), check)
 
-    def _train(self, job_id: str, job: TrainJob) -> dict[str, Any]:
+    def _train(self, job_id: str, job: TrainJob) -> queue.JobResult:
         return self._train_isolated(job_id, job.dataset, job.version, job.config())
 
-    def _calibrate(self, job_id: str, job: CalibrateJob) -> dict[str, Any]:
+    def _calibrate(self, job_id: str, job: CalibrateJob) -> queue.JobResult:
         """Fit and register in the worker's thread: one run's stretch, seconds of work."""
         self._require_lease()  # its registration comes within seconds of this
         return calibrate_model(self.ws, job.model, job.version, job.run_id, job.start_s, job.end_s)
 
-    def _retrain(self, job_id: str, job: RetrainJob) -> dict[str, Any]:
+    def _retrain(self, job_id: str, job: RetrainJob) -> queue.JobResult:
         """Build the next version of the policy's dataset, train, register, maybe promote."""
         config = job.config()
         manifest, created = build_dataset(self.ws, BuildRequest(job.dataset))
         self._set_progress(job_id, 0.1)
         result = self._train_isolated(job_id, job.dataset, manifest["version"], config, start=0.1)
-        return result | {"dataset_created": created, "promoted": result["champion"]}
+        return {**result, "dataset_created": created, "promoted": result["champion"]}
 
     def _train_isolated(
-        self, job_id: str, dataset: str, version: int, config: Any, start: float = 0.0
-    ) -> dict[str, Any]:
+        self, job_id: str, dataset: str, version: int, config: TrainConfig, start: float = 0.0
+    ) -> queue.JobResult:
         """Train in a child process (``api.jobs.supervisor``) under this lane's lease."""
         return train_isolated(
             self.ws,
@@ -184,6 +192,6 @@ class Dispatch:
             poll_s=self.poll_s,
         )
 
-    def _dataset_build(self, job_id: str, job: BuildJob) -> dict[str, Any]:
+    def _dataset_build(self, job_id: str, job: BuildJob) -> queue.JobResult:
         manifest, created = build_dataset(self.ws, job.request)
         return manifest_summary(manifest) | {"created": created}

@@ -20,7 +20,6 @@ import traceback
 from collections.abc import Iterator
 from contextlib import contextmanager
 from types import TracebackType
-from typing import Any
 
 from sqlalchemy.exc import DBAPIError
 
@@ -115,7 +114,7 @@ class Lease:
 
 
 def finish(
-    ws: Workspace, claim: queue.Claim, outcome: dict[str, Any], stop: threading.Event
+    ws: Workspace, claim: queue.Claim, outcome: queue.Outcome, stop: threading.Event
 ) -> bool:
     """Write the claim's outcome (``queue.finish``); True if it was recorded. A database that
     does not answer is retried every heartbeat for at most a lease: past that, the sweep of
@@ -125,7 +124,9 @@ def finish(
     while True:
         try:
             with ws.session() as session:
-                return queue.finish(session, claim.job_id, claim.token, **outcome)
+                return queue.finish(
+                    session, claim.job_id, claim.token, result=outcome.result, error=outcome.error
+                )
         except Exception:
             if stop.is_set() or time.monotonic() >= give_up:
                 raise

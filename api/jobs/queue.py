@@ -8,7 +8,7 @@ token, so a worker whose claim was taken from it cannot overwrite what was decid
 from __future__ import annotations
 
 import uuid
-from collections.abc import Collection
+from collections.abc import Collection, Mapping
 from dataclasses import dataclass
 from datetime import UTC, datetime, timedelta
 from typing import Any, cast
@@ -20,7 +20,7 @@ from sqlalchemy.orm import Session
 
 from ..services.errors import NotCancellableError, UnknownJobError
 from .models import Job, JobState
-from .requests import JobKind, JobRequest
+from .requests import JobKind, JobRequest, Params, StoredParams
 
 # The predicate of the unique index uq_jobs_live_key.
 LIVE = text(f"state != '{JobState.FAILED}'")
@@ -31,7 +31,7 @@ INTERRUPTED = "interrupted: the server stopped while the job ran"
 STOPPABLE = (JobKind.TRAIN, JobKind.RETRAIN, JobKind.SCORE)
 
 
-def submit(session: Session, kind: JobKind, key: str, params: dict[str, Any]) -> Job:
+def submit(session: Session, kind: JobKind, key: str, params: Params) -> Job:
     """The job for this work: an existing queued, running or succeeded one, else a new one.
 
     Identical submits racing each other get one job: a unique index on (kind, key) over the
@@ -78,13 +78,25 @@ def enqueue(session: Session, request: JobRequest) -> Job:
     return submit(session, request.kind, request.key(), request.params())
 
 
+# A job's result: the JSON object its handler made (``api.jobs.dispatch``).
+JobResult = Mapping[str, object]
+
+
+@dataclass(frozen=True)
+class Outcome:
+    """How a claimed job ended: its result, or the error that stopped it."""
+
+    result: JobResult | None = None
+    error: str | None = None
+
+
 @dataclass(frozen=True)
 class Claim:
     """A job claimed by one worker: what to run, and the token its every write names."""
 
     job_id: str
     kind: JobKind
-    params: dict[str, Any]
+    params: StoredParams
     token: str
 
 
@@ -156,7 +168,7 @@ def finish(
     job_id: str,
     token: str,
     *,
-    result: dict[str, Any] | None = None,
+    result: JobResult | None = None,
     error: str | None = None,
 ) -> bool:
     """Record a claim's outcome; False (and nothing written) if the claim was lost meanwhile."""

@@ -9,8 +9,9 @@ from __future__ import annotations
 
 import enum
 import hashlib
+from collections.abc import Mapping
 from dataclasses import asdict, dataclass, field
-from typing import TYPE_CHECKING, Any, ClassVar
+from typing import TYPE_CHECKING, Any, ClassVar, TypedDict, cast
 
 from dataset.versions import BuildRequest
 
@@ -30,17 +31,36 @@ class JobKind(enum.StrEnum):
     SCORE = "score"
 
 
-# The recipe fields a training request may set; the rest of TrainConfig keeps its defaults.
-RECIPE = ("arch", "loss", "target", "epochs", "seed", "head", "batch_size", "inputs")
+# What a job stores as its params (JSON out) and reads back from them (JSON in, unchecked).
+Params = dict[str, object]
+StoredParams = Mapping[str, Any]
 
 
-def _stored_recipe(params: dict[str, Any]) -> dict[str, Any]:
+class RecipeChoice(TypedDict, total=False):
+    """The recipe fields a training request may set; the rest of TrainConfig keeps its
+    defaults. (Names as ``trainer.records.Recipe`` spells them.)"""
+
+    arch: str
+    loss: str
+    target: str
+    epochs: int
+    seed: int
+    head: str
+    batch_size: int
+    inputs: str
+
+
+RECIPE = tuple(RecipeChoice.__annotations__)
+
+
+def _stored_recipe(params: StoredParams) -> RecipeChoice:
     """A stored job's recipe; jobs queued before recipes were nested kept it flat."""
     recipe = params.get("recipe")
-    return dict(recipe) if recipe is not None else {k: params[k] for k in RECIPE if k in params}
+    fields = dict(recipe) if recipe is not None else {k: params[k] for k in RECIPE if k in params}
+    return cast(RecipeChoice, fields)  # checked when the job runs (``_recipe``)
 
 
-def _recipe(recipe: dict[str, Any]) -> TrainConfig:
+def _recipe(recipe: RecipeChoice) -> TrainConfig:
     from trainer.errors import TrainerError
     from trainer.train import TrainConfig
 
@@ -69,11 +89,11 @@ class IngestJob:
         label = f":{self.contact_label}" if self.contact_label else ""  # old keys unchanged
         return f"{self.digest}:{self.robot}:{self.topic}{label}"
 
-    def params(self) -> dict[str, Any]:
+    def params(self) -> Params:
         return asdict(self)
 
     @classmethod
-    def from_params(cls, params: dict[str, Any]) -> IngestJob:
+    def from_params(cls, params: StoredParams) -> IngestJob:
         return cls(**params)
 
 
@@ -93,14 +113,14 @@ class BuildJob:
         state = (self.windows_version, self.label_revision)
         return f"{self.request.name}:{sorted(self.request.params().items())!r}:{state!r}"
 
-    def params(self) -> dict[str, Any]:
+    def params(self) -> Params:
         return self.request.params() | {
             "windows_version": self.windows_version,
             "label_revision": self.label_revision,
         }
 
     @classmethod
-    def from_params(cls, params: dict[str, Any]) -> BuildJob:
+    def from_params(cls, params: StoredParams) -> BuildJob:
         fields = dict(params)
         state = fields.pop("windows_version", None), fields.pop("label_revision", 0)
         return cls(BuildRequest.from_params(fields), *state)
@@ -113,7 +133,7 @@ class TrainJob:
     kind: ClassVar[JobKind] = JobKind.TRAIN
     dataset: str
     version: int
-    recipe: dict[str, Any] = field(default_factory=dict)
+    recipe: RecipeChoice = field(default_factory=lambda: RecipeChoice())
 
     def config(self) -> TrainConfig:
         return _recipe(self.recipe)
@@ -121,11 +141,11 @@ class TrainJob:
     def key(self) -> str:
         return f"train:{self.dataset}@{self.version}:{sorted(self.recipe.items())!r}"
 
-    def params(self) -> dict[str, Any]:
-        return {"dataset": self.dataset, "version": self.version, "recipe": dict(self.recipe)}
+    def params(self) -> Params:
+        return {"dataset": self.dataset, "version": self.version, "recipe": {**self.recipe}}
 
     @classmethod
-    def from_params(cls, params: dict[str, Any]) -> TrainJob:
+    def from_params(cls, params: StoredParams) -> TrainJob:
         return cls(params["dataset"], params["version"], _stored_recipe(params))
 
 
@@ -136,7 +156,7 @@ class RetrainJob:
     kind: ClassVar[JobKind] = JobKind.RETRAIN
     dataset: str
     label_revision: int
-    recipe: dict[str, Any] = field(default_factory=dict)
+    recipe: RecipeChoice = field(default_factory=lambda: RecipeChoice())
 
     def config(self) -> TrainConfig:
         return _recipe(self.recipe)
@@ -144,15 +164,15 @@ class RetrainJob:
     def key(self) -> str:
         return f"retrain:{self.label_revision}"
 
-    def params(self) -> dict[str, Any]:
+    def params(self) -> Params:
         return {
             "dataset": self.dataset,
             "label_revision": self.label_revision,
-            "recipe": dict(self.recipe),
+            "recipe": {**self.recipe},
         }
 
     @classmethod
-    def from_params(cls, params: dict[str, Any]) -> RetrainJob:
+    def from_params(cls, params: StoredParams) -> RetrainJob:
         return cls(params["dataset"], params["label_revision"], _stored_recipe(params))
 
 
@@ -170,11 +190,11 @@ class CalibrateJob:
     def key(self) -> str:
         return f"calibrate:{self.model}@{self.version}:{self.run_id}:{self.start_s}-{self.end_s}"
 
-    def params(self) -> dict[str, Any]:
+    def params(self) -> Params:
         return asdict(self)
 
     @classmethod
-    def from_params(cls, params: dict[str, Any]) -> CalibrateJob:
+    def from_params(cls, params: StoredParams) -> CalibrateJob:
         return cls(**params)
 
 
@@ -201,14 +221,12 @@ class ScoreJob:
         digest = hashlib.sha256("\n".join(sorted(run_ids)).encode()).hexdigest()[:32]
         return f"score:{model}@{version}:{digest}:"
 
-    def params(self) -> dict[str, Any]:
+    def params(self) -> Params:
         return asdict(self) | {"run_ids": list(self.run_ids)}
 
     @classmethod
-    def from_params(cls, params: dict[str, Any]) -> ScoreJob:
-        fields: dict[str, Any] = dict(params)
-        fields["run_ids"] = tuple(fields["run_ids"])  # stored as a JSON list
-        return cls(**fields)
+    def from_params(cls, params: StoredParams) -> ScoreJob:
+        return cls(**{**params, "run_ids": tuple(params["run_ids"])})  # stored as a JSON list
 
 
 JobRequest = IngestJob | BuildJob | TrainJob | RetrainJob | CalibrateJob | ScoreJob
@@ -219,6 +237,6 @@ if missing := set(JobKind) - set(REQUESTS):  # a new kind names its request type
     raise RuntimeError(f"job kinds without a request type: {', '.join(sorted(missing))}")
 
 
-def job_request(kind: JobKind, params: dict[str, Any]) -> JobRequest:
+def job_request(kind: JobKind, params: StoredParams) -> JobRequest:
     """A stored job's request, typed again."""
     return REQUESTS[kind].from_params(params)

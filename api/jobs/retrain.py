@@ -14,9 +14,10 @@ revision, start afresh. The history says when the next try may come.
 
 from __future__ import annotations
 
-from collections.abc import Iterable
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass
 from datetime import UTC, datetime, timedelta
-from typing import Any
+from typing import Any, TypedDict, cast
 
 from sqlalchemy import select
 from sqlalchemy.orm import Session
@@ -29,9 +30,26 @@ from trainer.vocabulary import DEFAULT_INPUTS
 from ..services.workspace import Workspace
 from . import queue
 from .models import LIVE_STATES, Job, JobState, RetrainEvent, RetrainPolicy
-from .requests import RetrainJob
+from .requests import RecipeChoice, RetrainJob
 
-DEFAULT_POLICY: dict[str, Any] = {
+
+class Policy(TypedDict):
+    """When to retrain, and what recipe (``RetrainPolicyPublic`` over HTTP)."""
+
+    enabled: bool
+    min_new_windows: int
+    debounce_minutes: float
+    check_every_s: float
+    dataset: str  # "auto": the policy's own dataset
+    arch: str
+    loss: str
+    target: str
+    epochs: int
+    batch_size: int
+    inputs: str
+
+
+DEFAULT_POLICY: Policy = {
     "enabled": True,
     "min_new_windows": 200,
     "debounce_minutes": 10.0,
@@ -44,26 +62,26 @@ DEFAULT_POLICY: dict[str, Any] = {
     "batch_size": 64,
     "inputs": DEFAULT_INPUTS,
 }
-RETRAIN_RECIPE = ("arch", "loss", "target", "epochs", "batch_size", "inputs")  # the policy's
 BACKOFF_S = 60.0
 BACKOFF_MAX_S = 6 * 3600.0
 
 
-def get_policy(session: Session, enabled_by_default: bool = True) -> dict[str, Any]:
+def get_policy(session: Session, enabled_by_default: bool = True) -> Policy:
     """The stored policy over the defaults (``CONTACTLAB_RETRAIN_ENABLED`` sets ``enabled``)."""
     row = session.get(RetrainPolicy, 1)
-    return DEFAULT_POLICY | {"enabled": enabled_by_default} | (row.policy if row else {})
+    stored = row.policy if row else {}  # checked on the way in (``RetrainPolicyUpdate``)
+    return cast(Policy, {**DEFAULT_POLICY, "enabled": enabled_by_default, **stored})
 
 
 def set_policy(
-    session: Session, changes: dict[str, Any], enabled_by_default: bool = True
-) -> dict[str, Any]:
-    policy = get_policy(session, enabled_by_default) | changes
+    session: Session, changes: Mapping[str, Any], enabled_by_default: bool = True
+) -> Policy:
+    policy = cast(Policy, {**get_policy(session, enabled_by_default), **changes})
     row = session.get(RetrainPolicy, 1)
     if row is None:
-        session.add(RetrainPolicy(id=1, policy=policy))
+        session.add(RetrainPolicy(id=1, policy={**policy}))
     else:
-        row.policy = policy
+        row.policy = {**policy}
         row.updated_at = datetime.now(UTC)
     session.flush()
     return policy
@@ -117,10 +135,18 @@ def _events(session: Session) -> list[tuple[RetrainEvent, Job | None]]:
     return [(event, job) for event, job in rows]
 
 
-def _backoffs(events: list[tuple[RetrainEvent, Job | None]]) -> dict[int, dict[str, Any]]:
-    """Per event id of a failed retrain: its place in its revision's run of failures and the
-    earliest time the next retry on that revision may start."""
-    out: dict[int, dict[str, Any]] = {}
+@dataclass(frozen=True)
+class Backoff:
+    """A failed retrain's place in its revision's run of failures, and what follows from it."""
+
+    failures: int
+    retry_after: datetime  # the earliest the next retry on that revision may start
+    backoff: str  # the same, in words
+
+
+def _backoffs(events: list[tuple[RetrainEvent, Job | None]]) -> dict[int, Backoff]:
+    """Per event id of a failed retrain: its backoff."""
+    out: dict[int, Backoff] = {}
     streak: dict[int, int] = {}
     for event, job in events:
         if job is None or job.state != JobState.FAILED:
@@ -128,14 +154,14 @@ def _backoffs(events: list[tuple[RetrainEvent, Job | None]]) -> dict[int, dict[s
             continue
         n = streak[event.label_revision] = streak.get(event.label_revision, 0) + 1
         wait = min(BACKOFF_S * 2 ** (n - 1), BACKOFF_MAX_S)
-        out[event.id] = {
-            "failures": n,
-            "retry_after": _aware(job.updated_at) + timedelta(seconds=wait),
-            "backoff": (
+        out[event.id] = Backoff(
+            failures=n,
+            retry_after=_aware(job.updated_at) + timedelta(seconds=wait),
+            backoff=(
                 f"failure {n} in a row on label revision {event.label_revision}: "
                 f"the next retry on it waits {wait:.0f} s"
             ),
-        }
+        )
     return out
 
 
@@ -167,7 +193,7 @@ def evaluate_trigger(ws: Workspace, now: datetime | None = None) -> RetrainEvent
         revision = latest_revision(session)
         if last is not None and last.label_revision == revision:
             backoff = _backoffs(_events(session)).get(last.id)
-            if backoff is not None and now < backoff["retry_after"]:
+            if backoff is not None and now < backoff.retry_after:
                 return None
         baseline = _baseline_revision(ws, session, policy["target"])
         new = labelled_windows(current_labels(session, at_revision=revision)) - (
@@ -175,7 +201,14 @@ def evaluate_trigger(ws: Workspace, now: datetime | None = None) -> RetrainEvent
         )
     if new < policy["min_new_windows"]:
         return None
-    recipe = {k: policy[k] for k in RETRAIN_RECIPE}
+    recipe: RecipeChoice = {  # the policy's recipe fields
+        "arch": policy["arch"],
+        "loss": policy["loss"],
+        "target": policy["target"],
+        "epochs": policy["epochs"],
+        "batch_size": policy["batch_size"],
+        "inputs": policy["inputs"],
+    }
     request = RetrainJob(policy["dataset"], revision, recipe)
     with ws.session() as session:
         if _retrain_pending(session):  # another worker decided the same meanwhile
@@ -195,12 +228,29 @@ def evaluate_trigger(ws: Workspace, now: datetime | None = None) -> RetrainEvent
         return event
 
 
-def history(session: Session) -> list[dict[str, Any]]:
-    rows = []
+class RetrainRow(TypedDict):
+    """One retrain in the history (``RetrainEventPublic`` over HTTP)."""
+
+    id: int
+    created_at: datetime
+    reason: str
+    new_windows: int
+    label_revision: int
+    job_id: str
+    state: str  # the job's, or "unknown" once the job is gone
+    error: str | None
+    result: dict[str, Any] | None
+    comparison: object  # the champion gate's verdict, from the result
+    backoff: str | None
+    retry_after: datetime | None
+
+
+def history(session: Session) -> list[RetrainRow]:
+    rows: list[RetrainRow] = []
     events = _events(session)  # once: each row's state and backoff from the same read
     backoffs = _backoffs(events)
     for event, job in events:
-        backoff = backoffs.get(event.id, {})
+        backoff = backoffs.get(event.id)
         result = job.result if job else None
         rows.append(
             {
@@ -214,8 +264,8 @@ def history(session: Session) -> list[dict[str, Any]]:
                 "error": job.error if job else None,
                 "result": result,
                 "comparison": (result or {}).get("comparison"),
-                "backoff": backoff.get("backoff"),
-                "retry_after": backoff.get("retry_after"),
+                "backoff": backoff.backoff if backoff else None,
+                "retry_after": backoff.retry_after if backoff else None,
             }
         )
     return rows

@@ -16,7 +16,6 @@ import time
 import traceback
 import uuid
 from collections.abc import Callable
-from typing import Any
 
 from ..services.errors import job_error, status_for
 from ..services.workspace import Workspace
@@ -132,19 +131,19 @@ class Scheduler:
         if claim is None:
             return False
         log.info("%s claimed job %s (%s)", self.name, claim.job_id, claim.kind)
-        outcome: dict[str, Any]
+        outcome: queue.Outcome
         with Lease(self.ws, claim) as self.dispatch.lease:
             try:
                 handler = self.dispatch.handlers[claim.kind]
                 result = handler(claim.job_id, job_request(claim.kind, claim.params))
             except JobStoppedError as err:
-                outcome = {"error": self.ws.settings.without_paths(str(err))}
+                outcome = queue.Outcome(error=self.ws.settings.without_paths(str(err)))
             except Exception as err:
                 if status_for(err) is None:
                     log.error("job %s failed:\n%s", claim.job_id, traceback.format_exc())
-                outcome = {"error": self.ws.settings.without_paths(job_error(err))}
+                outcome = queue.Outcome(error=self.ws.settings.without_paths(job_error(err)))
             else:
-                outcome = {"result": result}
+                outcome = queue.Outcome(result=result)
         self.dispatch.lease = None
         if not finish(self.ws, claim, outcome, self._stop):
             log.warning("job %s: outcome not recorded, the claim was lost", claim.job_id)

@@ -20,7 +20,7 @@ import logging
 import time
 import traceback
 from collections.abc import Callable, Iterable, Sequence
-from typing import Any
+from typing import NotRequired, TypedDict
 
 from sqlalchemy import func, select
 from sqlalchemy.orm import Session
@@ -156,12 +156,23 @@ class ScoreSweep:
         return jobs
 
 
+class ScoreResult(TypedDict):
+    """A score job's result: of its runs, how many it scored and how many already were."""
+
+    model: str
+    version: int
+    runs: int
+    scored: int
+    already_scored: int
+    superseded_by: NotRequired[int | None]  # the champion that took over half-way
+
+
 def score_runs(
     ws: Workspace,
     job: ScoreJob,
     progress: Callable[[float, str], None],
     check: Callable[[], None],
-) -> dict[str, Any]:
+) -> ScoreResult:
     """A score job's work: each of its runs scored and stored, unless it already is.
 
     ``check`` raises to stop the job (a cancel, the server stopping, a lost lease); it is
@@ -169,12 +180,12 @@ def score_runs(
     registry = registry_for(ws.settings)
     stored = scored_runs(ws.tables, job.model, job.version)
     n, scored, already = len(job.run_ids), 0, 0
-    result: dict[str, Any] = {"model": job.model, "version": job.version, "runs": n}
+    superseded = False
     for i, run_id in enumerate(job.run_ids):
         check()
         champion = registry.champion(job.model)
         if champion != job.version:
-            result["superseded_by"] = champion  # the new champion's own job scores the runs
+            superseded = True  # the new champion's own job scores the runs
             break
         with ws.reader() as session:
             run = get_run(session, run_id)
@@ -188,4 +199,13 @@ def score_runs(
 
         score_once(ws, run, job.model, job.version, step)
         scored += 1
-    return result | {"scored": scored, "already_scored": already}
+    result: ScoreResult = {
+        "model": job.model,
+        "version": job.version,
+        "runs": n,
+        "scored": scored,
+        "already_scored": already,
+    }
+    if superseded:
+        result["superseded_by"] = champion
+    return result

@@ -29,8 +29,12 @@ if TYPE_CHECKING:
     from multiprocessing.connection import Connection
     from pathlib import Path
 
+    from trainer.records import Recipe
+    from trainer.train import TrainConfig
+
     from ..services.settings import Settings
     from ..services.workspace import Workspace
+    from .queue import JobResult
 
 log = logging.getLogger("contactlab.worker")
 PR_SET_PDEATHSIG = 1  # prctl(2)
@@ -62,7 +66,7 @@ def train_child(
     settings: Settings,
     dataset: str,
     version: int,
-    params: dict[str, Any],
+    params: Recipe,
     champion: tuple[int, Path] | None,
 ) -> None:
     """The child process: fit and score one recipe (and the champion), send the result."""
@@ -90,13 +94,13 @@ def train_isolated(
     job_id: str,
     dataset: str,
     version: int,
-    config: Any,
+    config: TrainConfig,
     *,
     update: Callable[[float, str], None],
     check: Callable[[], None],
     require_lease: Callable[[], None],
     poll_s: float,
-) -> dict[str, Any]:
+) -> JobResult:
     """Fit and score in a child process, then register here; JobStoppedError if the child died
     or the job was cancelled (the child is killed: at most one epoch's work is lost). ``update``
     relays the child's progress, ``check`` raises once the job is cancelled, every ``poll_s``,

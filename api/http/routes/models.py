@@ -5,7 +5,7 @@ Thin: each route hands the app's registry (``RegistryDep``, opened on first use)
 
 from __future__ import annotations
 
-from typing import Annotated, Any, Literal
+from typing import Annotated, Any, Literal, cast
 
 from fastapi import APIRouter, Query, Request
 from fastapi.responses import FileResponse, JSONResponse
@@ -15,7 +15,7 @@ from dataset.versions import get_manifest
 from labeling import require_run
 
 from ...jobs import queue
-from ...jobs.requests import RECIPE, CalibrateJob, TrainJob
+from ...jobs.requests import RECIPE, CalibrateJob, RecipeChoice, TrainJob
 from ...jobs.scoring import request_scoring
 from ...services import models
 from ...services.predictions import ready_predictions
@@ -48,7 +48,8 @@ def create_training_job(
     The same recipe on the same dataset version is the same job: a retry gets its id.
     """
     manifest = get_manifest(ws.tables, body.dataset, body.version)
-    job = TrainJob(body.dataset, manifest["version"], body.model_dump(include=set(RECIPE)))
+    recipe = cast(RecipeChoice, body.model_dump(include=set(RECIPE)))  # the schema checked it
+    job = TrainJob(body.dataset, manifest["version"], recipe)
     job.config()  # refused now, not when the worker gets to it
     return JobAccepted(job_id=queue.enqueue(session, job).id)
 
