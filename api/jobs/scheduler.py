@@ -16,7 +16,6 @@ import time
 import traceback
 import uuid
 from collections.abc import Callable
-from typing import Any
 
 from ..services.errors import job_error, status_for
 from ..services.workspace import Workspace
@@ -24,13 +23,13 @@ from . import queue
 from .dispatch import Dispatch
 from .finish_upload import sweep_every_s, sweep_uploads
 from .lease import JobStoppedError, Lease, finish
-from .requests import RetrainJob, job_request
+from .requests import JobKind, RetrainJob, job_request
 from .scoring import SCORE_KINDS, ScoreSweep
 
 log = logging.getLogger("contactlab.worker")
 RETRAIN_KINDS = (RetrainJob.kind,)
 BACKGROUND_KINDS = RETRAIN_KINDS + SCORE_KINDS  # what the worker starts by itself
-REQUEST_KINDS = tuple(k for k in queue.KINDS if k not in BACKGROUND_KINDS)  # what users ask for
+REQUEST_KINDS = tuple(k for k in JobKind if k not in BACKGROUND_KINDS)  # what users ask for
 
 
 class Scheduler:
@@ -70,7 +69,7 @@ class Scheduler:
         for thread in self._threads:
             thread.join(timeout=30)
 
-    def _loop(self, kinds: tuple[str, ...]) -> None:
+    def _loop(self, kinds: tuple[JobKind, ...]) -> None:
         while not self._stop.is_set():
             if kinds is REQUEST_KINDS:  # the retrain policy: looked after by one lane
                 self._check_retrain()
@@ -124,7 +123,7 @@ class Scheduler:
         self._last_upload_sweep = time.monotonic()
         sweep_uploads(self.ws)
 
-    def run_one(self, kinds: tuple[str, ...] | None = None) -> bool:
+    def run_one(self, kinds: tuple[JobKind, ...] | None = None) -> bool:
         """Run the next queued job (of ``kinds``, default any), if any, under a lease renewed
         while it runs; True if one ran. Its outcome is recorded only if the claim still holds."""
         with self.ws.session() as session:
@@ -132,19 +131,19 @@ class Scheduler:
         if claim is None:
             return False
         log.info("%s claimed job %s (%s)", self.name, claim.job_id, claim.kind)
-        outcome: dict[str, Any]
+        outcome: queue.Outcome
         with Lease(self.ws, claim) as self.dispatch.lease:
             try:
                 handler = self.dispatch.handlers[claim.kind]
                 result = handler(claim.job_id, job_request(claim.kind, claim.params))
             except JobStoppedError as err:
-                outcome = {"error": self.ws.settings.without_paths(str(err))}
+                outcome = queue.Outcome(error=self.ws.settings.without_paths(str(err)))
             except Exception as err:
                 if status_for(err) is None:
                     log.error("job %s failed:\n%s", claim.job_id, traceback.format_exc())
-                outcome = {"error": self.ws.settings.without_paths(job_error(err))}
+                outcome = queue.Outcome(error=self.ws.settings.without_paths(job_error(err)))
             else:
-                outcome = {"result": result}
+                outcome = queue.Outcome(result=result)
         self.dispatch.lease = None
         if not finish(self.ws, claim, outcome, self._stop):
             log.warning("job %s: outcome not recorded, the claim was lost", claim.job_id)

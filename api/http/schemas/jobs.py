@@ -14,7 +14,7 @@ from .common import (
     BatchSize,
     Body,
     Inputs,
-    JobState,
+    JobStateName,
     Objective,
     Target,
     Timestamp,
@@ -27,7 +27,7 @@ class JobPublic(BaseModel):
 
     id: str
     kind: str
-    state: JobState
+    state: JobStateName
     progress: float
     error: str | None
     result: dict[str, Any] | None

@@ -17,7 +17,7 @@ from .common import (
     Body,
     Head,
     Inputs,
-    JobState,
+    JobStateName,
     Objective,
     RunId,
     Target,
@@ -146,5 +146,5 @@ class PredictionsPending(BaseModel):
     run_id: str
     status: Literal["scoring"] = "scoring"
     job_id: str
-    state: JobState
+    state: JobStateName
     progress: float
