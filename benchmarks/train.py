@@ -70,9 +70,9 @@ from ingest.simulate import simulate_run, write_log  # noqa: E402
 from labeling import import_labels  # noqa: E402
 from trainer.export import load  # noqa: E402
 from trainer.train import TrainConfig  # noqa: E402
+from trainer.vocabulary import ARCHITECTURES, OBJECTIVES  # noqa: E402
 
-ARCHS = ("conv1d", "conv2d", "facenet")
-LOSSES = ("triplet", "pairwise", "magnet", "ce")
+ARCHS, LOSSES = ARCHITECTURES, OBJECTIVES  # the trainer's vocabulary, read once
 
 # Paper Table III (Conv1DNet + triplet, real time): k/N per class, source and target robot.
 PAPER_TABLE_III = {

@@ -14,7 +14,7 @@ from .data import Normalizer, Windows
 EVAL_BATCH = 1024  # windows per forward pass when scoring: bounds memory, not the result
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)  # it holds tensors: == between two would be ambiguous
 class Tensors:
     """The fit and validation windows, standardised, with their classes, on the device."""
 

@@ -29,7 +29,7 @@ if TYPE_CHECKING:
     from .train import TrainConfig, TrainedModel
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)  # it holds arrays: == between two would be ambiguous
 class FitResult:
     """A recipe fitted and scored on a version's test split, ready to register anywhere (it
     crosses a process pipe or comes back from a Ray task as it is)."""
@@ -91,9 +91,18 @@ def fit_and_score(
     }
     artifact, plots = _files(trained, metadata, scores, embeddings, test_windows.y)
     return FitResult(
-        config.params(), scores, trained.history, seconds, artifact, plots, os.getpid(),
-        test_windows.y, predicted, None if champion is None else champion[0], champion_predicted,
-    )  # fmt: skip
+        config=config.params(),
+        metrics=scores,
+        history=trained.history,
+        train_seconds=seconds,
+        artifact=artifact,
+        plots=plots,
+        pid=os.getpid(),
+        test_labels=test_windows.y,
+        test_predictions=predicted,
+        champion_version=None if champion is None else champion[0],
+        champion_predictions=champion_predicted,
+    )
 
 
 def _train_and_test(

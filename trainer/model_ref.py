@@ -7,9 +7,12 @@ from dataclasses import dataclass
 
 from .errors import TrainerError
 
-__all__ = ["CHAMPION", "ModelRef", "model_name"]
+__all__ = ["CHAMPION", "MODEL_VERSION_MAX", "ModelRef", "model_name"]
 
 CHAMPION = "champion"
+# MLflow keeps a model version in a 32-bit INTEGER column on PostgreSQL: a larger number names
+# no version, and is refused here rather than overflowing inside the registry.
+MODEL_VERSION_MAX = 2**31 - 1
 
 
 def model_name(target: str) -> str:
@@ -32,6 +35,7 @@ class ModelRef:
             )
         if rest in ("", CHAMPION):
             return cls(name, None, CHAMPION)
-        if not rest.isdigit():
+        # isascii: str.isdigit also takes "²", which int() refuses.
+        if not (rest.isascii() and rest.isdigit()) or not 1 <= int(rest) <= MODEL_VERSION_MAX:
             raise TrainerError(f"bad model version {rest!r} in {text!r}")
         return cls(name, int(rest))

@@ -202,14 +202,14 @@ def sweep(
     from trainer.sweep import grid
 
     configs = grid(arch_names, loss_names, seeds, target, epochs, inputs)
-    table = _grid(ws, output, name, version, configs)
+    table = _train_grid(ws, output, name, version, configs)
     if output.as_json:
         output.emit({"table": table}, "")
     else:
         _print_summary(table)
 
 
-def _grid(
+def _train_grid(
     ws: Workspace, output: Output, name: str, version: int | None, configs: list[TrainConfig]
 ) -> list[SummaryRow]:
     """Train every config (a line per model as it lands); the summary rows."""

@@ -20,7 +20,7 @@ from starlette.requests import Request
 from dataset.schema import CONTACT_LABELS
 
 from ..services.errors import UploadTooLargeError
-from ..services.log_archives import CHUNK
+from ..services.log_archives import UPLOAD_CHUNK_BYTES
 from ..services.log_store import (
     BadUploadError,
     Received,
@@ -58,7 +58,8 @@ async def receive_upload(request: Request, logs_dir: Path, limit_bytes: int) -> 
         try:
             async for chunk in request.stream():
                 parser.write(chunk)
-                if len(form.pending) >= CHUNK:  # disk writes and hashing off the event loop
+                # disk writes and hashing off the event loop, a chunk at a time
+                if len(form.pending) >= UPLOAD_CHUNK_BYTES:
                     await run_in_threadpool(form.flush)
             parser.finalize()
         except MultipartParseError as err:

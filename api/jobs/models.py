@@ -33,24 +33,24 @@ class JobState(enum.StrEnum):
 
 
 LIVE_STATES = (JobState.QUEUED, JobState.RUNNING)  # a worker has it, or will
-E = TypeVar("E", bound=enum.StrEnum)
+EnumT = TypeVar("EnumT", bound=enum.StrEnum)
 
 
 class UnknownValueError(ValueError):
     """A kind or state this code does not know, stored or about to be."""
 
 
-class EnumText(TypeDecorator[E]):
+class EnumText(TypeDecorator[EnumT]):
     """A str enum stored as its value in a plain string column (the schema stays VARCHAR)."""
 
     impl = String
     cache_ok = True
 
-    def __init__(self, enum_type: type[E], length: int) -> None:
+    def __init__(self, enum_type: type[EnumT], length: int) -> None:
         super().__init__(length)
         self.enum_type = enum_type
 
-    def _known(self, value: str) -> E:
+    def _known(self, value: str) -> EnumT:
         try:
             return self.enum_type(value)
         except ValueError:
@@ -59,10 +59,10 @@ class EnumText(TypeDecorator[E]):
                 f"unknown {self.enum_type.__name__} {value!r} (known: {known})"
             ) from None
 
-    def process_bind_param(self, value: E | str | None, dialect: object) -> str | None:
+    def process_bind_param(self, value: EnumT | str | None, dialect: object) -> str | None:
         return None if value is None else self._known(value).value
 
-    def process_result_value(self, value: str | None, dialect: object) -> E | None:
+    def process_result_value(self, value: str | None, dialect: object) -> EnumT | None:
         return None if value is None else self._known(value)
 
 
@@ -108,7 +108,7 @@ class RetrainPolicy(Base):
     __tablename__ = "retrain_policy"
 
     id: Mapped[int] = mapped_column(Integer, primary_key=True)
-    # The fields set over the defaults (``api.jobs.retrain.Policy``).
+    # The fields set over the defaults (``api.jobs.retrain.RetrainSettings``).
     policy: Mapped[dict[str, Any]] = mapped_column(JSON)
     updated_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
 

@@ -33,7 +33,7 @@ from .models import LIVE_STATES, Job, JobState, RetrainEvent, RetrainPolicy
 from .requests import RecipeChoice, RetrainJob
 
 
-class Policy(TypedDict):
+class RetrainSettings(TypedDict):
     """When to retrain, and what recipe (``RetrainPolicyPublic`` over HTTP)."""
 
     enabled: bool
@@ -49,7 +49,7 @@ class Policy(TypedDict):
     inputs: str
 
 
-DEFAULT_POLICY: Policy = {
+DEFAULT_POLICY: RetrainSettings = {
     "enabled": True,
     "min_new_windows": 200,
     "debounce_minutes": 10.0,
@@ -66,17 +66,17 @@ BACKOFF_S = 60.0
 BACKOFF_MAX_S = 6 * 3600.0
 
 
-def get_policy(session: Session, enabled_by_default: bool = True) -> Policy:
+def get_policy(session: Session, enabled_by_default: bool = True) -> RetrainSettings:
     """The stored policy over the defaults (``CONTACTLAB_RETRAIN_ENABLED`` sets ``enabled``)."""
     row = session.get(RetrainPolicy, 1)
     stored = row.policy if row else {}  # checked on the way in (``RetrainPolicyUpdate``)
-    return cast(Policy, {**DEFAULT_POLICY, "enabled": enabled_by_default, **stored})
+    return cast(RetrainSettings, {**DEFAULT_POLICY, "enabled": enabled_by_default, **stored})
 
 
 def set_policy(
     session: Session, changes: Mapping[str, Any], enabled_by_default: bool = True
-) -> Policy:
-    policy = cast(Policy, {**get_policy(session, enabled_by_default), **changes})
+) -> RetrainSettings:
+    policy = cast(RetrainSettings, {**get_policy(session, enabled_by_default), **changes})
     row = session.get(RetrainPolicy, 1)
     if row is None:
         session.add(RetrainPolicy(id=1, policy={**policy}))
@@ -105,7 +105,7 @@ def _baseline_revision(ws: Workspace, session: Session, target: str) -> int:
         job = session.get(Job, last.job_id)
         if job is not None and job.state == JobState.SUCCEEDED:
             revisions.append(last.label_revision)
-    from trainer.registry import ModelRef, model_name
+    from trainer.model_ref import ModelRef, model_name
 
     from ..services.training import registry_for
 

@@ -19,7 +19,9 @@ from ingest.readers import MCAP_MAGIC, ROSBAG1_MAGIC, SNIFF_BYTES, csv_header_li
 
 from .errors import UploadTooLargeError
 
-CHUNK = 1 << 20
+# How much of an upload is read or buffered at a time: the unit of disk writes and hashing, so
+# memory per upload stays this size whatever the file's.
+UPLOAD_CHUNK_BYTES = 1 << 20
 
 
 class BadArchiveError(UnsupportedLogError):
@@ -83,7 +85,7 @@ def _extract(src: IO[bytes], folder: Path, member: PurePosixPath, budget: _Budge
     target = folder.joinpath(*member.parts)
     target.parent.mkdir(parents=True, exist_ok=True)
     with target.open("wb") as dst:
-        while chunk := src.read(CHUNK):
+        while chunk := src.read(UPLOAD_CHUNK_BYTES):
             budget.spend(len(chunk))
             dst.write(chunk)
 

@@ -30,7 +30,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 from .errors import UnknownUploadError, UploadOffsetError, UploadTooLargeError
-from .log_archives import CHUNK
+from .log_archives import UPLOAD_CHUNK_BYTES
 from .log_store import BadUploadError, Received, new_staging
 
 TUS_PREFIX = ".tus-"
@@ -282,7 +282,7 @@ def staged_for_store(logs_dir: Path, upload: Resumable) -> Received:
     os.link(upload.body, body)  # the upload keeps its bytes until its outcome is saved
     digest = hashlib.sha256()
     with body.open("rb") as f:
-        while chunk := f.read(CHUNK * 4):
+        while chunk := f.read(UPLOAD_CHUNK_BYTES * 4):
             digest.update(chunk)
     fields = {k: v for k, v in upload.state.metadata.items() if k in METADATA_LIMITS}
     return Received(staging, body, digest.hexdigest(), fields)

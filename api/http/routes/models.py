@@ -13,6 +13,7 @@ from starlette.concurrency import run_in_threadpool
 
 from dataset.versions import get_manifest
 from labeling import require_run
+from trainer.model_ref import MODEL_VERSION_MAX
 from trainer.records import VersionRecord
 
 from ...jobs import queue
@@ -25,7 +26,6 @@ from ..payloads import ARROW_TYPE, predict_windows, window_array
 from ..schemas import (
     INT64_MAX,
     INT64_MIN,
-    MODEL_VERSION_MAX,
     CalibrationRequest,
     JobAccepted,
     ModelVersionPath,

@@ -36,7 +36,7 @@ from ...services.errors import (
     UploadContentTypeError,
     UploadOffsetError,
 )
-from ...services.log_archives import CHUNK
+from ...services.log_archives import UPLOAD_CHUNK_BYTES
 from ...services.log_store import BadUploadError
 from ...services.workspace import Workspace
 from ..deps import Labeler, WorkspaceDep
@@ -204,7 +204,7 @@ async def _receive(request: Request, upload: resumable.Resumable, start: int) ->
     try:
         async for chunk in request.stream():
             appender.add(chunk)
-            if len(appender.pending) >= CHUNK:
+            if len(appender.pending) >= UPLOAD_CHUNK_BYTES:
                 await run_in_threadpool(appender.flush)
     except ClientDisconnect:
         pass

@@ -10,14 +10,14 @@ router = APIRouter(prefix="/retrain", tags=["retrain"])
 
 
 @router.get("/policy", response_model=RetrainPolicyPublic)
-def get_retrain_policy(ws: WorkspaceDep, session: ReaderDep, _: Viewer) -> retrain.Policy:
+def get_retrain_policy(ws: WorkspaceDep, session: ReaderDep, _: Viewer) -> retrain.RetrainSettings:
     return retrain.get_policy(session, ws.settings.retrain_enabled)
 
 
 @router.put("/policy", response_model=RetrainPolicyPublic)
 def update_retrain_policy(
     body: RetrainPolicyUpdate, ws: WorkspaceDep, session: SessionDep, _: Admin
-) -> retrain.Policy:
+) -> retrain.RetrainSettings:
     changes = body.model_dump(exclude_none=True)
     return retrain.set_policy(session, changes, ws.settings.retrain_enabled)
 

@@ -13,6 +13,7 @@ from dataset.schema import LABELS, TARGETS
 from dataset.versions import NAME_PATTERN
 from dataset.vocabulary import POLICIES, SPLIT_METHODS, SPLIT_NAMES
 from labeling.tokens import ROLES
+from trainer.model_ref import MODEL_VERSION_MAX
 from trainer.vocabulary import ARCHITECTURES, HEADS, INPUTS, OBJECTIVES
 
 from ...jobs.models import JobState
@@ -50,9 +51,7 @@ Timestamp = Annotated[datetime, AfterValidator(_utc)]
 NAME = r"^[A-Za-z0-9][A-Za-z0-9._-]{0,127}$"
 DATASET_NAME = f"^{NAME_PATTERN.pattern}$"
 PathName = Annotated[str, Path(pattern=NAME)]
-# MLflow keeps a model version in a 32-bit INTEGER column (PostgreSQL; SQLite's is 64-bit):
-# a larger number can name no version, so it is a 422 here, not an overflow inside the registry.
-MODEL_VERSION_MAX = 2**31 - 1
+# A version number the registry can store (trainer.model_ref): past it, a 422, not an overflow.
 ModelVersionPath = Annotated[int, Path(ge=1, le=MODEL_VERSION_MAX)]
 DatasetPathName = Annotated[str, Path(pattern=DATASET_NAME)]
 RunId = Annotated[str, Field(pattern=NAME)]  # a run named in a body

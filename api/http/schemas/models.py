@@ -7,11 +7,11 @@ from typing import Literal
 from pydantic import BaseModel, ConfigDict, Field
 
 from dataset.schema import WINDOW_FEATURES
+from trainer.model_ref import MODEL_VERSION_MAX
 from trainer.vocabulary import CALIBRATION_STRETCH_S, DEFAULT_INPUTS
 
 from .common import (
     DATASET_NAME,
-    MODEL_VERSION_MAX,
     Architecture,
     BatchSize,
     Body,

@@ -47,8 +47,9 @@ def test_the_cli_fails_with_the_reason(unreachable, data_dir, monkeypatch):
 
 
 def test_a_model_version_past_what_the_registry_stores_is_a_422_not_a_503(data_dir):
-    # MLflow's version column is a 32-bit integer; a larger number once reached SQLite, overflowed
-    # ("Python int too large to convert to SQLite INTEGER") and was reported as a registry outage.
+    # MLflow's version column is 32-bit on PostgreSQL, 64-bit on SQLite: a number past SQLite's
+    # once overflowed ("Python int too large to convert to SQLite INTEGER") and was reported as a
+    # registry outage. Past 2**31 - 1 no registry holds the version: the request is refused.
     settings = Settings(data_dir=data_dir)
     viewer = {"Authorization": f"Bearer {make_tokens(settings)['viewer']}"}
     too_big = 2**31
