@@ -13,6 +13,19 @@ from ingest.simulate import simulate_run, write_log
 CLIENTS = 20
 OPS = 12  # intervals per client
 INGEST_S = 300.0  # a 30 s log ingests in seconds; a loaded machine may take minutes
+RETRY_S = 120.0  # how long a client keeps coming back after deliberate 503s
+
+
+def send(client: httpx.Client, method: str, url: str, **kwargs) -> httpx.Response:
+    """As a well-behaved client does: a 503 is the server saying "the database is busy, nothing
+    was written, come back after Retry-After"; so it comes back. The read-back at the end shows
+    that a refused write really left nothing behind (a duplicate would be an extra label)."""
+    deadline = time.monotonic() + RETRY_S
+    while (response := client.request(method, url, **kwargs)).status_code == 503:
+        assert "retry-after" in response.headers, response.text  # deliberate, and says so
+        assert time.monotonic() < deadline, f"{method} {url} still refused after {RETRY_S} s"
+        time.sleep(min(float(response.headers["retry-after"]), 1.0))
+    return response
 
 
 def test_concurrent_label_writes_are_all_kept_and_consistent(live_server, tmp_path: Path):
@@ -41,7 +54,9 @@ def test_concurrent_label_writes_are_all_kept_and_consistent(live_server, tmp_pa
             for i in range(OPS):
                 start = t0 + k * span + i * span // OPS
                 end = start + span // OPS
-                created = client.post(
+                created = send(
+                    client,
+                    "POST",
                     f"/runs/{run_id}/labels",
                     json={"start_ns": start, "end_ns": end, "label": "non_contact"},
                 )
@@ -52,15 +67,18 @@ def test_concurrent_label_writes_are_all_kept_and_consistent(live_server, tmp_pa
                 label_id = created.json()["label_id"]
                 final: tuple[int, int, str] | None = (start, end, "non_contact")
                 if i % 3 == 1:
-                    edited = client.patch(
-                        f"/runs/{run_id}/labels/{label_id}", json={"label": "intentional_link6"}
+                    edited = send(
+                        client,
+                        "PATCH",
+                        f"/runs/{run_id}/labels/{label_id}",
+                        json={"label": "intentional_link6"},
                     )
                     with lock:
                         statuses.append(edited.status_code)
                     if edited.status_code == 200:
                         final = (start, end, "intentional_link6")
                 elif i % 3 == 2:
-                    deleted = client.delete(f"/runs/{run_id}/labels/{label_id}")
+                    deleted = send(client, "DELETE", f"/runs/{run_id}/labels/{label_id}")
                     with lock:
                         statuses.append(deleted.status_code)
                     if deleted.status_code == 204:
