@@ -11,7 +11,13 @@ It records throughput, p50/p99 per request kind, timeouts (a request unanswered 
 Retry-After, up to 1 s), and reads back every acknowledged label: lost writes must be 0.
 After the last level the server must stop on SIGTERM.
 
+``--workers N`` serves with ``contactlab serve --workers N``. ``--baseline DIR`` also serves
+the same data from the source tree DIR (another checkout, e.g. ``git worktree add /tmp/base
+main``), before this tree's server, so both are measured in one run on the same machine load;
+its rows are marked "(baseline)".
+
     python benchmarks/load.py [--duration 60] [--clients 10,20,50,200] [--postgres URL]
+        [--workers N] [--baseline DIR]
 """
 
 from __future__ import annotations
@@ -19,10 +25,12 @@ from __future__ import annotations
 import argparse
 import importlib.util
 import itertools
+import os
 import random
 import shutil
 import signal
 import subprocess
+import sys
 import tempfile
 import threading
 import time
@@ -54,6 +62,7 @@ class Level:
     wall_s: float = 0.0
     lost: int = 0
     health_ok: bool = False
+    load_1min: float = 0.0  # the machine's load average as the level ends
 
 
 def quantile(values: list[float], q: float) -> float:
@@ -121,6 +130,7 @@ def run_level(base: str, token: str, t0: dict[str, int], clients: int, args, slo
     for t in threads:
         t.join()
     level.wall_s = time.perf_counter() - began
+    level.load_1min = os.getloadavg()[0]
     try:
         level.health_ok = httpx.get(f"{base}/health", timeout=5).status_code == 200
     except httpx.TransportError:
@@ -141,7 +151,45 @@ def report(name: str, level: Level) -> str:
         cells.append(f"{1000 * quantile(lat, 0.5):.0f} / {1000 * quantile(lat, 0.99):.0f}")
     cells += [str(level.timeouts), str(level.errors_5xx), str(level.refused_503)]
     cells += [f"{len(level.acknowledged)} / {level.lost}", "yes" if level.health_ok else "NO"]
+    cells.append(f"{level.load_1min:.1f}")
     return "| " + " | ".join(cells) + " |"
+
+
+def serve(data_dir: Path, env: dict, source: Path | None, workers: int):
+    """``contactlab serve`` from this tree or from ``source``, on a free port."""
+    if source is not None:
+        env = env | {"PYTHONPATH": os.pathsep.join([str(source), env.get("PYTHONPATH", "")])}
+    extra = ["--workers", str(workers)] if workers > 1 else []
+    port = bench.free_port()
+    command = [sys.executable, "-m", "api", "serve", "--data-dir", str(data_dir)]
+    proc = subprocess.Popen(
+        [*command, "--port", str(port), *extra],
+        env=env,
+        cwd=source,  # ``-m`` puts the working directory first on sys.path
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    base = f"http://127.0.0.1:{port}/api/v1"
+    for _ in range(1200):
+        try:
+            httpx.get(f"{base}/health")
+            return proc, base
+        except httpx.TransportError:
+            time.sleep(0.05)
+    proc.kill()
+    raise SystemExit("server did not start")
+
+
+def stop(proc: subprocess.Popen) -> bool:
+    """SIGTERM; whether the server stopped within 30 s."""
+    proc.send_signal(signal.SIGTERM)
+    try:
+        proc.wait(timeout=30)
+        return True
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait()
+        return False
 
 
 def bench_database(name: str, database_url: str | None, args, tmp: Path) -> bool:
@@ -149,23 +197,26 @@ def bench_database(name: str, database_url: str | None, args, tmp: Path) -> bool
     data_dir = tmp / name / "data"
     data_dir.mkdir(parents=True)
     token, run_ids = bench.setup(data_dir, env, args.minutes, args.runs)
-    proc, base = bench.serve(data_dir, env)
-    try:
-        t0 = bench.clear_labels(base, token, run_ids)
-        slots = itertools.count()  # thread-safe enough: next() on a count is atomic in CPython
-        for clients in args.clients:
-            print(report(name, run_level(base, token, t0, clients, args, slots)), flush=True)
-    finally:
-        proc.send_signal(signal.SIGTERM)
+    slots = itertools.count()  # thread-safe enough: next() on a count is atomic in CPython
+    servers: list[tuple[str, Path | None, int]] = []
+    if args.baseline:
+        servers.append((f"{name} (baseline)", args.baseline, 1))
+    row = name if args.workers <= 1 else f"{name}, {args.workers} workers"
+    servers.append((row, None, args.workers))
+    stopped_all = True
+    t0: dict[str, int] | None = None
+    for row, source, workers in servers:
+        proc, base = serve(data_dir, env, source, workers)
         try:
-            proc.wait(timeout=30)
-            stopped = True
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
-            stopped = False
-    print(f"{name}: server stopped on SIGTERM: {'yes' if stopped else 'NO'}", flush=True)
-    return stopped
+            if t0 is None:
+                t0 = bench.clear_labels(base, token, run_ids)
+            for clients in args.clients:
+                print(report(row, run_level(base, token, t0, clients, args, slots)), flush=True)
+        finally:
+            stopped = stop(proc)
+        print(f"{row}: server stopped on SIGTERM: {'yes' if stopped else 'NO'}", flush=True)
+        stopped_all &= stopped
+    return stopped_all
 
 
 def main() -> None:
@@ -178,13 +229,18 @@ def main() -> None:
     parser.add_argument("--minutes", type=int, default=2, help="length of each simulated run")
     parser.add_argument("--runs", type=int, default=2)
     parser.add_argument("--postgres", default=None, help="PostgreSQL URL for the second database")
+    parser.add_argument("--workers", type=int, default=1, help="contactlab serve --workers N")
+    parser.add_argument(
+        "--baseline", type=Path, default=None, help="also serve from this source tree, first"
+    )
     args = parser.parse_args()
+    print(f"load average before: {' '.join(f'{x:.2f}' for x in os.getloadavg())}", flush=True)
     print(
         "| database | clients | requests/s | signals p50 / p99 ms | Arrow windows p50 / p99 ms"
         " | label POST p50 / p99 ms | timeouts | 5xx (not 503) | 503 | labels acked / lost"
-        " | /health after |"
+        " | /health after | load avg |"
     )
-    print("| --- " * 11 + "|")
+    print("| --- " * 12 + "|")
     tmp = Path(tempfile.mkdtemp(prefix="contactlab-load-"))
     try:
         bench_database("SQLite", None, args, tmp)
@@ -193,6 +249,7 @@ def main() -> None:
                 bench_database("PostgreSQL", url, args, tmp)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
+    print(f"load average after: {' '.join(f'{x:.2f}' for x in os.getloadavg())}", flush=True)
 
 
 if __name__ == "__main__":
