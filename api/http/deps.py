@@ -7,7 +7,7 @@ import threading
 from collections.abc import AsyncIterator, Callable
 from contextlib import AbstractContextManager, asynccontextmanager
 from functools import partial
-from typing import Annotated, Any
+from typing import Annotated, Any, TypeVar
 
 import anyio
 from fastapi import Depends, Request
@@ -22,9 +22,12 @@ from ..services.training import open_registry
 from ..services.workspace import Turns, Workspace
 
 bearer = HTTPBearer(auto_error=False, description="An API token from `contactlab token create`.")
+T = TypeVar("T")
 
 
-def get_workspace(request: Request) -> Workspace:
+# Dependencies that do no I/O are async: FastAPI runs a sync one in the shared threadpool, a
+# hop that costs a loaded server milliseconds per request for an attribute read.
+async def get_workspace(request: Request) -> Workspace:
     workspace: Workspace = request.app.state.workspace  # set by create_app
     return workspace
 
@@ -83,6 +86,25 @@ async def get_reader(ws: WorkspaceDep, _: CurrentToken) -> AsyncIterator[Session
         yield session
 
 
+async def written(ws: Workspace, write: Callable[[Session], T]) -> T:
+    """``write(session)`` and its commit, in one thread and one of the write turns: what a
+    route that only writes calls, instead of a ``SessionDep`` committed in a second thread.
+
+    The turn is waited for on the event loop, as ``get_session`` does; the write and the
+    commit then run in a thread of their own (the turn bounds how many), never waiting for
+    the shared threadpool. The result is returned only once committed; a request cancelled
+    meanwhile (the client left) still finishes its thread, so a write either commits whole
+    or rolls back, and nothing is acknowledged that was not kept.
+    """
+
+    def run() -> T:
+        with ws.session() as session:
+            return write(session)
+
+    async with ws.write_turns.take():
+        return await anyio.to_thread.run_sync(run, limiter=anyio.CapacityLimiter(1))
+
+
 # scope="function": closed when the route returns, before the response is sent; a commit that
 # fails is then an error response, never an acknowledged write that was not kept.
 SessionDep = Annotated[Session, Depends(get_session, scope="function")]  # requests that write
@@ -92,7 +114,7 @@ ReaderDep = Annotated[Session, Depends(get_reader, scope="function")]  # request
 def require(role: str) -> Any:  # Any: what fastapi.Depends is typed to give
     """A route dependency: the caller's token must have ``role`` (or a higher one)."""
 
-    def check(token: CurrentToken) -> Token:
+    async def check(token: CurrentToken) -> Token:
         if not has_role(token, role):
             raise RoleError(f"this needs the {role} role; the token has {token.role}")
         return token

@@ -6,6 +6,7 @@ from typing import Annotated, Any
 
 from fastapi import APIRouter, Query, Request
 from fastapi.responses import Response
+from sqlalchemy.orm import Session
 from starlette.concurrency import run_in_threadpool
 
 from dataset.pyramid import SignalPyramid
@@ -27,7 +28,7 @@ from labeling import update_label as update_interval
 
 from ...jobs.finish_upload import store_and_submit
 from ...services.label_files import MEDIA_TYPES, LabelFormat, label_rows, write_labels
-from ..deps import Labeler, ReaderDep, SessionDep, Viewer, WorkspaceDep
+from ..deps import Labeler, ReaderDep, Viewer, WorkspaceDep, written
 from ..multipart import FIELDS, receive_upload
 from ..payloads import WINDOW_RESPONSES, WindowFormat, windows_response
 from ..schemas import (
@@ -193,35 +194,44 @@ def list_labels(
     status_code=201,
     responses=errors(404, 409),
 )
-def create_label(
-    run_id: PathName, body: LabelCreate, session: SessionDep, token: Labeler
+async def create_label(
+    run_id: PathName, body: LabelCreate, ws: WorkspaceDep, token: Labeler
 ) -> Interval:
-    interval, _created = add_label(
-        session, run_id, body.start_ns, body.end_ns, body.label, token.name
-    )
-    return interval
+    def write(session: Session) -> Interval:
+        interval, _created = add_label(
+            session, run_id, body.start_ns, body.end_ns, body.label, token.name
+        )
+        return interval
+
+    return await written(ws, write)
 
 
 @router.patch("/{run_id}/labels/{label_id}", response_model=LabelPublic, responses=errors(404, 409))
-def update_label(
-    run_id: PathName, label_id: PathName, body: LabelUpdate, session: SessionDep, token: Labeler
+async def update_label(
+    run_id: PathName, label_id: PathName, body: LabelUpdate, ws: WorkspaceDep, token: Labeler
 ) -> Interval:
-    return update_interval(
-        session,
-        run_id,
-        label_id,
-        token.name,
-        start_ns=body.start_ns,
-        end_ns=body.end_ns,
-        label=body.label,
-    )
+    def write(session: Session) -> Interval:
+        return update_interval(
+            session,
+            run_id,
+            label_id,
+            token.name,
+            start_ns=body.start_ns,
+            end_ns=body.end_ns,
+            label=body.label,
+        )
+
+    return await written(ws, write)
 
 
 @router.delete("/{run_id}/labels/{label_id}", status_code=204, responses=errors(404))
-def delete_label(
-    run_id: PathName, label_id: PathName, session: SessionDep, token: Labeler
+async def delete_label(
+    run_id: PathName, label_id: PathName, ws: WorkspaceDep, token: Labeler
 ) -> Response:
-    delete_interval(session, run_id, label_id, token.name)
+    def write(session: Session) -> None:
+        delete_interval(session, run_id, label_id, token.name)
+
+    await written(ws, write)
     return Response(status_code=204)
 
 
