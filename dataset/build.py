@@ -30,6 +30,10 @@ from .windows import WindowsTable
 __all__ = ["assign_splits", "build_version", "content_digest"]
 
 Progress = Callable[[float, str], None]
+# A request for a slice of a version decodes the row groups that hold it (``read_version``):
+# 1,024 windows (3 MB) a group keep a 500-window page to one or two groups. The price, on
+# simulated windows: about a fifth more disk than 4,096-row groups (less dictionary reuse).
+VERSION_ROW_GROUP_ROWS = 1024
 
 
 def build_version(
@@ -88,6 +92,7 @@ def build_version(
         description=describe_table(f"dataset {request.name}", windows.spec, labelled=True),
         metadata={MANIFEST_KEY: json.dumps(manifest, sort_keys=True)},
         as_version=version - 1,  # dataset version N is Delta version N - 1, or nothing is
+        row_group_rows=VERSION_ROW_GROUP_ROWS,
     )
     report(1.0, "committed")
     return manifest, True

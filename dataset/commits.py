@@ -62,6 +62,7 @@ def atomic_write(
     description: str | None = None,
     metadata: dict[str, str] | None = None,
     as_version: int | None = None,
+    row_group_rows: int = ROW_GROUP_ROWS,
 ) -> int:
     """Write ``batches`` as one Delta commit and return the table's new version.
 
@@ -101,7 +102,7 @@ def atomic_write(
                     custom_metadata=metadata, max_commit_retries=retries
                 ),
                 storage_options=store.storage_options,
-                writer_properties=WriterProperties(max_row_group_size=ROW_GROUP_ROWS),
+                writer_properties=WriterProperties(max_row_group_size=row_group_rows),
             )
         except BaseException as err:
             if local:  # on S3 the unreferenced files stay until a vacuum; the log never names them

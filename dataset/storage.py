@@ -33,6 +33,7 @@ __all__ = [
     "copy_to_store",
     "fetch_from_store",
     "in_order",
+    "is_in_order",
     "reading",
     "s3_options_from_env",
     "table_filesystem",
@@ -217,7 +218,18 @@ def in_order(table: pa.Table, keys: list[str]) -> pa.Table:
     Sorting decides on the key columns alone, and only a table out of order pays for moving
     its 3 KB feature rows.
     """
-    order = pc.sort_indices(table.select(keys), sort_keys=[(k, "ascending") for k in keys])
-    if pc.all(pc.equal(order, pa.array(range(len(order)), order.type))).as_py() in (True, None):
-        return table
-    return table.take(order)
+    order = _order(table, keys)
+    return table if _identity_order(order) else table.take(order)
+
+
+def is_in_order(table: pa.Table, keys: list[str]) -> bool:
+    """Whether ``in_order`` would leave ``table`` as it is (ties keep their order)."""
+    return _identity_order(_order(table, keys))
+
+
+def _order(table: pa.Table, keys: list[str]) -> pa.Array:
+    return pc.sort_indices(table.select(keys), sort_keys=[(k, "ascending") for k in keys])
+
+
+def _identity_order(order: pa.Array) -> bool:
+    return pc.all(pc.equal(order, pa.array(range(len(order)), order.type))).as_py() in (True, None)

@@ -12,17 +12,21 @@ from __future__ import annotations
 import json
 import re
 from collections.abc import Iterator, Mapping
+from contextlib import ExitStack
 from dataclasses import dataclass
 from typing import Any
 
+import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
+import pyarrow.dataset as ds
+import pyarrow.parquet as pq
 from deltalake.exceptions import TableNotFoundError
 
 from .errors import DatasetError, UnknownDatasetError, did_you_mean
 from .manifest import Manifest
 from .schema import WindowSpec, label_field, window_schema
-from .storage import TableStore, in_order, reading
+from .storage import TableStore, in_order, is_in_order, reading
 from .vocabulary import POLICIES, SPLIT_METHODS, SPLIT_NAMES
 
 MANIFEST_KEY = "contactlab.manifest"
@@ -138,17 +142,97 @@ def read_version(
     offset: int = 0,
     limit: int | None = None,
 ) -> pa.Table:
-    """The labelled windows of one version, in a stable order, with fixed-size features."""
+    """The labelled windows of one version, in a stable order, with fixed-size features.
+
+    A slice (``offset``, ``limit``) of a version stored in order decodes only the row groups
+    that hold it: the key and split columns of every row, then the windows of a few groups,
+    instead of every window of the version (``read_slice``).
+    """
     manifest = get_manifest(tables_dir, name, version)
     table = tables_dir.table("datasets", name, version=delta_version(manifest))
+    schema = dataset_schema()
     with reading(f"datasets/{name}"):
         data = table.to_pyarrow_dataset()
+        if offset or limit is not None:
+            sliced = read_slice(data, schema.names, split=split, offset=offset, limit=limit)
+            if sliced is not None:
+                return sliced.cast(schema)
         data = data.to_table(filter=pc.field("split") == split) if split else data.to_table()
     data = in_order(data, ORDER)
     end = None if limit is None else offset + limit
     data = data.slice(offset, None if end is None else max(end - offset, 0))
-    schema = dataset_schema()
     return data.select(schema.names).cast(schema)
+
+
+def read_slice(
+    data: ds.Dataset,
+    columns: list[str],
+    *,
+    split: str | None,
+    offset: int,
+    limit: int | None,
+) -> pa.Table | None:
+    """Rows ``offset`` to ``offset + limit`` of ``data`` (those of ``split``, if given) in
+    ``ORDER``, read from the row groups that hold them; None when the stored rows are not in
+    ``ORDER`` (a table written otherwise: the caller sorts the whole of it).
+
+    The same rows as filtering, sorting and slicing the whole table: the stored order is
+    checked on the keys, and a filter keeps the order of the rows it keeps. The files are
+    read as Parquet files, in the dataset's order, without its scanner's per-batch overhead.
+    """
+    fragments = list(data.get_fragments())
+    if not fragments or any(not isinstance(f, ds.ParquetFileFragment) for f in fragments):
+        return None
+    with ExitStack() as stack:
+        files = [
+            stack.enter_context(pq.ParquetFile(data.filesystem.open_input_file(f.path)))
+            for f in fragments
+        ]
+        return _slice_of(files, columns, split, offset, limit)
+
+
+def _slice_of(
+    files: list[pq.ParquetFile],
+    columns: list[str],
+    split: str | None,
+    offset: int,
+    limit: int | None,
+) -> pa.Table | None:
+    wanted = {*columns, *ORDER, "split"}
+    schema = files[0].schema_arrow
+    if not wanted <= set(schema.names) or any(not f.schema_arrow.equals(schema) for f in files):
+        return None  # partitioned (partition columns are in no file), or its schema evolved
+    # Files in the order of their first keys (a table's log need not list them so), then
+    # the keys of all of them, in that order, must be in ORDER.
+    keyed = [(f, f.read(columns=[*ORDER, "split"], use_threads=False)) for f in files]
+    keyed = sorted(
+        ((f, k) for f, k in keyed if k.num_rows),
+        key=lambda fk: [fk[1][c][0].as_py() for c in ORDER],
+    )
+    if not keyed:
+        return schema.empty_table().select(columns)
+    files = [f for f, _ in keyed]
+    keys = pa.concat_tables(k for _, k in keyed)
+    if not is_in_order(keys, ORDER):
+        return None
+    chosen = np.arange(keys.num_rows)
+    if split:
+        chosen = chosen[pc.equal(keys.column("split"), split).to_numpy(zero_copy_only=False)]
+    chosen = chosen[offset : None if limit is None else offset + limit]
+    # Each wanted row as (file, row group, row in it), from the groups' row counts.
+    groups = [(f, g) for f in files for g in range(f.metadata.num_row_groups)]
+    sizes = [f.metadata.row_group(g).num_rows for f, g in groups]
+    starts = np.cumsum([0, *sizes])
+    group_of = np.searchsorted(starts, chosen, side="right") - 1
+    parts = []
+    for k in np.unique(group_of):
+        file, g = groups[k]
+        # One thread: a server reads many slices at once, and has no cores to spare for one.
+        rows = file.read_row_group(int(g), columns=columns, use_threads=False)
+        parts.append(rows.take(pa.array(chosen[group_of == k] - starts[k])))
+    if not parts:
+        return schema.empty_table().select(columns)
+    return pa.concat_tables(parts)
 
 
 def version_batches(
