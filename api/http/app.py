@@ -52,3 +52,9 @@ def create_app(settings: Settings, *, run_worker: bool = True) -> FastAPI:
     app.include_router(api_router)
     app.include_router(ui_router)
     return app
+
+
+def app_from_environment() -> FastAPI:
+    """An API process of ``contactlab serve --workers N``: settings from ``CONTACTLAB_*``
+    (the serving process set the data dir there), and no worker (it runs in its own)."""
+    return create_app(Settings(), run_worker=False)
