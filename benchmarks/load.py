@@ -11,13 +11,16 @@ It records throughput, p50/p99 per request kind, timeouts (a request unanswered 
 Retry-After, up to 1 s), and reads back every acknowledged label: lost writes must be 0.
 After the last level the server must stop on SIGTERM.
 
-``--workers N`` serves with ``contactlab serve --workers N``. ``--baseline DIR`` also serves
+``--workers N`` serves with ``contactlab serve --workers N`` (``--workers 1,2``: one server
+of each). ``--baseline DIR`` also serves
 the same data from the source tree DIR (another checkout, e.g. ``git worktree add /tmp/base
-main``), before this tree's server, so both are measured in one run on the same machine load;
-its rows are marked "(baseline)".
+main``): both servers run at once and are measured in turn at each client count (the order
+swapped from one count to the next), so both see the same machine load; its rows are marked
+"(baseline)". "Server CPU ms / request" is the CPU time of the server's processes over the
+requests it answered: on a machine shared with other work it moves much less than latency.
 
     python benchmarks/load.py [--duration 60] [--clients 10,20,50,200] [--postgres URL]
-        [--workers N] [--baseline DIR]
+        [--workers N[,M...]] [--baseline DIR] [--warmup S]
 """
 
 from __future__ import annotations
@@ -63,6 +66,31 @@ class Level:
     lost: int = 0
     health_ok: bool = False
     load_1min: float = 0.0  # the machine's load average as the level ends
+    cpu_s: float = 0.0  # CPU seconds the server's processes spent during the level
+
+
+def server_cpu_s(pid: int) -> float:
+    """CPU seconds (user + system) of process ``pid`` and its live descendants (Linux /proc):
+    a figure the machine's other load changes far less than wall-clock latency."""
+    tick = os.sysconf("SC_CLK_TCK")
+    parents: dict[int, int] = {}
+    times: dict[int, float] = {}
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            fields = (entry / "stat").read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        parents[int(entry.name)] = int(fields[1])
+        times[int(entry.name)] = (int(fields[11]) + int(fields[12])) / tick
+    tree, frontier = {pid}, [pid]
+    while frontier:
+        parent = frontier.pop()
+        kids = [p for p, pp in parents.items() if pp == parent and p not in tree]
+        tree.update(kids)
+        frontier += kids
+    return sum(times.get(p, 0.0) for p in tree)
 
 
 def quantile(values: list[float], q: float) -> float:
@@ -70,7 +98,9 @@ def quantile(values: list[float], q: float) -> float:
     return ordered[min(int(q * len(ordered)), len(ordered) - 1)] if ordered else float("nan")
 
 
-def run_level(base: str, token: str, t0: dict[str, int], clients: int, args, slots) -> Level:
+def run_level(
+    base: str, token: str, t0: dict[str, int], clients: int, args, slots, pid: int
+) -> Level:
     level = Level(clients)
     lock = threading.Lock()
     run_ids = list(t0)
@@ -124,12 +154,13 @@ def run_level(base: str, token: str, t0: dict[str, int], clients: int, args, slo
                     time.sleep(min(float(response.headers.get("Retry-After", 1)), 1.0))
 
     threads = [threading.Thread(target=client, args=(k,)) for k in range(clients)]
-    began = time.perf_counter()
+    began, cpu = time.perf_counter(), server_cpu_s(pid)
     for t in threads:
         t.start()
     for t in threads:
         t.join()
     level.wall_s = time.perf_counter() - began
+    level.cpu_s = server_cpu_s(pid) - cpu
     level.load_1min = os.getloadavg()[0]
     try:
         level.health_ok = httpx.get(f"{base}/health", timeout=5).status_code == 200
@@ -146,6 +177,7 @@ def run_level(base: str, token: str, t0: dict[str, int], clients: int, args, slo
 def report(name: str, level: Level) -> str:
     done = sum(len(v) for v in level.latencies.values())
     cells = [name, str(level.clients), f"{done / level.wall_s:.0f}"]
+    cells.append(f"{1000 * level.cpu_s / max(done, 1):.1f}")
     for kind in KINDS:
         lat = level.latencies[kind]
         cells.append(f"{1000 * quantile(lat, 0.5):.0f} / {1000 * quantile(lat, 0.99):.0f}")
@@ -201,21 +233,26 @@ def bench_database(name: str, database_url: str | None, args, tmp: Path) -> bool
     servers: list[tuple[str, Path | None, int]] = []
     if args.baseline:
         servers.append((f"{name} (baseline)", args.baseline, 1))
-    row = name if args.workers <= 1 else f"{name}, {args.workers} workers"
-    servers.append((row, None, args.workers))
-    stopped_all = True
-    t0: dict[str, int] | None = None
-    for row, source, workers in servers:
-        proc, base = serve(data_dir, env, source, workers)
-        try:
-            if t0 is None:
-                t0 = bench.clear_labels(base, token, run_ids)
-            for clients in args.clients:
-                print(report(row, run_level(base, token, t0, clients, args, slots)), flush=True)
-        finally:
+    for workers in args.workers:
+        servers.append((name if workers == 1 else f"{name}, {workers} workers", None, workers))
+    # All servers up at once, on one data dir (several servers may share one), measured in
+    # turn, the order swapped at each level: drift in the machine's load falls on both.
+    running = []
+    try:
+        for row, source, workers in servers:
+            running.append((row, *serve(data_dir, env, source, workers)))
+        time.sleep(args.warmup)  # start-up work (the worker's first registry open) settles
+        t0 = bench.clear_labels(running[0][2], token, run_ids)
+        for i, clients in enumerate(args.clients):
+            for row, proc, base in running if i % 2 == 0 else running[::-1]:
+                level = run_level(base, token, t0, clients, args, slots, proc.pid)
+                print(report(row, level), flush=True)
+    finally:
+        stopped_all = True
+        for row, proc, _base in running:
             stopped = stop(proc)
-        print(f"{row}: server stopped on SIGTERM: {'yes' if stopped else 'NO'}", flush=True)
-        stopped_all &= stopped
+            print(f"{row}: server stopped on SIGTERM: {'yes' if stopped else 'NO'}", flush=True)
+            stopped_all &= stopped
     return stopped_all
 
 
@@ -229,18 +266,25 @@ def main() -> None:
     parser.add_argument("--minutes", type=int, default=2, help="length of each simulated run")
     parser.add_argument("--runs", type=int, default=2)
     parser.add_argument("--postgres", default=None, help="PostgreSQL URL for the second database")
-    parser.add_argument("--workers", type=int, default=1, help="contactlab serve --workers N")
     parser.add_argument(
-        "--baseline", type=Path, default=None, help="also serve from this source tree, first"
+        "--workers",
+        type=lambda s: [int(n) for n in s.split(",")],
+        default=[1],
+        help="contactlab serve --workers N; a list (1,2) serves and measures each",
+    )
+    parser.add_argument("--warmup", type=float, default=15.0, help="seconds before measuring")
+    parser.add_argument(
+        "--baseline", type=Path, default=None, help="also serve from this source tree"
     )
     args = parser.parse_args()
     print(f"load average before: {' '.join(f'{x:.2f}' for x in os.getloadavg())}", flush=True)
     print(
-        "| database | clients | requests/s | signals p50 / p99 ms | Arrow windows p50 / p99 ms"
+        "| database | clients | requests/s | server CPU ms / request | signals p50 / p99 ms"
+        " | Arrow windows p50 / p99 ms"
         " | label POST p50 / p99 ms | timeouts | 5xx (not 503) | 503 | labels acked / lost"
         " | /health after | load avg |"
     )
-    print("| --- " * 12 + "|")
+    print("| --- " * 13 + "|")
     tmp = Path(tempfile.mkdtemp(prefix="contactlab-load-"))
     try:
         bench_database("SQLite", None, args, tmp)
