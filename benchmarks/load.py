@@ -18,6 +18,8 @@ main``): both servers run at once and are measured in turn at each client count 
 swapped from one count to the next), so both see the same machine load; its rows are marked
 "(baseline)". "Server CPU ms / request" is the CPU time of the server's processes over the
 requests it answered: on a machine shared with other work it moves much less than latency.
+The retrain policy is off (``CONTACTLAB_RETRAIN_ENABLED=false``): a training run started by the
+set-up's labels would otherwise land on one of the servers mid-measurement.
 
     python benchmarks/load.py [--duration 60] [--clients 10,20,50,200] [--postgres URL]
         [--workers N[,M...]] [--baseline DIR] [--warmup S]
@@ -225,7 +227,9 @@ def stop(proc: subprocess.Popen) -> bool:
 
 
 def bench_database(name: str, database_url: str | None, args, tmp: Path) -> bool:
-    env = bench.server_env(database_url)
+    # The retrain policy off: the set-up's labels would start a training run in whichever
+    # server's worker claims it, and its CPU would dwarf what is measured.
+    env = bench.server_env(database_url) | {"CONTACTLAB_RETRAIN_ENABLED": "false"}
     data_dir = tmp / name / "data"
     data_dir.mkdir(parents=True)
     token, run_ids = bench.setup(data_dir, env, args.minutes, args.runs)
