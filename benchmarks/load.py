@@ -11,7 +11,18 @@ It records throughput, p50/p99 per request kind, timeouts (a request unanswered 
 Retry-After, up to 1 s), and reads back every acknowledged label: lost writes must be 0.
 After the last level the server must stop on SIGTERM.
 
+``--workers N`` serves with ``contactlab serve --workers N`` (``--workers 1,2``: one server
+of each). ``--baseline DIR`` also serves
+the same data from the source tree DIR (another checkout, e.g. ``git worktree add /tmp/base
+main``): both servers run at once and are measured in turn at each client count (the order
+swapped from one count to the next), so both see the same machine load; its rows are marked
+"(baseline)". "Server CPU ms / request" is the CPU time of the server's processes over the
+requests it answered: on a machine shared with other work it moves much less than latency.
+The retrain policy is off (``CONTACTLAB_RETRAIN_ENABLED=false``): a training run started by the
+set-up's labels would otherwise land on one of the servers mid-measurement.
+
     python benchmarks/load.py [--duration 60] [--clients 10,20,50,200] [--postgres URL]
+        [--workers N[,M...]] [--baseline DIR] [--warmup S]
 """
 
 from __future__ import annotations
@@ -19,10 +30,12 @@ from __future__ import annotations
 import argparse
 import importlib.util
 import itertools
+import os
 import random
 import shutil
 import signal
 import subprocess
+import sys
 import tempfile
 import threading
 import time
@@ -54,6 +67,32 @@ class Level:
     wall_s: float = 0.0
     lost: int = 0
     health_ok: bool = False
+    load_1min: float = 0.0  # the machine's load average as the level ends
+    cpu_s: float = 0.0  # CPU seconds the server's processes spent during the level
+
+
+def server_cpu_s(pid: int) -> float:
+    """CPU seconds (user + system) of process ``pid`` and its live descendants (Linux /proc):
+    a figure the machine's other load changes far less than wall-clock latency."""
+    tick = os.sysconf("SC_CLK_TCK")
+    parents: dict[int, int] = {}
+    times: dict[int, float] = {}
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            fields = (entry / "stat").read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        parents[int(entry.name)] = int(fields[1])
+        times[int(entry.name)] = (int(fields[11]) + int(fields[12])) / tick
+    tree, frontier = {pid}, [pid]
+    while frontier:
+        parent = frontier.pop()
+        kids = [p for p, pp in parents.items() if pp == parent and p not in tree]
+        tree.update(kids)
+        frontier += kids
+    return sum(times.get(p, 0.0) for p in tree)
 
 
 def quantile(values: list[float], q: float) -> float:
@@ -61,7 +100,9 @@ def quantile(values: list[float], q: float) -> float:
     return ordered[min(int(q * len(ordered)), len(ordered) - 1)] if ordered else float("nan")
 
 
-def run_level(base: str, token: str, t0: dict[str, int], clients: int, args, slots) -> Level:
+def run_level(
+    base: str, token: str, t0: dict[str, int], clients: int, args, slots, pid: int
+) -> Level:
     level = Level(clients)
     lock = threading.Lock()
     run_ids = list(t0)
@@ -115,12 +156,14 @@ def run_level(base: str, token: str, t0: dict[str, int], clients: int, args, slo
                     time.sleep(min(float(response.headers.get("Retry-After", 1)), 1.0))
 
     threads = [threading.Thread(target=client, args=(k,)) for k in range(clients)]
-    began = time.perf_counter()
+    began, cpu = time.perf_counter(), server_cpu_s(pid)
     for t in threads:
         t.start()
     for t in threads:
         t.join()
     level.wall_s = time.perf_counter() - began
+    level.cpu_s = server_cpu_s(pid) - cpu
+    level.load_1min = os.getloadavg()[0]
     try:
         level.health_ok = httpx.get(f"{base}/health", timeout=5).status_code == 200
     except httpx.TransportError:
@@ -136,36 +179,85 @@ def run_level(base: str, token: str, t0: dict[str, int], clients: int, args, slo
 def report(name: str, level: Level) -> str:
     done = sum(len(v) for v in level.latencies.values())
     cells = [name, str(level.clients), f"{done / level.wall_s:.0f}"]
+    cells.append(f"{1000 * level.cpu_s / max(done, 1):.1f}")
     for kind in KINDS:
         lat = level.latencies[kind]
         cells.append(f"{1000 * quantile(lat, 0.5):.0f} / {1000 * quantile(lat, 0.99):.0f}")
     cells += [str(level.timeouts), str(level.errors_5xx), str(level.refused_503)]
     cells += [f"{len(level.acknowledged)} / {level.lost}", "yes" if level.health_ok else "NO"]
+    cells.append(f"{level.load_1min:.1f}")
     return "| " + " | ".join(cells) + " |"
 
 
+def serve(data_dir: Path, env: dict, source: Path | None, workers: int):
+    """``contactlab serve`` from this tree or from ``source``, on a free port."""
+    if source is not None:
+        env = env | {"PYTHONPATH": os.pathsep.join([str(source), env.get("PYTHONPATH", "")])}
+    extra = ["--workers", str(workers)] if workers > 1 else []
+    port = bench.free_port()
+    command = [sys.executable, "-m", "api", "serve", "--data-dir", str(data_dir)]
+    proc = subprocess.Popen(
+        [*command, "--port", str(port), *extra],
+        env=env,
+        cwd=source,  # ``-m`` puts the working directory first on sys.path
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    base = f"http://127.0.0.1:{port}/api/v1"
+    for _ in range(1200):
+        try:
+            httpx.get(f"{base}/health")
+            return proc, base
+        except httpx.TransportError:
+            time.sleep(0.05)
+    proc.kill()
+    raise SystemExit("server did not start")
+
+
+def stop(proc: subprocess.Popen) -> bool:
+    """SIGTERM; whether the server stopped within 30 s."""
+    proc.send_signal(signal.SIGTERM)
+    try:
+        proc.wait(timeout=30)
+        return True
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait()
+        return False
+
+
 def bench_database(name: str, database_url: str | None, args, tmp: Path) -> bool:
-    env = bench.server_env(database_url)
+    # The retrain policy off: the set-up's labels would start a training run in whichever
+    # server's worker claims it, and its CPU would dwarf what is measured.
+    env = bench.server_env(database_url) | {"CONTACTLAB_RETRAIN_ENABLED": "false"}
     data_dir = tmp / name / "data"
     data_dir.mkdir(parents=True)
     token, run_ids = bench.setup(data_dir, env, args.minutes, args.runs)
-    proc, base = bench.serve(data_dir, env)
+    slots = itertools.count()  # thread-safe enough: next() on a count is atomic in CPython
+    servers: list[tuple[str, Path | None, int]] = []
+    if args.baseline:
+        servers.append((f"{name} (baseline)", args.baseline, 1))
+    for workers in args.workers:
+        servers.append((name if workers == 1 else f"{name}, {workers} workers", None, workers))
+    # All servers up at once, on one data dir (several servers may share one), measured in
+    # turn, the order swapped at each level: drift in the machine's load falls on both.
+    running = []
     try:
-        t0 = bench.clear_labels(base, token, run_ids)
-        slots = itertools.count()  # thread-safe enough: next() on a count is atomic in CPython
-        for clients in args.clients:
-            print(report(name, run_level(base, token, t0, clients, args, slots)), flush=True)
+        for row, source, workers in servers:
+            running.append((row, *serve(data_dir, env, source, workers)))
+        time.sleep(args.warmup)  # start-up work (the worker's first registry open) settles
+        t0 = bench.clear_labels(running[0][2], token, run_ids)
+        for i, clients in enumerate(args.clients):
+            for row, proc, base in running if i % 2 == 0 else running[::-1]:
+                level = run_level(base, token, t0, clients, args, slots, proc.pid)
+                print(report(row, level), flush=True)
     finally:
-        proc.send_signal(signal.SIGTERM)
-        try:
-            proc.wait(timeout=30)
-            stopped = True
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
-            stopped = False
-    print(f"{name}: server stopped on SIGTERM: {'yes' if stopped else 'NO'}", flush=True)
-    return stopped
+        stopped_all = True
+        for row, proc, _base in running:
+            stopped = stop(proc)
+            print(f"{row}: server stopped on SIGTERM: {'yes' if stopped else 'NO'}", flush=True)
+            stopped_all &= stopped
+    return stopped_all
 
 
 def main() -> None:
@@ -178,13 +270,25 @@ def main() -> None:
     parser.add_argument("--minutes", type=int, default=2, help="length of each simulated run")
     parser.add_argument("--runs", type=int, default=2)
     parser.add_argument("--postgres", default=None, help="PostgreSQL URL for the second database")
-    args = parser.parse_args()
-    print(
-        "| database | clients | requests/s | signals p50 / p99 ms | Arrow windows p50 / p99 ms"
-        " | label POST p50 / p99 ms | timeouts | 5xx (not 503) | 503 | labels acked / lost"
-        " | /health after |"
+    parser.add_argument(
+        "--workers",
+        type=lambda s: [int(n) for n in s.split(",")],
+        default=[1],
+        help="contactlab serve --workers N; a list (1,2) serves and measures each",
     )
-    print("| --- " * 11 + "|")
+    parser.add_argument("--warmup", type=float, default=15.0, help="seconds before measuring")
+    parser.add_argument(
+        "--baseline", type=Path, default=None, help="also serve from this source tree"
+    )
+    args = parser.parse_args()
+    print(f"load average before: {' '.join(f'{x:.2f}' for x in os.getloadavg())}", flush=True)
+    print(
+        "| database | clients | requests/s | server CPU ms / request | signals p50 / p99 ms"
+        " | Arrow windows p50 / p99 ms"
+        " | label POST p50 / p99 ms | timeouts | 5xx (not 503) | 503 | labels acked / lost"
+        " | /health after | load avg |"
+    )
+    print("| --- " * 13 + "|")
     tmp = Path(tempfile.mkdtemp(prefix="contactlab-load-"))
     try:
         bench_database("SQLite", None, args, tmp)
@@ -193,6 +297,7 @@ def main() -> None:
                 bench_database("PostgreSQL", url, args, tmp)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
+    print(f"load average after: {' '.join(f'{x:.2f}' for x in os.getloadavg())}", flush=True)
 
 
 if __name__ == "__main__":
