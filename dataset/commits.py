@@ -52,6 +52,19 @@ def write_lock(lock_path: Path | None) -> Iterator[None]:
             fcntl.flock(lock, fcntl.LOCK_UN)
 
 
+def _guarded(
+    batches: Iterable[pa.RecordBatch], schema: pa.Schema, errors: list[BaseException]
+) -> Iterator[pa.RecordBatch]:
+    """The batches in the table's schema; an exception of their own is kept in ``errors``, so it
+    can be re-raised as it was rather than as delta-rs wraps it."""
+    try:
+        for batch in batches:
+            yield _to_table_batch(batch, schema)
+    except BaseException as err:
+        errors.append(err)
+        raise
+
+
 def atomic_write(
     store: TableStore,
     parts: tuple[str, ...],
@@ -72,16 +85,7 @@ def atomic_write(
     its manifest): if another writer commits first, it fails rather than land one later.
     """
     source_errors: list[BaseException] = []
-
-    def guarded() -> Iterator[pa.RecordBatch]:
-        try:
-            for batch in batches:
-                yield _to_table_batch(batch, schema)
-        except BaseException as err:
-            source_errors.append(err)
-            raise
-
-    reader = pa.RecordBatchReader.from_batches(schema, guarded())
+    reader = pa.RecordBatchReader.from_batches(schema, _guarded(batches, schema, source_errors))
     uri = store.uri(*parts)
     local = Path(uri) if store.is_local else None
     with write_lock(store.lock_path(*parts)):
