@@ -100,16 +100,26 @@ class Claim:
     token: str
 
 
+def _oldest_queued(session: Session, kinds: Collection[JobKind] | None) -> str | None:
+    queued = select(Job.id).where(Job.state == JobState.QUEUED)
+    if kinds is not None:
+        queued = queued.where(Job.kind.in_(list(kinds)))
+    return session.scalar(queued.order_by(Job.created_at).limit(1))
+
+
+def any_queued(session: Session, kinds: Collection[JobKind] | None = None) -> bool:
+    """Whether a job (of ``kinds``) waits: the check an idle worker makes in a reading session,
+    so that polling takes no write lock (on SQLite, one writer at a time) from the labellers."""
+    return _oldest_queued(session, kinds) is not None
+
+
 def claim_next(
     session: Session, worker: str, lease_s: float, kinds: Collection[JobKind] | None = None
 ) -> Claim | None:
     """Move the oldest queued job (of ``kinds``, default any) to running for ``worker``, leased
     for ``lease_s``; None if there is none. The conditional UPDATE is the claim: of two
     workers racing, one matches."""
-    queued = select(Job.id).where(Job.state == JobState.QUEUED)
-    if kinds is not None:
-        queued = queued.where(Job.kind.in_(list(kinds)))
-    candidate = session.scalar(queued.order_by(Job.created_at).limit(1))
+    candidate = _oldest_queued(session, kinds)
     if candidate is None:
         return None
     now, token = _now(session), uuid.uuid4().hex

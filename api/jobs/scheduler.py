@@ -126,6 +126,9 @@ class Scheduler:
     def run_one(self, kinds: tuple[JobKind, ...] | None = None) -> bool:
         """Run the next queued job (of ``kinds``, default any), if any, under a lease renewed
         while it runs; True if one ran. Its outcome is recorded only if the claim still holds."""
+        with self.ws.reader() as session:  # idle lanes poll this often: no write lock for it
+            if not queue.any_queued(session, kinds):
+                return False
         with self.ws.session() as session:
             claim = queue.claim_next(session, self.name, self.ws.settings.job_lease_s, kinds)
         if claim is None:
