@@ -6,7 +6,7 @@ from typing import Any
 
 import click
 
-from ..jobs import queue
+from ..jobs import cancellation, queue
 from ..jobs.models import Job, JobKind, JobState
 from ..services.workspace import Workspace
 from .main import Output, choice, main, with_workspace
@@ -52,6 +52,6 @@ def jobs_list(ws: Workspace, output: Output, state: str | None, kind: str | None
 def jobs_cancel(ws: Workspace, output: Output, job_id: str) -> None:
     """Cancel a queued job, or stop a running training (the worker kills its process)."""
     with ws.session() as session:
-        job = queue.cancel(session, queue.require_job(session, job_id), "the command line")
+        job = cancellation.cancel(session, queue.require_job(session, job_id), "the command line")
         summary, line = _job_summary(job), _job_line(job)
     output.emit(summary, line)

@@ -22,7 +22,7 @@ from ..services.datasets import build_dataset, manifest_summary
 from ..services.ingest import ingest_path, run_summary
 from ..services.models import calibrate_model
 from ..services.workspace import Workspace
-from . import queue
+from . import cancellation, queue
 from .lease import LOST, JobStoppedError, Lease
 from .requests import (
     BuildJob,
@@ -103,7 +103,7 @@ class Dispatch:
             raise JobStoppedError(queue.INTERRUPTED)
         self._check_lease()
         with self.lease.held() if self.lease else nullcontext(), self.ws.reader() as session:
-            reason = queue.cancel_requested(session, job_id)
+            reason = cancellation.cancel_requested(session, job_id)
         if reason:
             raise JobStoppedError(reason)
 

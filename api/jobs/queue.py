@@ -18,17 +18,13 @@ from sqlalchemy.dialects.postgresql import insert as pg_insert
 from sqlalchemy.dialects.sqlite import insert as sqlite_insert
 from sqlalchemy.orm import Session
 
-from ..services.errors import NotCancellableError, UnknownJobError
+from ..services.errors import UnknownJobError
 from .models import Job, JobState
 from .requests import JobKind, JobRequest, Params, StoredParams
 
 # The predicate of the unique index uq_jobs_live_key.
 LIVE = text(f"state != '{JobState.FAILED}'")
 INTERRUPTED = "interrupted: the server stopped while the job ran"
-# Kinds whose running work the worker can stop: a training's child process, a scoring between
-# chunks of windows (it writes nothing until a run is scored). The others (ingest, dataset
-# build) can only be cancelled while queued.
-STOPPABLE = (JobKind.TRAIN, JobKind.RETRAIN, JobKind.SCORE)
 
 
 def submit(session: Session, kind: JobKind, key: str, params: Params) -> Job:
@@ -123,7 +119,7 @@ def claim_next(
     if candidate is None:
         return None
     now, token = _now(session), uuid.uuid4().hex
-    claimed = _changed(
+    claimed = rows_changed(
         session,
         update(Job)
         .where(Job.id == candidate, Job.state == JobState.QUEUED)
@@ -142,7 +138,7 @@ def claim_next(
     return Claim(job.id, job.kind, dict(job.params), token)
 
 
-def _changed(session: Session, statement: Executable) -> int:
+def rows_changed(session: Session, statement: Executable) -> int:
     """The rows an UPDATE changed. Its result is a CursorResult, which has a rowcount; the
     type of ``Session.execute`` says only Result, which has not."""
     return cast("CursorResult[Any]", session.execute(statement)).rowcount
@@ -157,14 +153,14 @@ def renew(session: Session, job_id: str, token: str, lease_s: float) -> bool:
     """Extend a claim's lease; False if the claim is lost (expired and failed by another
     worker, or finished)."""
     expires = _now(session) + timedelta(seconds=lease_s)
-    result = _changed(
+    result = rows_changed(
         session, update(Job).where(_held(job_id, token)).values(lease_expires_at=expires)
     )
     return result == 1
 
 
 def set_progress(session: Session, job_id: str, token: str, progress: float) -> bool:
-    result = _changed(
+    result = rows_changed(
         session,
         update(Job)
         .where(_held(job_id, token))
@@ -182,7 +178,7 @@ def finish(
     error: str | None = None,
 ) -> bool:
     """Record a claim's outcome; False (and nothing written) if the claim was lost meanwhile."""
-    written = _changed(
+    written = rows_changed(
         session,
         update(Job)
         .where(_held(job_id, token))
@@ -226,7 +222,7 @@ def expire_lapsed(session: Session, now: datetime | None = None) -> list[str]:
             )
             same_claim = Job.lease_expires_at == expires
         token_matches = Job.claim_token.is_(None) if token is None else Job.claim_token == token
-        done = _changed(
+        done = rows_changed(
             session,
             update(Job)
             .where(Job.id == job_id, Job.state == JobState.RUNNING, token_matches, same_claim)
@@ -262,42 +258,3 @@ def list_jobs(
     if kind:
         query = query.where(Job.kind == kind)
     return list(session.scalars(query))
-
-
-def cancel(session: Session, job: Job, by: str) -> Job:
-    """Cancel a job: a queued one fails at once; a running training is marked, and the worker
-    stops its training process and fails it. Either way the error says who cancelled it.
-
-    The request is recorded in ``error`` while the job still runs (no new column: a running
-    job has no error otherwise), so ``GET /jobs/{id}`` shows it before the worker acts.
-    """
-    reason = f"cancelled by {by}"
-    now = datetime.now(UTC)
-    queued = _changed(
-        session,
-        update(Job)
-        .where(Job.id == job.id, Job.state == JobState.QUEUED)
-        .values(state=JobState.FAILED, error=reason, updated_at=now),
-    )
-    if queued != 1:  # not (or no longer) queued
-        session.refresh(job)
-        if job.state != JobState.RUNNING:
-            raise NotCancellableError(f"job {job.id} has already {job.state}")
-        if job.kind not in STOPPABLE:
-            raise NotCancellableError(
-                f"a running {job.kind} job cannot be stopped; only queued jobs, running "
-                "trainings and running scorings can be cancelled"
-            )
-        session.execute(
-            update(Job)
-            .where(Job.id == job.id, Job.state == JobState.RUNNING, Job.error.is_(None))
-            .values(error=reason, updated_at=now)
-        )
-    session.flush()
-    session.refresh(job)
-    return job
-
-
-def cancel_requested(session: Session, job_id: str) -> str | None:
-    """The cancel reason recorded on a running job, if someone cancelled it."""
-    return session.scalar(select(Job.error).where(Job.id == job_id, Job.state == JobState.RUNNING))

@@ -2,7 +2,7 @@
 
 from fastapi import APIRouter, Query
 
-from ...jobs import queue
+from ...jobs import cancellation, queue
 from ...jobs.models import Job
 from ..deps import Admin, ReaderDep, SessionDep, Viewer
 from ..schemas import JobPublic, JobStateName, PathName, errors
@@ -32,4 +32,4 @@ def cancel_job(job_id: PathName, session: SessionDep, token: Admin) -> Job:
     """A queued job fails at once; a running training is stopped by the worker within a poll
     (its training process is killed) and registers nothing. Its error: "cancelled by NAME"."""
     job = queue.require_job(session, job_id)
-    return queue.cancel(session, job, token.name or f"an {token.role} token")
+    return cancellation.cancel(session, job, token.name or f"an {token.role} token")

@@ -11,7 +11,7 @@ import httpx
 import psutil
 import pytest
 
-from api.jobs import queue
+from api.jobs import cancellation, queue
 from api.jobs.models import Job
 from api.services.datasets import build_dataset
 from api.services.ingest import ingest_path
@@ -180,7 +180,7 @@ def test_lapsed_leases_fail_running_jobs_and_keep_a_cancel_reason(data_dir):
         with ws.session() as session:
             claims.append(queue.claim_next(session, "dead-worker", 60))
     with ws.session() as session:
-        job = queue.cancel(session, session.get(Job, cancelled.id), "admin-user")
+        job = cancellation.cancel(session, session.get(Job, cancelled.id), "admin-user")
         assert (job.state, job.error) == ("running", "cancelled by admin-user")
         assert queue.expire_lapsed(session) == []  # both leases still run for a minute
     with ws.reader() as session:

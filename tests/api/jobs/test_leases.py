@@ -20,7 +20,7 @@ import psutil
 import pytest
 import sqlalchemy as sa
 
-from api.jobs import queue
+from api.jobs import cancellation, queue
 from api.jobs.models import Job
 from api.jobs.requests import TrainJob
 from api.jobs.worker import Worker, start_up
@@ -283,5 +283,5 @@ def test_a_user_s_dataset_build_runs_beside_a_background_retrain(tmp_path):
                 jobs[retrain].updated_at > jobs[build].updated_at
             )
             if jobs[retrain].state == "running":
-                queue.cancel(session, jobs[retrain], "the test")
+                cancellation.cancel(session, jobs[retrain], "the test")
         child.wait(timeout=60)

@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 
 from api.cli.main import main
-from api.jobs import queue
+from api.jobs import cancellation, queue
 from api.jobs.scoring import SCORE_KINDS, score_runs
 from api.jobs.worker import Worker
 from api.services.predictions import cached_segments, scored_runs
@@ -114,7 +114,7 @@ def test_a_worker_start_queues_the_missing_scores_once(api_settings, tmp_path, c
         assert sorted(job.params["run_ids"]) == sorted(ids) and job.state == "queued"
         assert second.scores.sweep() == []  # a second worker: the runs are in that job
         with ws.session() as session:
-            queue.cancel(session, queue.require_job(session, job.id), "the test")
+            cancellation.cancel(session, queue.require_job(session, job.id), "the test")
         assert first.scores.sweep() == []  # its own job failed: not again on every look
         (again,) = second.scores.sweep()  # held no more: queued again, once
         assert again.id != job.id and second.scores.sweep() == []
