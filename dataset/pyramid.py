@@ -17,18 +17,20 @@ from __future__ import annotations
 import re
 import uuid
 from collections.abc import Iterable, Iterator
+from contextlib import ExitStack
 from pathlib import Path
 
 import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
+import pyarrow.parquet as pq
 from deltalake import DeltaTable
 from deltalake.exceptions import TableNotFoundError
 
 from .commits import atomic_write, write_lock
 from .errors import DatasetError
 from .schema import CHANNELS, N_CHANNELS, WindowSpec
-from .storage import TableStore, reading
+from .storage import TableStore, open_parquet, reading, table_filesystem
 from .windows import WindowsTable
 
 __all__ = ["BUCKET_GROWTH", "LEVELS", "PyramidBuilder", "SignalPyramid", "pyramid_schema"]
@@ -248,6 +250,36 @@ class SignalPyramid:
         lo, hi = max(start_ns - pad, -(2**63)), min(end_ns + pad, 2**63 - 1)  # int64 times
         where = (pc.field("level") == level) & (pc.field("t_ns") >= lo)
         where = where & (pc.field("t_ns") < hi)
-        with reading(TABLE):
-            data = table.to_pyarrow_dataset().to_table(filter=where, columns=["t_ns", *CHANNELS])
-        return data.sort_by("t_ns")
+        columns = ["level", "t_ns", *CHANNELS]
+        # The table's files read as Parquet files: deltalake's to_pyarrow_dataset alone costs
+        # 5-7 ms a call, more than reading a view's row groups.
+        filesystem, _ = table_filesystem(self.store, *self._parts(run_id))
+        with reading(TABLE), ExitStack() as files:
+            parts = []
+            for uri in table.file_uris():
+                file = files.enter_context(open_parquet(filesystem, uri.removeprefix("s3://")))
+                groups = _groups_holding(file.metadata, level, lo, hi)
+                rows = file.read_row_groups(groups, columns=columns, use_threads=False)
+                parts.append(rows.filter(where))
+        if not parts:
+            return pyramid_schema().empty_table().select(columns[1:])
+        return pa.concat_tables(parts).select(columns[1:]).sort_by("t_ns")
+
+
+def _groups_holding(metadata: pq.FileMetaData, level: int, lo: int, hi: int) -> list[int]:
+    """The row groups of a pyramid file that may hold ``level``'s points in [lo, hi), by the
+    footer's min/max statistics. A plot's read is one level's short range of a run: it decodes
+    one or two 4,096-row groups instead of the file, and without the dataset scanner, whose
+    own overhead was most of a read (11-16 ms against 3 ms, a 10 s view of a 2-minute run).
+    """
+    names = metadata.schema.names
+    level_at, t_at = names.index("level"), names.index("t_ns")
+    groups = []
+    for g in range(metadata.num_row_groups):
+        levels = metadata.row_group(g).column(level_at).statistics
+        times = metadata.row_group(g).column(t_at).statistics
+        stats = (levels, times)
+        known = all(s is not None and s.has_min_max for s in stats)
+        if not known or (levels.min <= level <= levels.max and times.min < hi and times.max >= lo):
+            groups.append(g)
+    return groups

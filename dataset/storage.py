@@ -13,7 +13,9 @@ from __future__ import annotations
 
 import re
 import shutil
+import threading
 import uuid
+from collections import OrderedDict
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
@@ -22,6 +24,7 @@ from typing import Any
 
 import pyarrow as pa
 import pyarrow.compute as pc
+import pyarrow.parquet as pq
 from deltalake import DeltaTable
 from deltalake.exceptions import DeltaError, TableNotFoundError
 
@@ -34,6 +37,7 @@ __all__ = [
     "fetch_from_store",
     "in_order",
     "is_in_order",
+    "open_parquet",
     "reading",
     "s3_options_from_env",
     "table_filesystem",
@@ -151,6 +155,31 @@ def table_filesystem(store: TableStore, *parts: str) -> tuple[Any, str]:
 
         return fs.LocalFileSystem(), str(Path(store.uri(*parts)).absolute())
     return _s3_filesystem(store.uri(*parts), store.storage_options or {})
+
+
+# A Delta table never rewrites a file (a commit writes files of new names), so a footer
+# parsed once holds while its file exists. An hour-long run's pyramid has a 0.5 MB footer
+# (160 row groups) that took 3.5 ms to parse on every plot read. A few files' worth: the
+# runs and versions that labellers have open.
+FOOTERS_KEPT = 32
+_footers: OrderedDict[str, Any] = OrderedDict()
+_footers_lock = threading.Lock()
+
+
+def open_parquet(filesystem: Any, path: str) -> pq.ParquetFile:
+    """A table's data file at ``path`` in ``filesystem``, its footer parsed once per process
+    (the caller closes it, e.g. with ``ExitStack``)."""
+    with _footers_lock:
+        footer = _footers.get(path)
+        if footer is not None:
+            _footers.move_to_end(path)
+    file = pq.ParquetFile(filesystem.open_input_file(path), metadata=footer)
+    if footer is None:
+        with _footers_lock:
+            _footers[path] = file.metadata
+            while len(_footers) > FOOTERS_KEPT:
+                _footers.popitem(last=False)
+    return file
 
 
 def _s3_filesystem(uri: str, options: dict[str, str]) -> tuple[Any, str]:

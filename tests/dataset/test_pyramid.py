@@ -153,3 +153,38 @@ def test_a_bucket_straddling_the_views_edge_keeps_its_extremes(tmp_path: Path) -
     view = pyramid.read("r", 3, int(t[size + 100]), int(t[2 * size + 100]))
     values = view.column("tau_ext_3").to_numpy()
     assert values.max() == 9.0 and values.min() == -5.0
+
+
+def test_a_range_read_returns_what_filtering_the_whole_table_returns(tmp_path: Path) -> None:
+    """``read`` decodes only the row groups its statistics allow: for ranges inside one group,
+    across groups, before and after the run and empty, every level, it must return exactly the
+    rows (and their order) that pyarrow's own filter over the whole table returns."""
+    import pyarrow.compute as pc
+
+    n = 5 * 4096 + 123  # level 0 alone spans six row groups
+    t = T0 + np.arange(n, dtype=np.int64) * P
+    x = np.random.default_rng(3).normal(size=(n, N_CHANNELS)).astype(np.float32)
+    pyramid = store_with(tmp_path, "r", t, x)
+    whole = pyramid.store.table("signals", "r").to_pyarrow_dataset().to_table()
+    rng = np.random.default_rng(4)
+    starts = [
+        int(t[0]) - 10 * P,
+        int(t[4095]),
+        int(t[-1]),
+        int(t[-1]) + P,
+        *rng.integers(t[0], t[-1], 6),
+    ]
+    for level in range(LEVELS + 1):
+        for start in starts:
+            for length in (P, 300 * P, 5000 * P, n * P):
+                got = pyramid.read("r", level, int(start), int(start) + length)
+                pad = (BUCKET_GROWTH**level - 1) * P if level else 0
+                lo, hi = int(start) - pad, int(start) + length + pad
+                where = (
+                    (pc.field("level") == level)
+                    & (pc.field("t_ns") >= lo)
+                    & (pc.field("t_ns") < hi)
+                )
+                expected = whole.filter(where).select(["t_ns", *CHANNELS]).sort_by("t_ns")
+                assert got.equals(expected), (level, start, length)
+    assert pyramid.read("absent", 0, 0, 2**63 - 1).num_rows == 0

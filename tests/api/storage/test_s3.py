@@ -8,6 +8,7 @@ import time
 
 import boto3
 import httpx
+import numpy as np
 import pyarrow as pa
 import pytest
 
@@ -70,6 +71,13 @@ def test_logs_tables_build_and_download_on_s3(s3_server, data_dir, tmp_path):
                     api("POST", f"/runs/{run_id}/labels", role="labeler", json=item).status_code
                     == 201
                 )
+        # The plot reads the run's signal pyramid from S3 too: every sample, on the 5 ms grid.
+        run = api("GET", f"/runs/{run_id}", role="viewer").json()
+        signals = api("GET", f"/runs/{run_id}/signals", role="viewer").json()
+        stamps = np.array(signals["t_ns"])
+        assert not signals["downsampled"] and len(stamps) > 1900  # about 10 s at 200 Hz
+        assert run["t_start_ns"] <= stamps[0] and stamps[-1] <= run["t_end_ns"]
+        assert (np.diff(stamps) == signals["period_ns"]).all()
         build = api("POST", "/datasets/s3set/versions", json={})
         assert api.wait(build.json()["job_id"])["state"] == "succeeded"
         manifest = api("GET", "/datasets/s3set/versions/1", role="viewer").json()
