@@ -57,6 +57,9 @@ def serve(
     # Each API process builds its app from the environment (uvicorn imports the factory in
     # every process it starts); the data dir is the one setting that may come from a flag.
     os.environ["CONTACTLAB_DATA_DIR"] = str(settings.data_dir.resolve())
+    if not settings.bulk_read_slots:  # the processes share the cores' bulk-read turns
+        cores = os.cpu_count() or 2
+        os.environ["CONTACTLAB_BULK_READ_SLOTS"] = str(max(1, cores // workers))
     job_worker = _start_worker(settings) if worker else None
     try:
         uvicorn.run(

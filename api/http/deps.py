@@ -105,6 +105,14 @@ async def written(ws: Workspace, write: Callable[[Session], T]) -> T:
         return await anyio.to_thread.run_sync(run, limiter=anyio.CapacityLimiter(1))
 
 
+async def bulk_read(ws: Workspace, read: Callable[[], T]) -> T:
+    """``read()`` in a thread, in one of the workspace's bulk-read turns (one per core): what
+    a route that decodes and encodes megabytes calls. Waiting for the turn holds no thread, so
+    the label writes and the light reads behind it never wait for a thread these hold."""
+    async with ws.bulk_reads.take():
+        return await anyio.to_thread.run_sync(read, limiter=anyio.CapacityLimiter(1))
+
+
 # scope="function": closed when the route returns, before the response is sent; a commit that
 # fails is then an error response, never an acknowledged write that was not kept.
 SessionDep = Annotated[Session, Depends(get_session, scope="function")]  # requests that write

@@ -58,6 +58,10 @@ class DatabaseBusyError(DatabaseUnavailableError):
     retry_after_s = 1
 
 
+class ServerBusyError(DatabaseBusyError):
+    """Every slot for bulk reads (plots, window pages) stayed taken past the wait (HTTP 503)."""
+
+
 class DatabaseMissingError(DatabaseUnavailableError):
     """The data dir's SQLite file is gone: refusing beats writing to a new, empty one."""
 

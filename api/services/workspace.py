@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from collections.abc import AsyncIterator, Iterator
 from contextlib import asynccontextmanager, contextmanager
 from pathlib import Path
@@ -16,7 +17,7 @@ from dataset import DataLayout, WindowsTable
 from labeling import make_engine, migrate, session_factory
 from labeling.db import lock_wait_expired
 
-from .errors import DatabaseBusyError, DatabaseMissingError
+from .errors import DatabaseBusyError, DatabaseMissingError, ServerBusyError
 from .settings import Settings
 
 
@@ -25,10 +26,18 @@ class Turns:
     and for at most ``wait_s``: a full service answers 503 instead of queueing without bound.
     """
 
-    def __init__(self, slots: int, wait_s: float, what: str) -> None:
+    def __init__(
+        self,
+        slots: int,
+        wait_s: float,
+        what: str,
+        busy: type[DatabaseBusyError] = DatabaseBusyError,
+    ) -> None:
+        self.slots = slots
         self._free = anyio.Semaphore(slots)
         self._wait_s = wait_s
         self._what = what
+        self._busy = busy
 
     @asynccontextmanager
     async def take(self) -> AsyncIterator[None]:
@@ -36,8 +45,9 @@ class Turns:
             with anyio.fail_after(self._wait_s):
                 await self._free.acquire()
         except TimeoutError:
-            raise DatabaseBusyError(
-                f"the database is busy: no {self._what} turn within {self._wait_s:g} s"
+            whose = "server" if issubclass(self._busy, ServerBusyError) else "database"
+            raise self._busy(
+                f"the {whose} is busy: no {self._what} turn within {self._wait_s:g} s"
             ) from None
         try:
             yield
@@ -71,6 +81,11 @@ class Workspace:
         sqlite = self.engine.dialect.name == "sqlite"
         self.read_turns = Turns(size // 2, wait_s, "read")
         self.write_turns = Turns(1 if sqlite else size // 4, wait_s, "write")
+        # Reads that decode and encode megabytes (a plot's signals, a page of windows) take
+        # turns of their own, one per core: twenty of them at once only shared the cores and
+        # the GIL with every label POST, which then waited behind all of them.
+        slots = settings.bulk_read_slots or max(2, os.cpu_count() or 2)
+        self.bulk_reads = Turns(slots, wait_s, "bulk read", ServerBusyError)
         self.tables = settings.table_store()
         self.windows = WindowsTable(self.tables)
 

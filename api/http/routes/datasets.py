@@ -13,7 +13,7 @@ from labeling import latest_revision, missing_runs
 
 from ...jobs import queue
 from ...jobs.requests import BuildJob
-from ..deps import Admin, SessionDep, Viewer, WorkspaceDep
+from ..deps import Admin, SessionDep, Viewer, WorkspaceDep, bulk_read
 from ..payloads import WINDOW_RESPONSES, WindowFormat, windows_response
 from ..schemas import (
     INT64_MAX,
@@ -77,7 +77,7 @@ def get_dataset_version(
     response_class=Response,
     responses=WINDOW_RESPONSES | errors(404),
 )
-def get_dataset_windows(
+async def get_dataset_windows(
     name: DatasetPathName,
     version: int,
     ws: WorkspaceDep,
@@ -87,5 +87,8 @@ def get_dataset_windows(
     offset: Annotated[int, Query(ge=0, le=INT64_MAX)] = 0,
     limit: Annotated[int | None, Query(ge=1, le=INT64_MAX, description="default: all")] = None,
 ) -> Response:
-    table = read_version(ws.tables, name, version, split=split, offset=offset, limit=limit)
-    return windows_response(table, format)
+    def read() -> Response:
+        table = read_version(ws.tables, name, version, split=split, offset=offset, limit=limit)
+        return windows_response(table, format)
+
+    return await bulk_read(ws, read)

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Annotated, Any
+from typing import Annotated
 
 from fastapi import APIRouter, Query, Request
 from fastapi.responses import Response
@@ -28,7 +28,7 @@ from labeling import update_label as update_interval
 
 from ...jobs.finish_upload import store_and_submit
 from ...services.label_files import MEDIA_TYPES, LabelFormat, label_rows, write_labels
-from ..deps import Labeler, ReaderDep, Viewer, WorkspaceDep, written
+from ..deps import Labeler, ReaderDep, Viewer, WorkspaceDep, bulk_read, written
 from ..multipart import FIELDS, receive_upload
 from ..payloads import WINDOW_RESPONSES, WindowFormat, windows_response
 from ..schemas import (
@@ -114,22 +114,34 @@ async def upload_run(request: Request, ws: WorkspaceDep, _: Labeler) -> JobAccep
 
 
 @router.get("/{run_id}/signals", response_model=Signals, responses=errors(404))
-def get_signals(
+async def get_signals(
     run_id: PathName,
     ws: WorkspaceDep,
-    session: ReaderDep,
     _: Viewer,
     start_ns: Annotated[int | None, Query(ge=INT64_MIN, le=INT64_MAX)] = None,
     end_ns: Annotated[int | None, Query(ge=INT64_MIN, le=INT64_MAX)] = None,
     max_points: Annotated[int, Query(ge=2, le=100_000)] = 2000,
-) -> dict[str, Any]:
+) -> Response:
     """The 28 channels between two times, min/max-downsampled to at most max_points each."""
-    found = require_run(session, run_id)
-    start = found.t_start_ns if start_ns is None else start_ns
-    end = found.t_end_ns + 1 if end_ns is None else end_ns
-    pyramid = SignalPyramid(ws.tables, ws.windows.spec)
-    span = (found.t_start_ns, found.t_end_ns)
-    return dict(run_signals(pyramid, run_id, start, end, max_points, span=span, windows=ws.windows))
+
+    def read() -> Response:
+        # The run's row in the bulk turn, not a ReaderDep's: a request waiting for its turn
+        # holds none of the read turns that the light reads need.
+        with ws.reader() as session:
+            found = require_run(session, run_id)
+            span = (found.t_start_ns, found.t_end_ns)
+        start = span[0] if start_ns is None else start_ns
+        end = span[1] + 1 if end_ns is None else end_ns
+        pyramid = SignalPyramid(ws.tables, ws.windows.spec)
+        signals = run_signals(
+            pyramid, run_id, start, end, max_points, span=span, windows=ws.windows
+        )
+        # Validated and encoded here, in the turn's thread: FastAPI would do both on the event
+        # loop for an async route (56,000 floats, 3-4 ms).
+        body = Signals.model_validate(dict(signals)).model_dump_json()
+        return Response(body, media_type="application/json")
+
+    return await bulk_read(ws, read)
 
 
 LABEL_PUBLIC = {"$ref": "#/components/schemas/LabelPublic"}
@@ -255,12 +267,12 @@ def get_label_history(
     response_class=Response,
     responses=WINDOW_RESPONSES | errors(404),
 )
-def get_run_windows(
-    run_id: PathName,
-    ws: WorkspaceDep,
-    session: ReaderDep,
-    _: Viewer,
-    format: WindowFormat = "arrow",
+async def get_run_windows(
+    run_id: PathName, ws: WorkspaceDep, _: Viewer, format: WindowFormat = "arrow"
 ) -> Response:
-    require_run(session, run_id)
-    return windows_response(ws.windows.read_run(run_id), format)
+    def read() -> Response:
+        with ws.reader() as session:  # in the bulk turn, as get_signals
+            require_run(session, run_id)
+        return windows_response(ws.windows.read_run(run_id), format)
+
+    return await bulk_read(ws, read)

@@ -10,6 +10,7 @@ import signal
 import sqlite3
 import threading
 from concurrent.futures import ThreadPoolExecutor
+from contextlib import ExitStack
 from pathlib import Path
 
 import httpx
@@ -133,3 +134,26 @@ def test_a_write_that_cannot_get_the_database_in_time_gets_503_with_retry_after(
     assert refused.json()["detail"].startswith("the database is busy")
     assert client.get(f"/api/v1/runs/{run_id}/labels").json() == []  # nothing half-written
     assert client.post(f"/api/v1/runs/{run_id}/labels", json=body).status_code == 201
+
+
+def test_plots_wait_for_a_bulk_read_turn_while_label_writes_go_past(busy_api):
+    """Every bulk-read turn taken (plots and window pages being served): another plot, and a
+    run's windows, wait out db_wait_s and get 503 with Retry-After, while a label write and its
+    read-back go through at once; once a turn is free, the plot is served."""
+    client, _settings, run_id = busy_api
+    turns = client.app.state.workspace.bulk_reads
+    t0 = client.get(f"/api/v1/runs/{run_id}").json()["t_start_ns"]
+    body = {"start_ns": t0, "end_ns": t0 + 1_000_000, "label": "non_contact"}
+    with ExitStack() as held:
+        for _ in range(turns.slots):
+            held.enter_context(client.portal.wrap_async_context_manager(turns.take()))
+        for path in ("signals", "windows"):
+            refused = client.get(f"/api/v1/runs/{run_id}/{path}")
+            assert refused.status_code == 503, (path, refused.text)
+            assert refused.headers["Retry-After"] == "1"
+            assert refused.json()["detail"].startswith("the server is busy")
+        assert client.post(f"/api/v1/runs/{run_id}/labels", json=body).status_code == 201
+        labels = client.get(f"/api/v1/runs/{run_id}/labels").json()
+        assert [label["label"] for label in labels] == ["non_contact"]
+    served = client.get(f"/api/v1/runs/{run_id}/signals")
+    assert served.status_code == 200 and served.json()["run_id"] == run_id
