@@ -253,8 +253,8 @@ class SignalPyramid:
         columns = ["level", "t_ns", *CHANNELS]
         # The table's files read as Parquet files: deltalake's to_pyarrow_dataset alone costs
         # 5-7 ms a call, more than reading a view's row groups.
-        filesystem, _ = table_filesystem(self.store, *self._parts(run_id))
         with reading(TABLE), ExitStack() as files:
+            filesystem, _ = table_filesystem(self.store, *self._parts(run_id))
             parts = []
             for uri in table.file_uris():
                 file = files.enter_context(open_parquet(filesystem, uri.removeprefix("s3://")))

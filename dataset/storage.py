@@ -160,26 +160,29 @@ def table_filesystem(store: TableStore, *parts: str) -> tuple[Any, str]:
 # A Delta table never rewrites a file (a commit writes files of new names), so a footer
 # parsed once holds while its file exists. An hour-long run's pyramid has a 0.5 MB footer
 # (160 row groups) that took 3.5 ms to parse on every plot read. A few files' worth: the
-# runs and versions that labellers have open.
+# runs that labellers have open.
 FOOTERS_KEPT = 32
 _footers: OrderedDict[str, Any] = OrderedDict()
 _footers_lock = threading.Lock()
 
 
-def open_parquet(filesystem: Any, path: str) -> pq.ParquetFile:
-    """A table's data file at ``path`` in ``filesystem``, its footer parsed once per process
-    (the caller closes it, e.g. with ``ExitStack``)."""
+@contextmanager
+def open_parquet(filesystem: Any, path: str) -> Iterator[pq.ParquetFile]:
+    """A table's data file at ``path`` (absolute, or bucket/key: the footers' key) in
+    ``filesystem``, its footer parsed once per process; closed on leaving. (A ParquetFile
+    leaves a file it was handed open, so the file is closed here.)"""
     with _footers_lock:
         footer = _footers.get(path)
         if footer is not None:
             _footers.move_to_end(path)
-    file = pq.ParquetFile(filesystem.open_input_file(path), metadata=footer)
-    if footer is None:
-        with _footers_lock:
-            _footers[path] = file.metadata
-            while len(_footers) > FOOTERS_KEPT:
-                _footers.popitem(last=False)
-    return file
+    with filesystem.open_input_file(path) as source:
+        file = pq.ParquetFile(source, metadata=footer)
+        if footer is None:
+            with _footers_lock:
+                _footers[path] = file.metadata
+                while len(_footers) > FOOTERS_KEPT:
+                    _footers.popitem(last=False)
+        yield file
 
 
 def _s3_filesystem(uri: str, options: dict[str, str]) -> tuple[Any, str]:

@@ -26,7 +26,7 @@ from deltalake.exceptions import TableNotFoundError
 from .errors import DatasetError, UnknownDatasetError, did_you_mean
 from .manifest import Manifest
 from .schema import WindowSpec, label_field, window_schema
-from .storage import TableStore, in_order, is_in_order, open_parquet, reading
+from .storage import TableStore, in_order, is_in_order, reading
 from .vocabulary import POLICIES, SPLIT_METHODS, SPLIT_NAMES
 
 MANIFEST_KEY = "contactlab.manifest"
@@ -184,7 +184,9 @@ def read_slice(
     if not fragments or any(not isinstance(f, ds.ParquetFileFragment) for f in fragments):
         return None
     with ExitStack() as stack:
-        files = [stack.enter_context(open_parquet(data.filesystem, f.path)) for f in fragments]
+        # A ParquetFile leaves the file it was handed open: the stack closes each.
+        sources = [stack.enter_context(data.filesystem.open_input_file(f.path)) for f in fragments]
+        files = [pq.ParquetFile(source) for source in sources]
         return _slice_of(files, columns, split, offset, limit)
 
 

@@ -8,7 +8,7 @@ import sys
 
 import click
 
-from ..services.settings import Settings
+from ..services.settings import Settings, usable_cores
 from ..services.workspace import Workspace
 from .main import Output, common, main, with_workspace
 
@@ -58,8 +58,7 @@ def serve(
     # every process it starts); the data dir is the one setting that may come from a flag.
     os.environ["CONTACTLAB_DATA_DIR"] = str(settings.data_dir.resolve())
     if not settings.bulk_read_slots:  # the processes share the cores' bulk-read turns
-        cores = os.cpu_count() or 2
-        os.environ["CONTACTLAB_BULK_READ_SLOTS"] = str(max(1, cores // workers))
+        os.environ["CONTACTLAB_BULK_READ_SLOTS"] = str(max(1, usable_cores() // workers))
     job_worker = _start_worker(settings) if worker else None
     try:
         uvicorn.run(

@@ -13,6 +13,12 @@ from dataset import DataLayout
 from dataset.storage import TableStore, s3_options_from_env
 
 
+def usable_cores() -> int:
+    """The cores this process may run on: its CPU affinity (a container's or taskset's
+    limit), not the host's count."""
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+
+
 class Settings(BaseSettings):
     model_config = SettingsConfigDict(env_prefix="CONTACTLAB_")
 
@@ -35,9 +41,10 @@ class Settings(BaseSettings):
     db_pool_size: int = Field(default=20, ge=4)
     # The longest a request waits for a connection, a write turn or a lock: then 503 Retry-After.
     db_wait_s: float = Field(default=5.0, gt=0, allow_inf_nan=False)
-    # Plots' signals and pages of windows served at once per process (0: one per CPU core,
-    # shared out among `serve --workers N`'s processes); the others wait their turn on the
-    # event loop, holding no thread, up to db_wait_s (then 503 Retry-After).
+    # Plots' signals and pages of windows served at once per process (0: one per usable core,
+    # at most a quarter of db_pool_size, shared out among `serve --workers N`'s processes);
+    # the others wait their turn on the event loop, holding no thread, up to db_wait_s (then
+    # 503 Retry-After).
     bulk_read_slots: int = Field(default=0, ge=0)
     # A claimed job's lease: renewed every ``job_heartbeat_s`` while it runs; a job whose lease
     # has been out for ``job_lease_s`` lost its worker and is failed by any other (api.jobs).

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import os
 from collections.abc import AsyncIterator, Iterator
 from contextlib import asynccontextmanager, contextmanager
 from pathlib import Path
@@ -18,7 +17,7 @@ from labeling import make_engine, migrate, session_factory
 from labeling.db import lock_wait_expired
 
 from .errors import DatabaseBusyError, DatabaseMissingError, ServerBusyError
-from .settings import Settings
+from .settings import Settings, usable_cores
 
 
 class Turns:
@@ -84,7 +83,9 @@ class Workspace:
         # Reads that decode and encode megabytes (a plot's signals, a page of windows) take
         # turns of their own, one per core: twenty of them at once only shared the cores and
         # the GIL with every label POST, which then waited behind all of them.
-        slots = settings.bulk_read_slots or max(2, os.cpu_count() or 2)
+        # Each holds a connection for its run's row outside the read and write turns: at most
+        # a quarter of the pool, so that authentication and the worker keep theirs.
+        slots = settings.bulk_read_slots or max(1, min(usable_cores(), size // 4))
         self.bulk_reads = Turns(slots, wait_s, "bulk read", ServerBusyError)
         self.tables = settings.table_store()
         self.windows = WindowsTable(self.tables)
