@@ -56,10 +56,13 @@ class DatabaseUnavailableError(Exception):
 
 class DatabaseBusyError(DatabaseUnavailableError):
     retry_after_s = 1
+    subject = "database"  # what a refused turn says is busy
 
 
 class ServerBusyError(DatabaseBusyError):
     """Every slot for bulk reads (plots, window pages) stayed taken past the wait (HTTP 503)."""
+
+    subject = "server"
 
 
 class DatabaseMissingError(DatabaseUnavailableError):

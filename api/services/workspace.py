@@ -44,9 +44,8 @@ class Turns:
             with anyio.fail_after(self._wait_s):
                 await self._free.acquire()
         except TimeoutError:
-            whose = "server" if issubclass(self._busy, ServerBusyError) else "database"
             raise self._busy(
-                f"the {whose} is busy: no {self._what} turn within {self._wait_s:g} s"
+                f"the {self._busy.subject} is busy: no {self._what} turn within {self._wait_s:g} s"
             ) from None
         try:
             yield
@@ -82,9 +81,9 @@ class Workspace:
         self.write_turns = Turns(1 if sqlite else size // 4, wait_s, "write")
         # Reads that decode and encode megabytes (a plot's signals, a page of windows) take
         # turns of their own, one per core: twenty of them at once only shared the cores and
-        # the GIL with every label POST, which then waited behind all of them.
-        # Each holds a connection for its run's row outside the read and write turns: at most
-        # a quarter of the pool, so that authentication and the worker keep theirs.
+        # the GIL with every label POST, which then waited behind all of them. Each holds a
+        # connection for its run's row outside the read and write turns, so they are at most
+        # a quarter of the pool: authentication and the worker keep theirs.
         slots = settings.bulk_read_slots or max(1, min(usable_cores(), size // 4))
         self.bulk_reads = Turns(slots, wait_s, "bulk read", ServerBusyError)
         self.tables = settings.table_store()
