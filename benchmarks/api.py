@@ -51,21 +51,28 @@ def contactlab(*args: str, env: dict) -> str:
     ).stdout
 
 
-def serve(data_dir: Path, env: dict) -> tuple[subprocess.Popen, str]:
+def serve(
+    data_dir: Path, env: dict, extra: tuple[str, ...] = (), cwd: Path | None = None
+) -> tuple[subprocess.Popen, str]:
+    """``contactlab serve`` (with ``extra`` flags, from ``cwd``) on a free port, once it
+    answers /health; killed if it does not within 60 s."""
     port = free_port()
+    command = [sys.executable, "-m", "api", "serve", "--data-dir", str(data_dir)]
     proc = subprocess.Popen(
-        [sys.executable, "-m", "api", "serve", "--data-dir", str(data_dir), "--port", str(port)],
+        [*command, "--port", str(port), *extra],
         env=env,
+        cwd=cwd,  # ``-m`` puts the working directory first on sys.path
         stdout=subprocess.DEVNULL,
         stderr=subprocess.DEVNULL,
     )
     base = f"http://127.0.0.1:{port}/api/v1"
-    for _ in range(600):
+    for _ in range(1200):
         try:
             httpx.get(f"{base}/health")
             return proc, base
         except httpx.TransportError:
             time.sleep(0.05)
+    proc.kill()
     raise SystemExit("server did not start")
 
 

@@ -35,7 +35,6 @@ import random
 import shutil
 import signal
 import subprocess
-import sys
 import tempfile
 import threading
 import time
@@ -193,25 +192,8 @@ def serve(data_dir: Path, env: dict, source: Path | None, workers: int):
     """``contactlab serve`` from this tree or from ``source``, on a free port."""
     if source is not None:
         env = env | {"PYTHONPATH": os.pathsep.join([str(source), env.get("PYTHONPATH", "")])}
-    extra = ["--workers", str(workers)] if workers > 1 else []
-    port = bench.free_port()
-    command = [sys.executable, "-m", "api", "serve", "--data-dir", str(data_dir)]
-    proc = subprocess.Popen(
-        [*command, "--port", str(port), *extra],
-        env=env,
-        cwd=source,  # ``-m`` puts the working directory first on sys.path
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.DEVNULL,
-    )
-    base = f"http://127.0.0.1:{port}/api/v1"
-    for _ in range(1200):
-        try:
-            httpx.get(f"{base}/health")
-            return proc, base
-        except httpx.TransportError:
-            time.sleep(0.05)
-    proc.kill()
-    raise SystemExit("server did not start")
+    extra = ("--workers", str(workers)) if workers > 1 else ()
+    return bench.serve(data_dir, env, extra, cwd=source)
 
 
 def stop(proc: subprocess.Popen) -> bool:

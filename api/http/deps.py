@@ -101,16 +101,21 @@ async def written(ws: Workspace, write: Callable[[Session], T]) -> T:
         with ws.session() as session:
             return write(session)
 
-    async with ws.write_turns.take():
-        return await anyio.to_thread.run_sync(run, limiter=anyio.CapacityLimiter(1))
+    return await _in_own_thread(ws.write_turns, run)
 
 
 async def bulk_read(ws: Workspace, read: Callable[[], T]) -> T:
     """``read()`` in a thread, in one of the workspace's bulk-read turns (one per core): what
     a route that decodes and encodes megabytes calls. Waiting for the turn holds no thread, so
     the label writes and the light reads behind it never wait for a thread these hold."""
-    async with ws.bulk_reads.take():
-        return await anyio.to_thread.run_sync(read, limiter=anyio.CapacityLimiter(1))
+    return await _in_own_thread(ws.bulk_reads, read)
+
+
+async def _in_own_thread(turns: Turns, work: Callable[[], T]) -> T:
+    """``work()`` inside one of ``turns``, waited for on the event loop, in a thread of its own
+    (a limiter of one), never queued behind the shared threadpool."""
+    async with turns.take():
+        return await anyio.to_thread.run_sync(work, limiter=anyio.CapacityLimiter(1))
 
 
 # scope="function": closed when the route returns, before the response is sent; a commit that
