@@ -3,7 +3,10 @@ loop of the same network, at the same batch size and threads, in the same run.
 
 The command runs as a new user runs it (a child process, ``--loss ce``); its JSON says how long
 each epoch of the network took (selection scoring included), and what is left of its wall time
-is its fixed cost: start-up, data loading, test scoring, plots, export, registration. The bare
+is its fixed cost: start-up, data loading, test scoring, plots, export, registration. It runs
+twice: as this environment runs Python, and with Python's bytecode cache on, as on a user's
+machine (a sandbox or CI image often sets PYTHONDONTWRITEBYTECODE=1, so every start compiles
+contactlab's own modules again; a one-epoch run first writes the cache). The bare
 loop is forward, loss, backward and step over the same fit windows in the same class-balanced
 batches, nothing else. Variants of the bare loop show what the hardware gives for other choices:
 larger batches, no deterministic kernels, bf16 autocast (only where the CPU has bf16 units).
@@ -63,15 +66,22 @@ def fit_windows(data_dir: Path, dataset: str) -> tuple[torch.Tensor, np.ndarray]
     return torch.from_numpy(x), fit.y
 
 
-def run_command(data_dir: Path, dataset: str, epochs: int, arch: str) -> dict[str, Any]:
-    """``contactlab train --loss ce`` in a child process: its wall time and epoch times."""
+def run_command(
+    data_dir: Path, dataset: str, epochs: int, arch: str, *, bytecode_cache: bool = False
+) -> dict[str, Any]:
+    """``contactlab train --loss ce`` in a child process: its wall time and epoch times; with
+    ``bytecode_cache``, Python may write and read ``__pycache__`` whatever this environment
+    says."""
+    env = dict(os.environ)
+    if bytecode_cache:
+        env.pop("PYTHONDONTWRITEBYTECODE", None)
     contactlab = str(Path(sys.executable).with_name("contactlab"))
     command = [
         contactlab, "train", "--data-dir", str(data_dir), "--dataset", dataset,
         "--arch", arch, "--loss", "ce", "--epochs", str(epochs), "--json",
     ]  # fmt: skip
     started = time.perf_counter()
-    out = subprocess.run(command, capture_output=True, text=True, check=True).stdout
+    out = subprocess.run(command, capture_output=True, text=True, check=True, env=env).stdout
     wall = time.perf_counter() - started
     result = json.loads(out.strip().splitlines()[-1])
     return {"wall": wall, "epochs": result["epoch_seconds"], "train": result["train_seconds"]}
@@ -124,17 +134,25 @@ def report(data_dir: Path, dataset: str, epochs: int, arch: str = "conv1d") -> N
     print(f"{len(y)} fit windows ({n64} per epoch at batch 64), {arch}", flush=True)
 
     command = run_command(data_dir, dataset, epochs, arch)
-    cmd_epoch = statistics.median(command["epochs"])
+    run_command(data_dir, dataset, 1, arch, bytecode_cache=True)  # writes the cache
+    cached = run_command(data_dir, dataset, epochs, arch, bytecode_cache=True)
+    cmd_epoch = statistics.median(command["epochs"] + cached["epochs"])
     fixed = command["wall"] - sum(command["epochs"])
+    fixed_cached = cached["wall"] - sum(cached["epochs"])
     bare = bare_loop(arch, x, y, 64, epochs)
     bare_epoch = statistics.median(bare)
     print(f"\ncontactlab train --loss ce --epochs {epochs} (batch 64, {threads} threads):")
-    print(f"  epochs (s): {', '.join(f'{s:.2f}' for s in command['epochs'])}")
-    print(f"  windows/s per epoch: {', '.join(f'{n64 / s:,.0f}' for s in command['epochs'])}")
-    print(f"  wall {command['wall']:.1f} s; fixed cost beyond its epochs {fixed:.1f} s")
+    runs = (("as run here", command, fixed), ("bytecode cache", cached, fixed_cached))
+    for name, run, cost in runs:
+        print(f"  {name}: epochs (s) {', '.join(f'{s:.2f}' for s in run['epochs'])}")
+        print(f"    windows/s per epoch: {', '.join(f'{n64 / s:,.0f}' for s in run['epochs'])}")
+        print(f"    wall {run['wall']:.1f} s; fixed cost beyond its epochs {cost:.1f} s")
     print(f"bare loop, same network, batch 64, {threads} threads, deterministic:")
     print(f"  windows/s per epoch: {', '.join(f'{n64 / s:,.0f}' for s in bare)}")
-    print(f"command epoch / bare epoch (medians): {cmd_epoch / bare_epoch:.2f}", flush=True)
+    print(
+        f"command epoch / bare epoch (medians, both command runs): {cmd_epoch / bare_epoch:.2f}",
+        flush=True,
+    )
 
     print("\nbare loop variants (median windows/s over the epochs):")
     variants: list[tuple[str, int, dict[str, bool]]] = [

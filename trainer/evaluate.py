@@ -36,15 +36,22 @@ def predict(
 def macro_f1(y_true: np.ndarray, y_pred: np.ndarray) -> float:
     """Mean F1 over the classes that occur in either labels or predictions: the selection
     score, blind to class imbalance. A class absent from both (a fold without collisions)
-    counts for nothing, and no classes at all score 0."""
-    from sklearn.metrics import f1_score  # here: scikit-learn takes seconds to import
+    counts for nothing, a class only predicted scores 0, and no classes at all score 0.
 
-    present = np.union1d(y_true, y_pred)
+    It is scikit-learn's ``f1_score(average="macro", labels=<those classes>,
+    zero_division=0)``, and a test holds it to that. It is counted here because importing
+    ``sklearn.metrics`` costs about a second (scipy with it). The selection rule scores
+    every epoch, so a training command paid that second inside its first epoch.
+    """
+    present, codes = np.unique(np.concatenate([y_true, y_pred]), return_inverse=True)
     if not len(present):
         return 0.0
-    # labels= spelled out: the classes scored are these, whatever sklearn's default becomes; a
-    # class only predicted has F1 0 (its recall is 0/0), as zero_division says.
-    return float(f1_score(y_true, y_pred, labels=present, average="macro", zero_division=0.0))
+    true_codes, pred_codes = codes[: len(y_true)], codes[len(y_true) :]
+    hits = np.bincount(true_codes[true_codes == pred_codes], minlength=len(present))
+    # F1 = 2·tp / (true + predicted); every class here occurs, so no denominator is 0.
+    counts = np.bincount(true_codes, minlength=len(present))
+    counts += np.bincount(pred_codes, minlength=len(present))
+    return float(np.mean(2 * hits / counts))
 
 
 def knn_predict(

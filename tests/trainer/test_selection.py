@@ -77,6 +77,27 @@ def test_macro_f1_scores_only_the_classes_a_fold_has():
     assert macro_f1(np.array([], dtype=int), np.array([], dtype=int)) == 0.0
 
 
+def test_macro_f1_is_scikit_learns():
+    """The selection score counts F1 itself (importing sklearn.metrics takes a second); it
+    must be scikit-learn's macro F1 over the classes present, on any labels."""
+    from sklearn.metrics import f1_score
+
+    rng = np.random.default_rng(7)
+    for trial in range(300):
+        n = int(rng.integers(0, 40))
+        true_classes = rng.choice(5, size=int(rng.integers(1, 6)), replace=False)
+        pred_classes = rng.choice(5, size=int(rng.integers(1, 6)), replace=False)
+        y_true = rng.choice(true_classes, size=n)
+        y_pred = rng.choice(pred_classes, size=n)
+        present = np.union1d(y_true, y_pred)
+        expected = (
+            f1_score(y_true, y_pred, labels=present, average="macro", zero_division=0.0)
+            if len(present)
+            else 0.0
+        )
+        assert macro_f1(y_true, y_pred) == pytest.approx(expected, abs=1e-12), trial
+
+
 class LargestTensor(TorchDispatchMode):
     """Records the largest tensor any torch operation allocates while the mode is on (views
     and ``from_numpy``'s wrapping of the caller's array allocate nothing and are skipped)."""
