@@ -21,11 +21,11 @@ same network at the same batch size and threads, and the command's fixed cost
     python benchmarks/train.py --throughput [--epochs 4]
 
 ``--scoring`` times stride-1 scoring of the target campaign (8 × 120 s, written into
-``--campaigns`` if missing) by one Conv1DNet model: the path before (``evaluate.classify`` over
-each stream's windows) beside ``stride_one.stream_classes``, and checks they agree window by
-window (``benchmarks/train_scoring.py``).
+``--campaigns`` if missing) by one model of each of ``--archs`` (+ CE): the path before
+(``evaluate.classify`` over each stream's windows) beside ``stride_one.stream_classes``, and
+checks they agree window by window (``benchmarks/train_scoring.py``).
 
-    python benchmarks/train.py --scoring [--campaigns DIR] [--epochs 3]
+    python benchmarks/train.py --scoring [--campaigns DIR] [--epochs 3] [--archs conv1d,...]
 
 ``--ray`` runs one small grid of ``sweep --folds`` (Conv1DNet + CE and + triplet, the trees;
 ``--folds`` × ``--seeds`` at ``--epochs``, default 2, ``--threads`` 1) in this process and as
@@ -362,14 +362,15 @@ def sibling(name: str) -> Any:
     return module
 
 
-def scoring(campaigns: Path, epochs: int) -> None:
-    """Stride-1 scoring of the target campaign by one Conv1DNet + CE fold-style model."""
+def scoring(campaigns: Path, epochs: int, archs: list[str]) -> None:
+    """Stride-1 scoring of the target campaign by one fold-style model (+ CE) per network."""
     root = Path(tempfile.mkdtemp(prefix="contactlab-train-score-"))
     ws = Workspace(Settings(data_dir=root / "data"))
     try:
         make_datasets(ws, root)  # "source": the model's training data (4 short runs)
         campaign_datasets(ws, campaigns, ("target",))  # replaces make_datasets' "target"
-        sibling("train_scoring").report(ws, "source", "target", epochs)
+        for arch in archs:
+            sibling("train_scoring").report(ws, "source", "target", epochs, arch)
     finally:
         ws.close()
         shutil.rmtree(root, ignore_errors=True)
@@ -446,7 +447,7 @@ def main() -> None:
     elif args.ray:
         ray_grid(args)
     elif args.scoring:
-        scoring(args.campaigns, args.epochs or 3)
+        scoring(args.campaigns, args.epochs or 3, args.archs.split(","))
     elif args.throughput:
         throughput(args.epochs or 4)
     elif args.latency:

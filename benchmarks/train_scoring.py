@@ -24,10 +24,10 @@ from trainer.stride_one import stream_classes
 from trainer.train import TrainConfig, train
 
 
-def report(ws: Workspace, source: str, target: str, epochs: int) -> None:
+def report(ws: Workspace, source: str, target: str, epochs: int, arch: str = "conv1d") -> None:
     version = get_manifest(ws.tables, source)["version"]
     data = load_windows(ws.tables, source, version, "train", "3class")
-    config = TrainConfig(arch="conv1d", objective="ce", epochs=epochs, seed=0)
+    config = TrainConfig(arch=arch, objective="ce", epochs=epochs, seed=0)
     model = train(config, data, ("non_contact", "intentional", "collision")).model
     corpus = load_corpus(ws.tables, target, None, "3class", labels_of_version(ws, target, None))
     streams = [(run, s) for run in corpus.runs for s in corpus.streams[run]]
@@ -35,7 +35,7 @@ def report(ws: Workspace, source: str, target: str, epochs: int) -> None:
     load = " ".join(f"{x:.2f}" for x in os.getloadavg())
     print(
         f"{target}: {len(corpus.runs)} runs, {len(streams)} streams, {windows:,} stride-1 "
-        f"windows; Conv1DNet + CE ({epochs} epochs); torch threads {torch.get_num_threads()}; "
+        f"windows; {arch} + CE ({epochs} epochs); torch threads {torch.get_num_threads()}; "
         f"load average {load}",
         flush=True,
     )

@@ -5,20 +5,26 @@ A stream's stride-1 windows overlap in all but one sample. ``stream_classes`` gi
 less work:
 
 * everything runs under ``torch.inference_mode``, in batches copied out of the strided view;
-* for a Conv1DNet behind the plain per-channel normalisation, the convolutions, ReLUs and
-  poolings run once over the stream's samples instead of once per window (28 times per
-  sample): a window's convolutional features are a strided slice of the stream's, because
-  normalisation, convolution and ReLU commute with a shift in time and each pooling is a
-  maximum over a fixed offset. Only the dense head and the classifier run per window.
+* for one of the paper's three networks behind the plain per-channel normalisation, the layers
+  that look along time run once over the stream's samples instead of once per window (28
+  times per sample), and only what follows runs per window. Normalisation, convolution and
+  ReLU commute with a shift in time, and each pooling is a maximum over a fixed offset, so a
+  window's features are a strided slice of the stream's:
+  * Conv1DNet: both convolutions and poolings; the dense head runs per window;
+  * Conv2DNet: the same along time (the window's rows); along the channels (its columns)
+    nothing shifts, so there the layers run as they are;
+  * FaceNet: its first dense layer, which over a window's 28 × 28 values is a convolution of
+    kernel 28 along time. That saves no arithmetic, only copying each window out.
 
 That shortcut holds only for inputs transformed sample by sample. A model with anything more
 in front of its network (an input transform that looks at the whole window, as a window-start
-offset does, or any other module or buffer) takes the general path; so does any network but
-Conv1DNet, and a TorchScript module.
+offset does, or any other module or buffer) takes the general path; so does a network built
+with other layers than the paper's, and a TorchScript module.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import TYPE_CHECKING, TypeGuard, cast
 
 import numpy as np
@@ -26,14 +32,18 @@ import torch
 from torch import nn
 
 from .inputs import InputTransform
-from .networks import Conv1DNet
+from .networks import Conv1DNet, Conv2DNet, FaceNet
 from .networks.base import WINDOW_SAMPLES
 
 if TYPE_CHECKING:
     from .export import Deployable
 
 BATCH = 8192  # windows per forward pass (general path)
-CHUNK = 16384  # windows per pass over the stream's samples (shared path): bounds memory
+CHUNK = 4096  # windows per pass over the stream's samples (shared path): bounds memory
+
+# A window's features, (n, features) as the network's Flatten orders them, from the stream's
+# standardised samples (n + 27, channels); and the modules that run per window after them.
+Front = Callable[[nn.Module, torch.Tensor, int], torch.Tensor]
 
 
 def stream_classes(model: Deployable | torch.jit.ScriptModule, x: np.ndarray) -> np.ndarray:
@@ -55,8 +65,8 @@ def stream_probabilities(model: Deployable | torch.jit.ScriptModule, x: np.ndarr
 
 def shares_convolutions(model: object) -> TypeGuard[Deployable]:
     """Whether ``model`` is a Deployable that is only a per-sample input offset (raw inputs,
-    calibrated or not), per-channel normalisation, a Conv1DNet of the paper's layers and a
-    classifier (see the module's docstring)."""
+    calibrated or not), per-channel normalisation, one of the paper's networks built with the
+    paper's layers, and a classifier (see the module's docstring)."""
     from .export import Deployable
 
     if type(model) is not Deployable:  # a subclass may transform its inputs in embed()
@@ -69,27 +79,107 @@ def shares_convolutions(model: object) -> TypeGuard[Deployable]:
         return False
     if {name for name, _ in model.named_buffers(recurse=False)} != {"mean", "std"}:
         return False
-    net = model.embedder
-    if type(net) is not Conv1DNet or len(net.features) != 6 or model.mean.dim() != 1:
+    path = _PATHS.get(type(model.embedder))
+    return model.mean.dim() == 1 and path is not None and path[0](model.embedder)
+
+
+def _plain(layer: nn.Module, kind: type[nn.Module], dims: int) -> bool:
+    """A ``kind`` layer, and if a convolution, of stride 1, no padding, no dilation, one
+    group; if a pooling, one that halves (kernel 2, stride 2, no padding, rounding down)."""
+
+    def each(value: object) -> tuple[object, ...]:
+        return value if isinstance(value, tuple) else (value,) * dims
+
+    if not isinstance(layer, kind):
         return False
-    conv1, relu1, pool1, conv2, relu2, pool2 = net.features
-    plain_conv = all(
-        isinstance(c, nn.Conv1d)
-        and c.stride == (1,) and c.padding == (0,) and c.dilation == (1,) and c.groups == 1
-        for c in (conv1, conv2)
+    if isinstance(layer, nn.ReLU):
+        return True
+    if isinstance(layer, nn.Conv1d | nn.Conv2d):
+        return (
+            each(layer.stride) == (1,) * dims and each(layer.padding) == (0,) * dims
+            and each(layer.dilation) == (1,) * dims and layer.groups == 1
+        )  # fmt: skip
+    pool = cast(nn.MaxPool1d | nn.MaxPool2d, layer)
+    return (
+        each(pool.kernel_size) == (2,) * dims and each(pool.stride) == (2,) * dims
+        and each(pool.padding) == (0,) * dims and each(pool.dilation) == (1,) * dims
+        and not pool.ceil_mode
     )  # fmt: skip
-    halving = all(
-        isinstance(p, nn.MaxPool1d)
-        and p.kernel_size in (2, (2,)) and p.stride in (2, (2,)) and p.padding in (0, (0,))
-        and p.dilation in (1, (1,)) and not p.ceil_mode
-        for p in (pool1, pool2)
-    )  # fmt: skip
-    relus = isinstance(relu1, nn.ReLU) and isinstance(relu2, nn.ReLU)
-    return bool(plain_conv and halving and relus and isinstance(net.head[0], nn.Flatten))
 
 
-def _head(net: nn.Module) -> nn.Sequential:
-    return cast(nn.Sequential, net.head)
+def _convolutional(net: nn.Module, conv: type[nn.Module], pool: type[nn.Module]) -> bool:
+    """Convolution, ReLU, halving pooling, twice, then a head that starts by flattening."""
+    layers = list(cast(nn.Sequential, net.features))
+    kinds = (conv, nn.ReLU, pool) * 2
+    dims = 1 if conv is nn.Conv1d else 2
+    return (
+        len(layers) == len(kinds)
+        and all(_plain(layer, kind, dims) for layer, kind in zip(layers, kinds, strict=True))
+        and isinstance(cast(nn.Sequential, net.head)[0], nn.Flatten)
+    )
+
+
+def _dense(net: nn.Module) -> bool:
+    layers = cast(nn.Sequential, net.layers)
+    return isinstance(layers[0], nn.Flatten) and isinstance(layers[1], nn.Linear)
+
+
+def _pooled_length(k1: int, k2: int) -> int:
+    """Positions along time after convolution (k1), halving, convolution (k2), halving."""
+    return ((WINDOW_SAMPLES - k1 + 1) // 2 - k2 + 1) // 2
+
+
+def _conv1d_front(net: nn.Module, z: torch.Tensor, n: int) -> torch.Tensor:
+    conv1, _, _, conv2, _, _ = cast(nn.Sequential, net.features)
+    w2, b2 = cast(nn.Conv1d, conv2).weight, cast(nn.Conv1d, conv2).bias
+    relu = nn.functional.relu
+    r1 = relu(conv1(z.T.unsqueeze(0)))  # (1, filters, time)
+    m1 = torch.maximum(r1[..., :-1], r1[..., 1:])  # the first pooling, at every offset
+    # The second convolution sees every other pooled value: dilation 2 over m1.
+    r2 = relu(nn.functional.conv1d(m1, w2, b2, dilation=2))
+    m2 = torch.maximum(r2[..., :-2], r2[..., 2:])[0]  # (filters, time)
+    # Window s's features after the second pooling sit at s, s + 4, s + 8, ... of the stream's.
+    k1, k2 = cast(nn.Conv1d, conv1).kernel_size[0], cast(nn.Conv1d, conv2).kernel_size[0]
+    at = torch.arange(n)[:, None] + 4 * torch.arange(_pooled_length(k1, k2))[None, :]
+    return m2[:, at].permute(1, 0, 2).reshape(n, -1)  # as Flatten orders (filter, time)
+
+
+def _conv2d_front(net: nn.Module, z: torch.Tensor, n: int) -> torch.Tensor:
+    """As Conv1DNet's along time (rows); along the channels (columns) as in the window."""
+    conv1, _, _, conv2, _, _ = cast(nn.Sequential, net.features)
+    w2, b2 = cast(nn.Conv2d, conv2).weight, cast(nn.Conv2d, conv2).bias
+    relu, columns = nn.functional.relu, nn.functional.max_pool2d
+    r1 = relu(conv1(z[None, None]))  # (1, filters, time, columns)
+    m1 = columns(torch.maximum(r1[:, :, :-1], r1[:, :, 1:]), (1, 2))
+    r2 = relu(nn.functional.conv2d(m1, w2, b2, dilation=(2, 1)))
+    m2 = columns(torch.maximum(r2[:, :, :-2], r2[:, :, 2:]), (1, 2))[0]
+    k1, k2 = cast(nn.Conv2d, conv1).kernel_size[0], cast(nn.Conv2d, conv2).kernel_size[0]
+    at = torch.arange(n)[:, None] + 4 * torch.arange(_pooled_length(k1, k2))[None, :]
+    # (filters, n, rows, columns) → (n, ...), as Flatten orders (filter, row, column)
+    return m2[:, at].permute(1, 0, 2, 3).reshape(n, -1)
+
+
+def _facenet_front(net: nn.Module, z: torch.Tensor, n: int) -> torch.Tensor:
+    """The first dense layer as a convolution along time: Flatten orders a window (time,
+    channel), so its weight row is a (time, channel) kernel."""
+    first = cast(nn.Linear, cast(nn.Sequential, net.layers)[1])
+    kernel = first.weight.view(first.out_features, WINDOW_SAMPLES, -1).transpose(1, 2)
+    out = nn.functional.conv1d(z.T.unsqueeze(0), kernel, first.bias)  # (1, units, n)
+    return out[0].T  # n + 27 samples, kernel 28: one column per window
+
+
+def _rest(net: nn.Module) -> nn.Module:
+    """What runs per window after the front: the head or layers past the shared ones."""
+    if isinstance(net, FaceNet):
+        return net.layers[2:]
+    return cast(nn.Sequential, net.head)[1:]
+
+
+_PATHS: dict[type[nn.Module], tuple[Callable[[nn.Module], bool], Front]] = {
+    Conv1DNet: (lambda net: _convolutional(net, nn.Conv1d, nn.MaxPool1d), _conv1d_front),
+    Conv2DNet: (lambda net: _convolutional(net, nn.Conv2d, nn.MaxPool2d), _conv2d_front),
+    FaceNet: (_dense, _facenet_front),
+}
 
 
 def _general(model: Deployable | torch.jit.ScriptModule, x: np.ndarray) -> np.ndarray:
@@ -102,29 +192,16 @@ def _general(model: Deployable | torch.jit.ScriptModule, x: np.ndarray) -> np.nd
 
 def _shared(model: Deployable, x: np.ndarray) -> np.ndarray:
     net = model.embedder
-    features = cast(nn.Sequential, net.features)
-    conv1, conv2 = cast(nn.Conv1d, features[0]), cast(nn.Conv1d, features[3])
-    k1, k2 = conv1.kernel_size[0], conv2.kernel_size[0]
+    front, rest = _PATHS[type(net)][1], _rest(net)
     span = WINDOW_SAMPLES - 1
     # The stream's samples: the first window, then the newest sample of each next one.
     samples = np.concatenate([x[0], x[1:, -1]])
-    # Window s's features after the second pooling sit at s, s + 4, s + 8, ... of the stream's.
-    length = ((WINDOW_SAMPLES - k1 + 1) // 2 - k2 + 1) // 2
-    offsets = 4 * torch.arange(length)
-    relu = nn.functional.relu
+    offset = cast(InputTransform, model.inputs).offset  # raw inputs: 0, or a calibration
     parts = []
     for lo in range(0, len(x), CHUNK):
         n = min(len(x), lo + CHUNK) - lo
         part = torch.from_numpy(np.array(samples[lo : lo + n + span], dtype=np.float32))
-        offset = cast(InputTransform, model.inputs).offset  # raw inputs: 0, or a calibration
-        z = ((part - offset - model.mean) / model.std).T.unsqueeze(0)  # (1, channels, time)
-        r1 = relu(conv1(z))
-        m1 = torch.maximum(r1[..., :-1], r1[..., 1:])  # the first pooling, at every offset
-        # The second convolution sees every other pooled value: dilation 2 over m1.
-        r2 = relu(nn.functional.conv1d(m1, conv2.weight, conv2.bias, dilation=2))
-        m2 = torch.maximum(r2[..., :-2], r2[..., 2:])[0]  # (filters, time)
-        at = torch.arange(n)[:, None] + offsets[None, :]  # (n, length)
-        flat = m2[:, at].permute(1, 0, 2).reshape(n, -1)  # as Flatten orders (filter, time)
-        logits = model.classifier(_head(net)[1:](flat))
+        z = (part - offset - model.mean) / model.std  # (time, channels)
+        logits = model.classifier(rest(front(net, z, n)))
         parts.append(torch.softmax(logits, dim=1).numpy())
     return np.concatenate(parts) if parts else np.empty((0, 0), dtype=np.float32)

@@ -1,4 +1,5 @@
-"""Stride-1 scoring: the shared-convolution path gives what the per-window path gives."""
+"""Stride-1 scoring: the shared path gives what the per-window path gives, for each of the
+paper's networks."""
 
 from __future__ import annotations
 
@@ -23,22 +24,39 @@ CLASSES = ("non_contact", "intentional", "collision")
 
 
 @pytest.fixture(scope="module")
-def run_and_model(tmp_path_factory):
-    """A Conv1DNet + CE model trained briefly on three source runs, and the target run's
-    stride-1 streams with its labels."""
+def source_and_target(tmp_path_factory):
+    """Three source runs' training windows, and the target run's stride-1 streams with its
+    labels."""
     root = tmp_path_factory.mktemp("stride-one")
     ws = Workspace(Settings(data_dir=root / "data"))
     build_source_and_target(ws, root, 12.0)
     data = load_windows(ws.tables, "source", 1, "train", "3class")
-    config = TrainConfig(arch="conv1d", objective="ce", epochs=2, seed=0, min_epochs=1)
-    model = train(config, data, CLASSES).model
     corpus = load_corpus(ws.tables, "target", 1, "3class", labels_of_version(ws, "target", 1))
     ws.close()
-    return corpus, model
+    return data, corpus
 
 
-def test_shared_convolutions_give_the_per_window_classes_on_a_whole_run(run_and_model):
-    corpus, model = run_and_model
+def trained(data, arch: str) -> Deployable:
+    config = TrainConfig(arch=arch, objective="ce", epochs=2, seed=0, min_epochs=1)
+    return train(config, data, CLASSES).model
+
+
+@pytest.fixture(scope="module", params=["conv1d", "conv2d", "facenet"])
+def each_network(request, source_and_target):
+    """A model of each network (+ CE, trained briefly) and the target run's streams."""
+    data, corpus = source_and_target
+    return corpus, trained(data, request.param)
+
+
+@pytest.fixture(scope="module")
+def run_and_model(source_and_target):
+    """A Conv1DNet + CE model and the target run's streams."""
+    data, corpus = source_and_target
+    return corpus, trained(data, "conv1d")
+
+
+def test_shared_layers_give_the_per_window_classes_on_a_whole_run(each_network):
+    corpus, model = each_network
     assert shares_convolutions(model)
     (run,) = corpus.runs
     streams = corpus.streams[run]
@@ -61,10 +79,10 @@ def test_shared_convolutions_give_the_per_window_classes_on_a_whole_run(run_and_
     assert len(np.unique(np.concatenate(every))) > 1  # a model that tells classes apart
 
 
-def test_a_window_chunk_boundary_changes_nothing(run_and_model, monkeypatch):
+def test_a_window_chunk_boundary_changes_nothing(each_network, monkeypatch):
     from trainer import stride_one
 
-    corpus, model = run_and_model
+    corpus, model = each_network
     stream = max(corpus.streams[corpus.runs[0]], key=lambda s: len(s.x))
     whole = stream_probabilities(model, stream.x)
     monkeypatch.setattr(stride_one, "CHUNK", 97)  # many chunks, none aligned with the pooling
