@@ -6,7 +6,9 @@ seconds a mix of the three requests the labelling UI and the trainer make:
   * ``GET /runs/{id}/signals`` over a random 10 s stretch (the plot);
   * ``GET /datasets/bench/versions/1/windows?format=arrow`` 500 windows at a random offset;
   * ``POST /runs/{id}/labels`` of a new, disjoint interval.
-It records throughput, p50/p99 per request kind, timeouts (a request unanswered after
+It records throughput, p50/p99 per request kind (and of a label POST, the app's own time from
+its ``Server-Timing`` header: what the client waited beyond it was the network, the server's
+accept queue and this process's own queue for the CPU), timeouts (a request unanswered after
 ``--timeout`` seconds: a hang), 5xx other than 503, deliberate 503s (a client honours
 Retry-After, up to 1 s), and reads back every acknowledged label: lost writes must be 0.
 After the last level the server must stop on SIGTERM.
@@ -58,6 +60,7 @@ SLOT_NS = 200_000  # each label POST gets its own 100 µs interval, 200 µs apar
 class Level:
     clients: int
     latencies: dict[str, list[float]] = field(default_factory=lambda: {k: [] for k in KINDS})
+    label_in_app: list[float] = field(default_factory=list)  # Server-Timing, seconds
     timeouts: int = 0
     errors_5xx: int = 0
     refused_503: int = 0
@@ -92,6 +95,13 @@ def server_cpu_s(pid: int) -> float:
         tree.update(kids)
         frontier += kids
     return sum(times.get(p, 0.0) for p in tree)
+
+
+def in_app_s(response: httpx.Response) -> float:
+    """The app's own time for a response, from ``Server-Timing: app;dur=<ms>`` (0 if absent:
+    a baseline tree from before the header)."""
+    timing = response.headers.get("Server-Timing", "app;dur=0")
+    return float(timing.split("dur=")[1]) / 1000
 
 
 def quantile(values: list[float], q: float) -> float:
@@ -144,6 +154,7 @@ def run_level(
                     elif response.status_code in (200, 201):
                         level.latencies[kind].append(elapsed)
                         if kind == "label":
+                            level.label_in_app.append(in_app_s(response))
                             level.acknowledged[response.json()["label_id"]] = response.json()[
                                 "run_id"
                             ]
@@ -182,6 +193,8 @@ def report(name: str, level: Level) -> str:
     for kind in KINDS:
         lat = level.latencies[kind]
         cells.append(f"{1000 * quantile(lat, 0.5):.0f} / {1000 * quantile(lat, 0.99):.0f}")
+    app = level.label_in_app
+    cells.append(f"{1000 * quantile(app, 0.5):.0f} / {1000 * quantile(app, 0.99):.0f}")
     cells += [str(level.timeouts), str(level.errors_5xx), str(level.refused_503)]
     cells += [f"{len(level.acknowledged)} / {level.lost}", "yes" if level.health_ok else "NO"]
     cells.append(f"{level.load_1min:.1f}")
@@ -267,10 +280,11 @@ def main() -> None:
     print(
         "| database | clients | requests/s | server CPU ms / request | signals p50 / p99 ms"
         " | Arrow windows p50 / p99 ms"
-        " | label POST p50 / p99 ms | timeouts | 5xx (not 503) | 503 | labels acked / lost"
+        " | label POST p50 / p99 ms | of it in the app p50 / p99 ms"
+        " | timeouts | 5xx (not 503) | 503 | labels acked / lost"
         " | /health after | load avg |"
     )
-    print("| --- " * 13 + "|")
+    print("| --- " * 14 + "|")
     tmp = Path(tempfile.mkdtemp(prefix="contactlab-load-"))
     try:
         bench_database("SQLite", None, args, tmp)

@@ -13,6 +13,7 @@ from ..services.workspace import Workspace
 from . import errors, openapi
 from .body_limit import BodyLimit
 from .routes import api_router
+from .server_timing import ServerTiming
 from .ui import SecurityHeaders
 from .ui import router as ui_router
 
@@ -48,6 +49,7 @@ def create_app(settings: Settings, *, run_worker: bool = True) -> FastAPI:
     openapi.install(app)
     errors.install(app)
     app.add_middleware(BodyLimit, settings=settings)  # bodies bounded before any route reads
+    app.add_middleware(ServerTiming)  # the app's own time, a 413 included
     app.add_middleware(SecurityHeaders)  # the last added is outermost: on every response
     app.include_router(api_router)
     app.include_router(ui_router)

@@ -157,3 +157,29 @@ def test_plots_wait_for_a_bulk_read_turn_while_label_writes_go_past(busy_api):
         assert [label["label"] for label in labels] == ["non_contact"]
     served = client.get(f"/api/v1/runs/{run_id}/signals")
     assert served.status_code == 200 and served.json()["run_id"] == run_id
+
+
+def app_ms(response: httpx.Response) -> float:
+    """The app's own time from ``Server-Timing: app;dur=<ms>``."""
+    name, duration = response.headers["Server-Timing"].split(";")
+    assert name == "app" and duration.startswith("dur=")
+    return float(duration.removeprefix("dur="))
+
+
+def test_server_timing_holds_the_apps_wait_for_a_turn(busy_api):
+    """A plot that waits out db_wait_s (0.3 s) for a bulk-read turn says so in Server-Timing;
+    a label write that goes past says it took less; a refusal and an error page carry it too."""
+    client, settings, run_id = busy_api
+    turns = client.app.state.workspace.bulk_reads
+    t0 = client.get(f"/api/v1/runs/{run_id}").json()["t_start_ns"]
+    body = {"start_ns": t0, "end_ns": t0 + 1_000_000, "label": "non_contact"}
+    with ExitStack() as held:
+        for _ in range(turns.slots):
+            held.enter_context(client.portal.wrap_async_context_manager(turns.take()))
+        waited = client.get(f"/api/v1/runs/{run_id}/signals")
+        written = client.post(f"/api/v1/runs/{run_id}/labels", json=body)
+    assert waited.status_code == 503 and written.status_code == 201
+    assert app_ms(waited) >= 1000 * settings.db_wait_s
+    assert app_ms(written) < 1000 * settings.db_wait_s
+    for response in (client.get("/api/v1/runs/nosuchrun"), client.get("/")):
+        assert app_ms(response) >= 0.0, response.status_code
