@@ -39,7 +39,9 @@ if TYPE_CHECKING:
     from .export import Deployable
 
 BATCH = 8192  # windows per forward pass (general path)
-CHUNK = 4096  # windows per pass over the stream's samples (shared path): bounds memory
+# Windows per pass over the stream's samples (shared path): bounds memory. A Conv2DNet's largest
+# intermediate is then about 100 MB; its per-window path holds 1.3 GB at BATCH.
+CHUNK = 16384
 
 # A window's features, (n, features) as the network's Flatten orders them, from the stream's
 # standardised samples (n + 27, channels); and the modules that run per window after them.
