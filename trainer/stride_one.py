@@ -43,8 +43,9 @@ BATCH = 8192  # windows per forward pass (general path)
 # intermediate is then about 100 MB; its per-window path holds 1.3 GB at BATCH.
 CHUNK = 16384
 
-# A window's features, (n, features) as the network's Flatten orders them, from the stream's
-# standardised samples (n + 27, channels); and the modules that run per window after them.
+# The network's shared layers over a stream: from its standardised samples (n + 27, channels),
+# the features of its n windows as the network's Flatten orders them (n, features). What the
+# network does after them runs per window (``_rest``).
 Front = Callable[[nn.Module, torch.Tensor, int], torch.Tensor]
 
 

@@ -137,26 +137,44 @@ def test_a_write_that_cannot_get_the_database_in_time_gets_503_with_retry_after(
 
 
 def test_plots_wait_for_a_bulk_read_turn_while_label_writes_go_past(busy_api):
-    """Every bulk-read turn taken (plots and window pages being served): another plot, and a
-    run's windows, wait out db_wait_s and get 503 with Retry-After, while a label write and its
-    read-back go through at once; once a turn is free, the plot is served."""
-    client, _settings, run_id = busy_api
+    """Every bulk-read turn taken (plots and window pages being served): another plot, a run's
+    windows and a page of a version's windows wait out db_wait_s and get 503 with Retry-After,
+    while a label write and its read-back go through at once; once a turn is free, the plot
+    and the page are served."""
+    from api.services.datasets import build_dataset
+    from dataset.versions import BuildRequest
+
+    client, settings, run_id = busy_api
     turns = client.app.state.workspace.bulk_reads
-    t0 = client.get(f"/api/v1/runs/{run_id}").json()["t_start_ns"]
-    body = {"start_ns": t0, "end_ns": t0 + 1_000_000, "label": "non_contact"}
+    run = client.get(f"/api/v1/runs/{run_id}").json()
+    t0, t1 = run["t_start_ns"], run["t_end_ns"]
+    last_ms = t1 - 1_000_000
+    most = {"start_ns": t0, "end_ns": last_ms, "label": "non_contact"}
+    assert client.post(f"/api/v1/runs/{run_id}/labels", json=most).status_code == 201
+    ws = Workspace(settings)
+    try:
+        build_dataset(ws, BuildRequest("held", split_method="random"))
+    finally:
+        ws.close()
+    reads = (
+        f"/api/v1/runs/{run_id}/signals",
+        f"/api/v1/runs/{run_id}/windows",
+        "/api/v1/datasets/held/versions/1/windows?format=arrow&offset=0&limit=10",
+    )
+    body = {"start_ns": last_ms, "end_ns": t1, "label": "non_contact"}
     with ExitStack() as held:
         for _ in range(turns.slots):
             held.enter_context(client.portal.wrap_async_context_manager(turns.take()))
-        for path in ("signals", "windows"):
-            refused = client.get(f"/api/v1/runs/{run_id}/{path}")
+        for path in reads:
+            refused = client.get(path)
             assert refused.status_code == 503, (path, refused.text)
             assert refused.headers["Retry-After"] == "1"
             assert refused.json()["detail"].startswith("the server is busy")
         assert client.post(f"/api/v1/runs/{run_id}/labels", json=body).status_code == 201
         labels = client.get(f"/api/v1/runs/{run_id}/labels").json()
-        assert [label["label"] for label in labels] == ["non_contact"]
-    served = client.get(f"/api/v1/runs/{run_id}/signals")
-    assert served.status_code == 200 and served.json()["run_id"] == run_id
+        assert [label["end_ns"] for label in labels] == [last_ms, t1]
+    for path in reads:
+        assert client.get(path).status_code == 200, path
 
 
 def app_ms(response: httpx.Response) -> float:
