@@ -113,7 +113,7 @@ def _plain(layer: nn.Module, kind: type[nn.Module], dims: int) -> bool:
 def _convolutional(net: nn.Module, conv: type[nn.Module], pool: type[nn.Module]) -> bool:
     """Convolution, ReLU, halving pooling, twice, then a head that starts by flattening."""
     layers = list(cast(nn.Sequential, net.features))
-    kinds = (conv, nn.ReLU, pool) * 2
+    kinds: tuple[type[nn.Module], ...] = (conv, nn.ReLU, pool) * 2
     dims = 1 if conv is nn.Conv1d else 2
     return (
         len(layers) == len(kinds)
