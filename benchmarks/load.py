@@ -6,11 +6,13 @@ seconds a mix of the three requests the labelling UI and the trainer make:
   * ``GET /runs/{id}/signals`` over a random 10 s stretch (the plot);
   * ``GET /datasets/bench/versions/1/windows?format=arrow`` 500 windows at a random offset;
   * ``POST /runs/{id}/labels`` of a new, disjoint interval.
-It records throughput, p50/p99 per request kind (and of a label POST, the app's own time from
-its ``Server-Timing`` header: what the client waited beyond it was the network, the server's
-accept queue and this process's own queue for the CPU), timeouts (a request unanswered after
-``--timeout`` seconds: a hang), 5xx other than 503, deliberate 503s (a client honours
-Retry-After, up to 1 s), and reads back every acknowledged label: lost writes must be 0.
+It records throughput, p50/p99 per request kind (and of a label POST, the app's own figures
+from its ``Server-Timing`` header: its time in the app, and of that its wait for a write turn,
+its work in the turn and its token check; what the client waited beyond the app's time was
+the network, the server's accept queue and this process's own queue for the CPU), timeouts
+(a request unanswered after ``--timeout`` seconds: a hang), 5xx other than 503, deliberate
+503s (a client honours Retry-After, up to 1 s), and reads back every acknowledged label: lost
+writes must be 0.
 After the last level the server must stop on SIGTERM.
 
 ``--workers N`` serves with ``contactlab serve --workers N`` (``--workers 1,2``: one server
@@ -53,6 +55,7 @@ bench = importlib.util.module_from_spec(_spec)
 _spec.loader.exec_module(bench)
 
 KINDS = ("signals", "windows", "label")
+IN_APP = ("app", "turn", "work", "auth")  # the names api/http/server_timing.py gives
 SLOT_NS = 200_000  # each label POST gets its own 100 µs interval, 200 µs apart
 
 
@@ -60,7 +63,8 @@ SLOT_NS = 200_000  # each label POST gets its own 100 µs interval, 200 µs apar
 class Level:
     clients: int
     latencies: dict[str, list[float]] = field(default_factory=lambda: {k: [] for k in KINDS})
-    label_in_app: list[float] = field(default_factory=list)  # Server-Timing, seconds
+    # a label POST's Server-Timing figures (app, turn, work, auth), seconds
+    label_in_app: dict[str, list[float]] = field(default_factory=lambda: {k: [] for k in IN_APP})
     timeouts: int = 0
     errors_5xx: int = 0
     refused_503: int = 0
@@ -97,11 +101,15 @@ def server_cpu_s(pid: int) -> float:
     return sum(times.get(p, 0.0) for p in tree)
 
 
-def in_app_s(response: httpx.Response) -> float:
-    """The app's own time for a response, from ``Server-Timing: app;dur=<ms>`` (0 if absent:
-    a baseline tree from before the header)."""
-    timing = response.headers.get("Server-Timing", "app;dur=0")
-    return float(timing.split("dur=")[1]) / 1000
+def in_app_s(response: httpx.Response) -> dict[str, float]:
+    """The app's figures for a response, from ``Server-Timing: name;dur=<ms>, ...``, in
+    seconds (none from a baseline tree from before the header)."""
+    figures = {}
+    for entry in response.headers.get("Server-Timing", "").split(","):
+        name, _, duration = entry.strip().partition(";dur=")
+        if duration:
+            figures[name] = float(duration) / 1000
+    return figures
 
 
 def quantile(values: list[float], q: float) -> float:
@@ -154,7 +162,8 @@ def run_level(
                     elif response.status_code in (200, 201):
                         level.latencies[kind].append(elapsed)
                         if kind == "label":
-                            level.label_in_app.append(in_app_s(response))
+                            for name, seconds in in_app_s(response).items():
+                                level.label_in_app.setdefault(name, []).append(seconds)
                             level.acknowledged[response.json()["label_id"]] = response.json()[
                                 "run_id"
                             ]
@@ -194,7 +203,10 @@ def report(name: str, level: Level) -> str:
         lat = level.latencies[kind]
         cells.append(f"{1000 * quantile(lat, 0.5):.0f} / {1000 * quantile(lat, 0.99):.0f}")
     app = level.label_in_app
-    cells.append(f"{1000 * quantile(app, 0.5):.0f} / {1000 * quantile(app, 0.99):.0f}")
+    cells.append(
+        f"{1000 * quantile(app['app'], 0.5):.0f} / {1000 * quantile(app['app'], 0.99):.0f}"
+    )
+    cells.append(" / ".join(f"{1000 * quantile(app[k], 0.99):.0f}" for k in IN_APP[1:]))
     cells += [str(level.timeouts), str(level.errors_5xx), str(level.refused_503)]
     cells += [f"{len(level.acknowledged)} / {level.lost}", "yes" if level.health_ok else "NO"]
     cells.append(f"{level.load_1min:.1f}")
@@ -281,10 +293,11 @@ def main() -> None:
         "| database | clients | requests/s | server CPU ms / request | signals p50 / p99 ms"
         " | Arrow windows p50 / p99 ms"
         " | label POST p50 / p99 ms | of it in the app p50 / p99 ms"
+        " | in the app p99 ms: turn / work / auth"
         " | timeouts | 5xx (not 503) | 503 | labels acked / lost"
         " | /health after | load avg |"
     )
-    print("| --- " * 14 + "|")
+    print("| --- " * 15 + "|")
     tmp = Path(tempfile.mkdtemp(prefix="contactlab-load-"))
     try:
         bench_database("SQLite", None, args, tmp)

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import threading
 from collections.abc import AsyncIterator, Callable
-from contextlib import AbstractContextManager, asynccontextmanager
+from contextlib import AbstractContextManager, AsyncExitStack, asynccontextmanager
 from functools import partial
 from typing import Annotated, Any, TypeVar
 
@@ -20,6 +20,7 @@ from trainer.registry import Registry
 from ..services.errors import RoleError
 from ..services.training import open_registry
 from ..services.workspace import Turns, Workspace
+from .server_timing import timed
 
 bearer = HTTPBearer(auto_error=False, description="An API token from `contactlab token create`.")
 T = TypeVar("T")
@@ -39,7 +40,7 @@ def current_token(
     ws: WorkspaceDep,
     credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(bearer)],
 ) -> Token:
-    with ws.reader() as session:  # an AuthError is a 401 (api.http.errors)
+    with timed("auth"), ws.reader() as session:  # an AuthError is a 401 (api.http.errors)
         return authenticate(session, credentials.credentials if credentials else None)
 
 
@@ -53,7 +54,9 @@ async def _in_turn(turns: Turns, cm: AbstractContextManager[Session]) -> AsyncIt
     FastAPI exits sync dependencies: the turn never waits for the shared threadpool but to
     run the route and write its response.
     """
-    async with turns.take():
+    async with AsyncExitStack() as turn:
+        with timed("turn"):
+            await turn.enter_async_context(turns.take())
         session = cm.__enter__()
         limiter = anyio.CapacityLimiter(1)
         try:
@@ -114,8 +117,11 @@ async def bulk_read(ws: Workspace, read: Callable[[], T]) -> T:
 async def _in_own_thread(turns: Turns, work: Callable[[], T]) -> T:
     """``work()`` inside one of ``turns``, waited for on the event loop, in a thread of its own
     (a limiter of one), never queued behind the shared threadpool."""
-    async with turns.take():
-        return await anyio.to_thread.run_sync(work, limiter=anyio.CapacityLimiter(1))
+    async with AsyncExitStack() as turn:
+        with timed("turn"):
+            await turn.enter_async_context(turns.take())
+        with timed("work"):
+            return await anyio.to_thread.run_sync(work, limiter=anyio.CapacityLimiter(1))
 
 
 # scope="function": closed when the route returns, before the response is sent; a commit that

@@ -1,19 +1,40 @@
-"""``Server-Timing: app;dur=<ms>`` on every HTTP response: how long the app took to start
-answering, from the moment it was handed the request.
+"""``Server-Timing`` on every HTTP response: how long the app took to start answering (``app``),
+and of that, how long the request waited for its turn at the database or a bulk read
+(``turn``), worked in that turn's thread (``work``) and checked its token (``auth``).
 
 A client's latency also holds the network, the server's accept queue and, in a load test on
-the same machine, the client's own queue for the CPU. This figure holds only the app's own
-time (a wait for a database or bulk-read turn included), so a slow answer can be placed on
-one side or the other. Browsers show it in their developer tools (W3C Server Timing);
-``benchmarks/load.py`` records it beside the client's figure.
+the same machine, the client's own queue for the CPU. These figures hold only the app's own
+time, so a slow answer can be placed: outside the app, waiting for a turn, or in the work.
+Browsers show them in their developer tools (W3C Server Timing); ``benchmarks/load.py``
+records them beside the client's figure.
 """
 
 from __future__ import annotations
 
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
+from contextvars import ContextVar
 
 from starlette.datastructures import MutableHeaders
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
+
+# The request's figures, in seconds. A dict shared by the request's tasks and threads (each
+# gets a copy of the context, holding this same dict), so a figure recorded anywhere lands.
+_figures: ContextVar[dict[str, float] | None] = ContextVar("server_timing", default=None)
+
+
+@contextmanager
+def timed(name: str) -> Iterator[None]:
+    """Add the block's wall time to the current request's ``name`` figure (none outside a
+    request)."""
+    began = time.perf_counter()
+    try:
+        yield
+    finally:
+        figures = _figures.get()
+        if figures is not None:
+            figures[name] = figures.get(name, 0.0) + time.perf_counter() - began
 
 
 class ServerTiming:
@@ -24,11 +45,14 @@ class ServerTiming:
         if scope["type"] != "http":
             return await self.app(scope, receive, send)
         began = time.perf_counter()
+        figures: dict[str, float] = {}
+        _figures.set(figures)
 
         async def send_with_timing(message: Message) -> None:
             if message["type"] == "http.response.start":
-                ms = 1000 * (time.perf_counter() - began)
-                MutableHeaders(scope=message).append("Server-Timing", f"app;dur={ms:.1f}")
+                entries = {"app": time.perf_counter() - began} | figures
+                value = ", ".join(f"{name};dur={1000 * s:.1f}" for name, s in entries.items())
+                MutableHeaders(scope=message).append("Server-Timing", value)
             await send(message)
 
         await self.app(scope, receive, send_with_timing)

@@ -177,16 +177,19 @@ def test_plots_wait_for_a_bulk_read_turn_while_label_writes_go_past(busy_api):
         assert client.get(path).status_code == 200, path
 
 
-def app_ms(response: httpx.Response) -> float:
-    """The app's own time from ``Server-Timing: app;dur=<ms>``."""
-    name, duration = response.headers["Server-Timing"].split(";")
-    assert name == "app" and duration.startswith("dur=")
-    return float(duration.removeprefix("dur="))
+def server_timing(response: httpx.Response) -> dict[str, float]:
+    """``Server-Timing: name;dur=<ms>, ...`` as {name: ms}."""
+    figures = {}
+    for entry in response.headers["Server-Timing"].split(","):
+        name, duration = entry.strip().split(";")
+        figures[name] = float(duration.removeprefix("dur="))
+    return figures
 
 
 def test_server_timing_holds_the_apps_wait_for_a_turn(busy_api):
-    """A plot that waits out db_wait_s (0.3 s) for a bulk-read turn says so in Server-Timing;
-    a label write that goes past says it took less; a refusal and an error page carry it too."""
+    """A plot that waits out db_wait_s (0.3 s) for a bulk-read turn says so in Server-Timing,
+    as the app's time and as its turn's; a label write that goes past waited less, and says
+    how long its token check and its work took; a refusal and a page carry the app's time."""
     client, settings, run_id = busy_api
     turns = client.app.state.workspace.bulk_reads
     t0 = client.get(f"/api/v1/runs/{run_id}").json()["t_start_ns"]
@@ -197,7 +200,10 @@ def test_server_timing_holds_the_apps_wait_for_a_turn(busy_api):
         waited = client.get(f"/api/v1/runs/{run_id}/signals")
         written = client.post(f"/api/v1/runs/{run_id}/labels", json=body)
     assert waited.status_code == 503 and written.status_code == 201
-    assert app_ms(waited) >= 1000 * settings.db_wait_s
-    assert app_ms(written) < 1000 * settings.db_wait_s
+    plot, write = server_timing(waited), server_timing(written)
+    wait_ms = 1000 * settings.db_wait_s
+    assert plot["app"] >= plot["turn"] >= wait_ms and "work" not in plot
+    assert write["turn"] < wait_ms and write["app"] >= write["turn"] + write["work"]
+    assert set(write) == {"app", "auth", "turn", "work"}
     for response in (client.get("/api/v1/runs/nosuchrun"), client.get("/")):
-        assert app_ms(response) >= 0.0, response.status_code
+        assert server_timing(response)["app"] >= 0.0, response.status_code
