@@ -9,6 +9,16 @@ boundary. Margin or entropy would need every class's probability, which the cach
 do not keep; the top probability ranks the same way for three classes in practice, and
 reusing the cached segments means nothing is scored twice.
 
+The list takes the predicted classes in turn (the most uncertain stretch the champion calls
+non_contact, the most uncertain it calls collision, ..., then each class's second), so its
+first few cover every class the champion predicts. By score alone the top of the list is
+nearly all the short, unsure stretches at contact edges, often of one class: a round of them
+corrects one kind of mistake and leaves the champion's long stretches of its other classes
+unchecked. In the simulated labeller (``benchmarks/active.py``, README) the champion came
+closer to the all-labels accuracy with the same labelled seconds taken in turn by class than
+by score alone. Within a class the order is still by score, so ``score`` no longer falls
+monotonically down the whole list.
+
 Unlabelled means covered by no standing label interval: a segment that a label partly covers
 leaves its uncovered pieces, each with the segment's score. Pieces shorter than one window
 are a label's ragged edge, not a task, and are left out.
@@ -19,6 +29,7 @@ from __future__ import annotations
 from collections import defaultdict
 from collections.abc import Iterable, Sequence
 from dataclasses import asdict, dataclass
+from itertools import zip_longest
 from typing import Any
 
 import pyarrow as pa
@@ -84,11 +95,19 @@ def _uncovered(lo: int, hi: int, covered: Sequence[tuple[int, int]]) -> Iterable
 
 
 def ranked(suggestions: Iterable[Suggestion], limit: int) -> list[dict[str, Any]]:
-    """Most uncertain first; between equals, the longer stretch (more to learn from)."""
-    order = sorted(
-        suggestions, key=lambda s: (-s.score, s.start_ns - s.end_ns, s.run_id, s.start_ns)
-    )
+    """The predicted classes in turn, each class most uncertain first (between equals, the
+    longer stretch: more to learn from); each turn leads with the class whose best stretch
+    is the most uncertain of all."""
+    by_class: dict[str, list[Suggestion]] = {}  # in order of each class's best stretch
+    for s in sorted(suggestions, key=_most_uncertain_first):
+        by_class.setdefault(s.predicted, []).append(s)
+    turns = zip_longest(*by_class.values())
+    order = [s for turn in turns for s in turn if s is not None]
     return [asdict(s) for s in order[:limit]]
+
+
+def _most_uncertain_first(s: Suggestion) -> tuple[float, int, str, int]:
+    return (-s.score, s.start_ns - s.end_ns, s.run_id, s.start_ns)
 
 
 def run_suggestions(ws: Workspace, run: Run, model: str, limit: int) -> list[dict[str, Any]]:

@@ -78,6 +78,44 @@ def test_unsure_stretches_rank_above_sure_ones_and_labelled_ones_never_appear():
     assert ranked(unlabelled_stretches("r", table, labels), limit=2) == found[:2]
 
 
+def test_the_list_takes_the_predicted_classes_in_turn_each_most_uncertain_first():
+    # By score alone the three unsure collision seconds would fill the top three.
+    table = segments(
+        "r",
+        [
+            (0, 1, "collision", 0.40),
+            (1, 6, "non_contact", 0.70),
+            (6, 7, "collision", 0.45),
+            (7, 12, "non_contact", 0.90),
+            (12, 13, "collision", 0.50),
+            (13, 14, "intentional", 0.80),
+        ],
+    )
+    found = ranked(unlabelled_stretches("r", table, []), limit=10)
+    assert [(s["predicted"], s["score"]) for s in found] == [
+        ("collision", pytest.approx(0.60)),  # the most uncertain of all leads every turn
+        ("non_contact", pytest.approx(0.30)),  # then the other classes by their best stretch
+        ("intentional", pytest.approx(0.20)),
+        ("collision", pytest.approx(0.55)),  # each class's second
+        ("non_contact", pytest.approx(0.10)),
+        ("collision", pytest.approx(0.50)),  # the classes left over
+    ]
+    top = ranked(unlabelled_stretches("r", table, []), limit=3)
+    assert {s["predicted"] for s in top} == set(CLASSES_3)  # a top three covers every class
+
+
+def test_across_runs_the_classes_take_turns_over_every_runs_stretches():
+    a = segments("a", [(0, 1, "collision", 0.30), (1, 9, "non_contact", 0.95)])
+    b = segments("b", [(0, 1, "collision", 0.35), (1, 9, "non_contact", 0.60)])
+    found = ranked(unlabelled_stretches("a", a, []) + unlabelled_stretches("b", b, []), 10)
+    assert [(s["run_id"], s["predicted"]) for s in found] == [
+        ("a", "collision"),
+        ("b", "non_contact"),  # b's non_contact is less sure than a's
+        ("b", "collision"),
+        ("a", "non_contact"),
+    ]
+
+
 def test_a_segment_cut_by_labels_leaves_its_pieces_but_no_slivers():
     table = segments("r", [(0, 10, "collision", 0.5)])
     edge = MIN_STRETCH_NS / S / 2  # a label that stops just short of the segment's end
@@ -172,7 +210,9 @@ def test_across_runs_ranks_every_scored_run_and_counts_the_unscored(served):
     assert unscored.run_id not in {s["run_id"] for s in found}
     assert computed.run_id in {s["run_id"] for s in found}
     assert found[0]["run_id"] == scored.run_id and found[0]["score"] == 0.66
-    assert [s["score"] for s in found] == sorted((s["score"] for s in found), reverse=True)
+    for predicted in {s["predicted"] for s in found}:  # by class, most uncertain first
+        scores = [s["score"] for s in found if s["predicted"] == predicted]
+        assert scores == sorted(scores, reverse=True)
     limited = client.get("/api/v1/suggestions", params={"limit": 2}, headers=viewer)
     assert limited.json() == found[:2]
 
