@@ -38,8 +38,9 @@ def list_run_suggestions(
     model: str = "contact-3class",
     limit: Limit = 20,
 ) -> list[dict[str, Any]]:
-    """The run's unlabelled stretches, most uncertain first: what to label next. The first
-    request on a run scores it with the champion (as /predictions does, and shares the cache)."""
+    """The run's unlabelled stretches, what to label next: the predicted classes in turn, each
+    most uncertain first. The first request on a run scores it with the champion (as
+    /predictions does, and shares the cache)."""
     with ws.reader() as session:
         found = require_run(session, run_id)
     return run_suggestions(ws, found, model, limit)
@@ -53,8 +54,9 @@ def list_suggestions(
     model: str = "contact-3class",
     limit: Limit = 20,
 ) -> list[dict[str, Any]]:
-    """Across runs, most uncertain first. Only runs whose predictions by the champion are
-    computed take part; the X-Unscored-Runs header says how many did not."""
+    """Across runs, the predicted classes in turn, each most uncertain first. Only runs whose
+    predictions by the champion are computed take part; the X-Unscored-Runs header says how
+    many did not."""
     found, unscored = all_suggestions(ws, model, limit)
     response.headers[UNSCORED] = str(unscored)
     return found
