@@ -11,13 +11,13 @@ reusing the cached segments means nothing is scored twice.
 
 The list takes the predicted classes in turn (the most uncertain stretch the champion calls
 non_contact, the most uncertain it calls collision, ..., then each class's second), so its
-first few cover every class the champion predicts. By score alone the top of the list is
-nearly all the short, unsure stretches at contact edges, often of one class: a round of them
-corrects one kind of mistake and leaves the champion's long stretches of its other classes
-unchecked. In the simulated labeller (``benchmarks/active.py``, README) the champion came
-closer to the all-labels accuracy with the same labelled seconds taken in turn by class than
-by score alone. Within a class the order is still by score, so ``score`` no longer falls
-monotonically down the whole list.
+first few cover every class the champion predicts. By score alone the top of the list can be
+all one class, so a labeller working down it corrects one kind of mistake and never sees the
+champion's others (a long stretch it wrongly calls non_contact is seldom the least sure).
+In the simulated labeller (``benchmarks/active.py``, README "Does 'label next' pay?") the same
+labelled seconds taken by class in turn brought the champion closer to its all-labels
+accuracy than by score alone, on average over the draws. Within a class the order is by
+score, so ``score`` no longer falls monotonically down the whole list.
 
 Unlabelled means covered by no standing label interval: a segment that a label partly covers
 leaves its uncovered pieces, each with the segment's score. Pieces shorter than one window
