@@ -262,6 +262,13 @@ def mean_curve(curves: list[Curve]) -> Curve:
     ]
 
 
+def positive(text: str) -> int:
+    value = int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"{value} is not at least 1")
+    return value
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--runs", type=int, default=6)
@@ -271,7 +278,7 @@ def main() -> None:
     parser.add_argument("--rounds", type=int, default=8)
     parser.add_argument("--epochs", type=int, default=12)
     parser.add_argument("--seeds", type=int, default=2, help="training seeds averaged per round")
-    parser.add_argument("--draws", type=int, default=3, help="pool and test draws averaged")
+    parser.add_argument("--draws", type=positive, default=3, help="pool and test draws averaged")
     parser.add_argument(
         "--strategies",
         default="suggestions,suggestions + random,random,in order",

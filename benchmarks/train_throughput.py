@@ -3,10 +3,11 @@ loop of the same network, at the same batch size and threads, in the same run.
 
 The command runs as a new user runs it (a child process, ``--loss ce``); its JSON says how long
 each epoch of the network took (selection scoring included), and what is left of its wall time
-is its fixed cost: start-up, data loading, test scoring, plots, export, registration. It runs
-twice: as this environment runs Python, and with Python's bytecode cache on, as on a user's
-machine (a sandbox or CI image often sets PYTHONDONTWRITEBYTECODE=1, so every start compiles
-contactlab's own modules again; a one-epoch run first writes the cache). The bare
+is its fixed cost: start-up, data loading, test scoring, plots, export, registration. It is
+measured twice: as this environment runs Python, and with Python's bytecode cache on, as on a
+user's machine (a sandbox or CI image often sets PYTHONDONTWRITEBYTECODE=1, so every start
+compiles contactlab's own modules again; a one-epoch run between the two writes the cache).
+The bare
 loop is forward, loss, backward and step over the same fit windows in the same class-balanced
 batches, nothing else. Variants of the bare loop show what the hardware gives for other choices:
 larger batches, no deterministic kernels, bf16 autocast (only where the CPU has bf16 units).

@@ -43,6 +43,9 @@ def macro_f1(y_true: np.ndarray, y_pred: np.ndarray) -> float:
     ``sklearn.metrics`` costs about a second (scipy with it). The selection rule scores
     every epoch, so a training command paid that second inside its first epoch.
     """
+    y_true, y_pred = np.ravel(y_true), np.ravel(y_pred)
+    if len(y_true) != len(y_pred):
+        raise ValueError(f"{len(y_true)} labels against {len(y_pred)} predictions")
     present, codes = np.unique(np.concatenate([y_true, y_pred]), return_inverse=True)
     if not len(present):
         return 0.0

@@ -40,7 +40,8 @@ if TYPE_CHECKING:
 
 BATCH = 8192  # windows per forward pass (general path)
 # Windows per pass over the stream's samples (shared path): bounds memory. A Conv2DNet's largest
-# intermediate is then about 100 MB; its per-window path holds 1.3 GB at BATCH.
+# intermediates are then about 130 MB (its gathered features, and their flattened copy); its
+# per-window path holds 1.3 GB at BATCH.
 CHUNK = 16384
 
 # The network's shared layers over a stream: from its standardised samples (n + 27, channels),
@@ -82,8 +83,18 @@ def shares_convolutions(model: object) -> TypeGuard[Deployable]:
         return False
     if {name for name, _ in model.named_buffers(recurse=False)} != {"mean", "std"}:
         return False
+    if model.mean.dim() != 1 or model.std.dim() != 1:
+        return False
     path = _PATHS.get(type(model.embedder))
-    return model.mean.dim() == 1 and path is not None and path[0](model.embedder)
+    return path is not None and path[0](model.embedder)
+
+
+def _is(layer: nn.Module, kind: type[nn.Module]) -> bool:
+    """``layer`` is a ``kind`` as torch defines it: not a subclass, and no hooks. The fronts
+    call the functions (``relu``, ``conv1d``, ...) with the layer's weights, so anything that
+    changes a layer's forward would be skipped there."""
+    hooks = (layer._forward_hooks, layer._forward_pre_hooks)
+    return type(layer) is kind and not any(hooks)
 
 
 def _plain(layer: nn.Module, kind: type[nn.Module], dims: int) -> bool:
@@ -93,7 +104,7 @@ def _plain(layer: nn.Module, kind: type[nn.Module], dims: int) -> bool:
     def each(value: object) -> tuple[object, ...]:
         return value if isinstance(value, tuple) else (value,) * dims
 
-    if not isinstance(layer, kind):
+    if not _is(layer, kind):
         return False
     if isinstance(layer, nn.ReLU):
         return True
@@ -118,13 +129,13 @@ def _convolutional(net: nn.Module, conv: type[nn.Module], pool: type[nn.Module])
     return (
         len(layers) == len(kinds)
         and all(_plain(layer, kind, dims) for layer, kind in zip(layers, kinds, strict=True))
-        and isinstance(cast(nn.Sequential, net.head)[0], nn.Flatten)
+        and _is(cast(nn.Sequential, net.head)[0], nn.Flatten)
     )
 
 
 def _dense(net: nn.Module) -> bool:
     layers = cast(nn.Sequential, net.layers)
-    return isinstance(layers[0], nn.Flatten) and isinstance(layers[1], nn.Linear)
+    return _is(layers[0], nn.Flatten) and _is(layers[1], nn.Linear)
 
 
 def _pooled_length(k1: int, k2: int) -> int:

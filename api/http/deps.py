@@ -47,6 +47,13 @@ def current_token(
 CurrentToken = Annotated[Token, Depends(current_token)]
 
 
+async def _take(held: AsyncExitStack, turns: Turns) -> None:
+    """One of ``turns``, held until ``held`` closes; the wait is the request's ``turn`` figure
+    (Server-Timing)."""
+    with timed("turn"):
+        await held.enter_async_context(turns.take())
+
+
 @asynccontextmanager
 async def _in_turn(turns: Turns, cm: AbstractContextManager[Session]) -> AsyncIterator[Session]:
     """``cm`` inside one of ``turns``: entered here, on the event loop (a session does no I/O
@@ -54,9 +61,8 @@ async def _in_turn(turns: Turns, cm: AbstractContextManager[Session]) -> AsyncIt
     FastAPI exits sync dependencies: the turn never waits for the shared threadpool but to
     run the route and write its response.
     """
-    async with AsyncExitStack() as turn:
-        with timed("turn"):
-            await turn.enter_async_context(turns.take())
+    async with AsyncExitStack() as held:
+        await _take(held, turns)
         session = cm.__enter__()
         limiter = anyio.CapacityLimiter(1)
         try:
@@ -117,9 +123,8 @@ async def bulk_read(ws: Workspace, read: Callable[[], T]) -> T:
 async def _in_own_thread(turns: Turns, work: Callable[[], T]) -> T:
     """``work()`` inside one of ``turns``, waited for on the event loop, in a thread of its own
     (a limiter of one), never queued behind the shared threadpool."""
-    async with AsyncExitStack() as turn:
-        with timed("turn"):
-            await turn.enter_async_context(turns.take())
+    async with AsyncExitStack() as held:
+        await _take(held, turns)
         with timed("work"):
             return await anyio.to_thread.run_sync(work, limiter=anyio.CapacityLimiter(1))
 

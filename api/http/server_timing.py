@@ -1,10 +1,12 @@
-"""``Server-Timing`` on every HTTP response: how long the app took to start answering (``app``),
-and of that, how long the request waited for its turn at the database or a bulk read
-(``turn``), worked in that turn's thread (``work``) and checked its token (``auth``).
+"""``Server-Timing`` on every HTTP response but the crash page (``SecurityHeaders`` answers
+that, outside): how long the app took to start answering (``app``), and of that, how long the
+request waited for its turn at the database or a bulk read (``turn``), worked in that turn's
+thread (``work``) and checked its token (``auth``).
 
 A client's latency also holds the network, the server's accept queue and, in a load test on
 the same machine, the client's own queue for the CPU. These figures hold only the app's own
-time, so a slow answer can be placed: outside the app, waiting for a turn, or in the work.
+time (``app`` also holds reading the request's body, network time for an upload), so a slow
+answer can be placed: outside the app, waiting for a turn, or in the work.
 Browsers show them in their developer tools (W3C Server Timing); ``benchmarks/load.py``
 records them beside the client's figure.
 """
@@ -46,7 +48,7 @@ class ServerTiming:
             return await self.app(scope, receive, send)
         began = time.perf_counter()
         figures: dict[str, float] = {}
-        _figures.set(figures)
+        token = _figures.set(figures)
 
         async def send_with_timing(message: Message) -> None:
             if message["type"] == "http.response.start":
@@ -55,4 +57,7 @@ class ServerTiming:
                 MutableHeaders(scope=message).append("Server-Timing", value)
             await send(message)
 
-        await self.app(scope, receive, send_with_timing)
+        try:
+            await self.app(scope, receive, send_with_timing)
+        finally:
+            _figures.reset(token)

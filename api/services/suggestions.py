@@ -9,15 +9,16 @@ boundary. Margin or entropy would need every class's probability, which the cach
 do not keep; the top probability ranks the same way for three classes in practice, and
 reusing the cached segments means nothing is scored twice.
 
-The list takes the predicted classes in turn (the most uncertain stretch the champion calls
-non_contact, the most uncertain it calls collision, ..., then each class's second), so its
+The list takes the predicted classes in turn: each class's most uncertain stretch, then each
+class's second, and so on, the classes ordered by how uncertain their best stretch is. So its
 first few cover every class the champion predicts. By score alone the top of the list can be
-all one class, so a labeller working down it corrects one kind of mistake and never sees the
-champion's others (a long stretch it wrongly calls non_contact is seldom the least sure).
-In the simulated labeller (``benchmarks/active.py``, README "Does 'label next' pay?") the same
-labelled seconds taken by class in turn brought the champion closer to its all-labels
-accuracy than by score alone, on average over the draws. Within a class the order is by
-score, so ``score`` no longer falls monotonically down the whole list.
+all one class (often the unsure contact edges), and a labeller working down it corrects one
+kind of mistake and never sees the others: a long stretch the champion wrongly calls
+non_contact is seldom its least sure. In the simulated labeller (``benchmarks/active.py``,
+README "Does 'label next' pay?") the classes in turn reached 0.914 at 30 % of the seconds
+against 0.899 for score alone, and did better in 15 of 20 (draw, round ≥ 4) pairs; the ranking
+was chosen on three of those four draws. Within a class the order is by score, so ``score``
+falls within each class, not down the whole list.
 
 Unlabelled means covered by no standing label interval: a segment that a label partly covers
 leaves its uncovered pieces, each with the segment's score. Pieces shorter than one window

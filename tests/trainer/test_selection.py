@@ -87,8 +87,9 @@ def test_macro_f1_is_scikit_learns():
         n = int(rng.integers(0, 40))
         true_classes = rng.choice(5, size=int(rng.integers(1, 6)), replace=False)
         pred_classes = rng.choice(5, size=int(rng.integers(1, 6)), replace=False)
-        y_true = rng.choice(true_classes, size=n)
-        y_pred = rng.choice(pred_classes, size=n)
+        names = np.array([-3, 0, 2, 7, 40]) if trial % 2 else np.array(list("vwxyz"))
+        y_true = names[rng.choice(true_classes, size=n)]  # labels with gaps, or strings
+        y_pred = names[rng.choice(pred_classes, size=n)]
         present = np.union1d(y_true, y_pred)
         expected = (
             f1_score(y_true, y_pred, labels=present, average="macro", zero_division=0.0)
@@ -96,6 +97,8 @@ def test_macro_f1_is_scikit_learns():
             else 0.0
         )
         assert macro_f1(y_true, y_pred) == pytest.approx(expected, abs=1e-12), trial
+    with pytest.raises(ValueError, match="5 labels against 1 predictions"):
+        macro_f1(np.zeros(5, int), np.zeros(1, int))
 
 
 class LargestTensor(TorchDispatchMode):

@@ -55,6 +55,30 @@ def run_and_model(source_and_target):
     return corpus, trained(data, "conv1d")
 
 
+class ClippedReLU(torch.nn.ReLU):  # a ReLU by type, another function by its forward
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return super().forward(x).clamp(max=0.05)
+
+
+def test_a_layer_that_computes_otherwise_takes_the_per_window_path(each_network):
+    """The shortcut calls relu, conv and linear with the layers' weights, so a layer subclass
+    or a hook would be skipped there: such a network is scored window by window."""
+    import copy
+
+    corpus, model = each_network
+    stream = max(corpus.streams[corpus.runs[0]], key=lambda s: len(s.x))
+    changed = copy.deepcopy(model)
+    net = changed.embedder
+    if hasattr(net, "features"):  # the convolutional networks: their first ReLU
+        net.features[1] = ClippedReLU()
+    else:  # FaceNet: its first dense layer, scaled by a hook
+        net.layers[1].register_forward_hook(lambda _module, _args, out: 3 * out)
+    assert not shares_convolutions(changed)
+    reference = classify(changed, stream.x)
+    assert (reference != classify(model, stream.x)).any()  # the change matters
+    np.testing.assert_array_equal(stream_classes(changed, stream.x), reference)
+
+
 def test_shared_layers_give_the_per_window_classes_on_a_whole_run(each_network):
     corpus, model = each_network
     assert shares_convolutions(model)

@@ -14,7 +14,7 @@ from ..deps import Viewer, WorkspaceDep
 from ..schemas import PathName, errors
 
 router = APIRouter(tags=["suggestions"])
-Limit = Annotated[int, Query(ge=1, le=1000, description="at most this many, best first")]
+Limit = Annotated[int, Query(ge=1, le=1000, description="at most this many, in the ranked order")]
 UNSCORED = "X-Unscored-Runs"  # runs left out of /suggestions: their predictions not computed yet
 
 

@@ -205,5 +205,7 @@ def test_server_timing_holds_the_apps_wait_for_a_turn(busy_api):
     assert plot["app"] >= plot["turn"] >= wait_ms and "work" not in plot
     assert write["turn"] < wait_ms and write["app"] >= write["turn"] + write["work"]
     assert set(write) == {"app", "auth", "turn", "work"}
-    for response in (client.get("/api/v1/runs/nosuchrun"), client.get("/")):
-        assert server_timing(response)["app"] >= 0.0, response.status_code
+    # A request that takes no turn has the app's figure alone: nothing carried over.
+    assert set(server_timing(client.get("/"))) == {"app"}
+    missing = client.get("/api/v1/runs/nosuchrun")
+    assert missing.status_code == 404 and set(server_timing(missing)) == {"app", "auth", "turn"}

@@ -1,5 +1,6 @@
 // The "label next" list: this run's unlabelled stretches the champion is least sure of
-// (GET /runs/{id}/suggestions), best first. j jumps to the next one and selects it; a accepts
+// (GET /runs/{id}/suggestions), in the server's order: the predicted classes in turn, each
+// least sure first. j jumps to the next one and selects it; a accepts
 // the champion's class as the label, a normal label POST that 1–5, u and Delete then correct.
 
 import { getJson, path, say } from "./api.js";
