@@ -25,7 +25,7 @@ with other layers than the paper's, and a TorchScript module.
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import TYPE_CHECKING, TypeGuard, cast
+from typing import TYPE_CHECKING, NamedTuple, TypeGuard, cast
 
 import numpy as np
 import torch
@@ -44,10 +44,15 @@ BATCH = 8192  # windows per forward pass (general path)
 # per-window path holds 1.3 GB at BATCH.
 CHUNK = 16384
 
-# The network's shared layers over a stream: from its standardised samples (n + 27, channels),
-# the features of its n windows as the network's Flatten orders them (n, features). What the
-# network does after them runs per window (``_rest``).
-Front = Callable[[nn.Module, torch.Tensor, int], torch.Tensor]
+
+class _StreamPath(NamedTuple):
+    """How one network is run over a stream."""
+
+    fits: Callable[[nn.Module], bool]  # built of the layers the front assumes
+    # The shared layers: from the stream's standardised samples (n + 27, channels), the
+    # features of its n windows as the network's Flatten orders them (n, features).
+    front: Callable[[nn.Module, torch.Tensor, int], torch.Tensor]
+    rest: Callable[[nn.Module], nn.Module]  # what then runs per window
 
 
 def stream_classes(model: Deployable | torch.jit.ScriptModule, x: np.ndarray) -> np.ndarray:
@@ -86,7 +91,7 @@ def shares_convolutions(model: object) -> TypeGuard[Deployable]:
     if model.mean.dim() != 1 or model.std.dim() != 1:
         return False
     path = _PATHS.get(type(model.embedder))
-    return path is not None and path[0](model.embedder)
+    return path is not None and path.fits(model.embedder)
 
 
 def _is(layer: nn.Module, kind: type[nn.Module]) -> bool:
@@ -182,17 +187,22 @@ def _facenet_front(net: nn.Module, z: torch.Tensor, n: int) -> torch.Tensor:
     return out[0].T  # n + 27 samples, kernel 28: one column per window
 
 
-def _rest(net: nn.Module) -> nn.Module:
-    """What runs per window after the front: the head or layers past the shared ones."""
-    if isinstance(net, FaceNet):
-        return net.layers[2:]
+def _head_past_flatten(net: nn.Module) -> nn.Module:
     return cast(nn.Sequential, net.head)[1:]
 
 
-_PATHS: dict[type[nn.Module], tuple[Callable[[nn.Module], bool], Front]] = {
-    Conv1DNet: (lambda net: _convolutional(net, nn.Conv1d, nn.MaxPool1d), _conv1d_front),
-    Conv2DNet: (lambda net: _convolutional(net, nn.Conv2d, nn.MaxPool2d), _conv2d_front),
-    FaceNet: (_dense, _facenet_front),
+def _layers_past_first(net: nn.Module) -> nn.Module:
+    return cast(nn.Sequential, net.layers)[2:]
+
+
+_PATHS: dict[type[nn.Module], _StreamPath] = {
+    Conv1DNet: _StreamPath(
+        lambda net: _convolutional(net, nn.Conv1d, nn.MaxPool1d), _conv1d_front, _head_past_flatten
+    ),
+    Conv2DNet: _StreamPath(
+        lambda net: _convolutional(net, nn.Conv2d, nn.MaxPool2d), _conv2d_front, _head_past_flatten
+    ),
+    FaceNet: _StreamPath(_dense, _facenet_front, _layers_past_first),
 }
 
 
@@ -206,7 +216,8 @@ def _general(model: Deployable | torch.jit.ScriptModule, x: np.ndarray) -> np.nd
 
 def _shared(model: Deployable, x: np.ndarray) -> np.ndarray:
     net = model.embedder
-    front, rest = _PATHS[type(net)][1], _rest(net)
+    path = _PATHS[type(net)]
+    rest = path.rest(net)
     span = WINDOW_SAMPLES - 1
     # The stream's samples: the first window, then the newest sample of each next one.
     samples = np.concatenate([x[0], x[1:, -1]])
@@ -216,6 +227,6 @@ def _shared(model: Deployable, x: np.ndarray) -> np.ndarray:
         n = min(len(x), lo + CHUNK) - lo
         part = torch.from_numpy(np.array(samples[lo : lo + n + span], dtype=np.float32))
         z = (part - offset - model.mean) / model.std  # (time, channels)
-        logits = model.classifier(rest(front(net, z, n)))
+        logits = model.classifier(rest(path.front(net, z, n)))
         parts.append(torch.softmax(logits, dim=1).numpy())
     return np.concatenate(parts) if parts else np.empty((0, 0), dtype=np.float32)
