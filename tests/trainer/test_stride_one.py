@@ -36,23 +36,31 @@ def source_and_target(tmp_path_factory):
     return data, corpus
 
 
-def trained(data, arch: str) -> Deployable:
-    config = TrainConfig(arch=arch, objective="ce", epochs=2, seed=0, min_epochs=1)
-    return train(config, data, CLASSES).model
+@pytest.fixture(scope="module")
+def trained(source_and_target):
+    """A model of ``arch`` (+ CE, trained briefly on the source runs), trained once."""
+    data, _ = source_and_target
+    models: dict[str, Deployable] = {}
+
+    def of(arch: str) -> Deployable:
+        if arch not in models:
+            config = TrainConfig(arch=arch, objective="ce", epochs=2, seed=0, min_epochs=1)
+            models[arch] = train(config, data, CLASSES).model
+        return models[arch]
+
+    return of
 
 
 @pytest.fixture(scope="module", params=["conv1d", "conv2d", "facenet"])
-def each_network(request, source_and_target):
-    """A model of each network (+ CE, trained briefly) and the target run's streams."""
-    data, corpus = source_and_target
-    return corpus, trained(data, request.param)
+def each_network(request, source_and_target, trained):
+    """A model of each network and the target run's streams."""
+    return source_and_target[1], trained(request.param)
 
 
 @pytest.fixture(scope="module")
-def run_and_model(source_and_target):
-    """A Conv1DNet + CE model and the target run's streams."""
-    data, corpus = source_and_target
-    return corpus, trained(data, "conv1d")
+def run_and_model(source_and_target, trained):
+    """A Conv1DNet + CE model (each_network's) and the target run's streams."""
+    return source_and_target[1], trained("conv1d")
 
 
 class ClippedReLU(torch.nn.ReLU):  # a ReLU by type, another function by its forward
